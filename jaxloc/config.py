@@ -1,0 +1,93 @@
+"""Sweep configuration: TOML files read into frozen dataclasses, strictly checked.
+
+A sweep file has one table per section of its experiment's config dataclass and an
+optional `[quick]` table holding the same sections, which override the paper values
+for the quick profile. Unknown keys, wrong types and impossible values raise
+`ConfigError` with one line that names the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    """A configuration (file, key or value) that cannot be run."""
+
+
+def _coerce(value, annotation, where: str):
+    origin = typing.get_origin(annotation)
+    if origin is tuple:
+        (item_type, _) = typing.get_args(annotation)
+        if not isinstance(value, list) or not value:
+            raise ConfigError(f"{where} must be a non-empty list, got {value!r}")
+        return tuple(_coerce(v, item_type, f"{where}[{i}]") for i, v in enumerate(value))
+    if annotation is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if annotation in (int, float, str, bool) and type(value) is not annotation:
+        raise ConfigError(f"{where} must be {annotation.__name__}, got {value!r}")
+    return value
+
+
+def _build(cls, table: dict, prefix: str):
+    """Instance of `cls` from a TOML table found at dotted `prefix` ("" = top level)."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    where = f"[{prefix}]" if prefix else "the top level"
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown key {unknown[0]!r} in {where} (known: {', '.join(sorted(names))})"
+        )
+    values = {}
+    for name, value in table.items():
+        annotation = hints[name]
+        dotted = f"{prefix}.{name}" if prefix else name
+        if dataclasses.is_dataclass(annotation):
+            if not isinstance(value, dict):
+                raise ConfigError(f"[{dotted}] must be a table")
+            values[name] = _build(annotation, value, dotted)
+        else:
+            values[name] = _coerce(value, annotation, dotted)
+    return cls(**values)
+
+
+def _merge(base: dict, override: dict) -> dict:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            merged[key] = _merge(base[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def load(path: Path, cls, quick: bool = False):
+    """Read `path` into an instance of the dataclass `cls` (the `[quick]` profile if asked)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"sweep file {path} does not exist")
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path} is not valid TOML: {err}") from None
+    quick_table = table.pop("quick", {})
+    if not isinstance(quick_table, dict):
+        raise ConfigError(f"[quick] in {path} must be a table")
+    _build(cls, quick_table, "quick")  # reject unknown keys even when not used
+    if quick:
+        table = _merge(table, quick_table)
+    return _build(cls, table, "")
+
+
+def to_dict(config) -> dict:
+    """Plain nested dict (for provenance and for checking a resumed run's config)."""
+    return dataclasses.asdict(config)
+
+
+def require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ConfigError(message)

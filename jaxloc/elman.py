@@ -1,0 +1,167 @@
+"""Elman anticipation network and its faithful online training rule (SPEC.md §1).
+
+    hidden = sigmoid(x_t @ w_in + h_{t-1} @ w_ctx + b_hidden)
+    out    = sigmoid(hidden @ w_out + b_out).reshape(horizon, n_in)
+
+`out[j - 1]` predicts `x_{t+j}`. The context `h_{t-1}` is zero at the start of a log
+and is treated as an input: no gradient flows through time.
+
+Padding: logs are `[T_max, n_in]` with a `length`; steps past it never train. Models
+may be padded too (`pad_params`): `active_hidden` / `active_horizon` switch the extra
+units off so a padded model computes exactly what the small one does.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+Params = dict[str, jax.Array]
+
+
+def init_params(key: jax.Array, n_in: int, n_hidden: int, horizon: int) -> Params:
+    """Weights U(-0.1, 0.1) [ours], biases zero."""
+    k_in, k_ctx, k_out = jax.random.split(key, 3)
+    n_out = horizon * n_in
+
+    def uniform(k, shape):
+        return jax.random.uniform(k, shape, jnp.float32, -0.1, 0.1)
+
+    return {
+        "w_in": uniform(k_in, (n_in, n_hidden)),
+        "w_ctx": uniform(k_ctx, (n_hidden, n_hidden)),
+        "b_hidden": jnp.zeros((n_hidden,), jnp.float32),
+        "w_out": uniform(k_out, (n_hidden, n_out)),
+        "b_out": jnp.zeros((n_out,), jnp.float32),
+    }
+
+
+def pad_params(params: Params, n_hidden: int, horizon: int) -> Params:
+    """Zero-pad a model to `n_hidden` hidden units and `horizon` predictions."""
+    n_in = params["w_in"].shape[0]
+    h = params["w_in"].shape[1]
+    extra_h = n_hidden - h
+    extra_out = horizon * n_in - params["w_out"].shape[1]
+    if extra_h < 0 or extra_out < 0:
+        raise ValueError("pad_params can only grow a model")
+    return {
+        "w_in": jnp.pad(params["w_in"], ((0, 0), (0, extra_h))),
+        "w_ctx": jnp.pad(params["w_ctx"], ((0, extra_h), (0, extra_h))),
+        "b_hidden": jnp.pad(params["b_hidden"], (0, extra_h)),
+        "w_out": jnp.pad(params["w_out"], ((0, extra_h), (0, extra_out))),
+        "b_out": jnp.pad(params["b_out"], (0, extra_out)),
+    }
+
+
+def shapes(params: Params) -> tuple[int, int, int]:
+    """`(n_in, n_hidden, horizon)` of a model."""
+    n_in, n_hidden = params["w_in"].shape
+    return n_in, n_hidden, params["w_out"].shape[1] // n_in
+
+
+def _hidden_mask(params: Params, active_hidden) -> jax.Array:
+    n_hidden = params["w_in"].shape[1]
+    if active_hidden is None:
+        return jnp.ones((n_hidden,), jnp.float32)
+    return (jnp.arange(n_hidden) < active_hidden).astype(jnp.float32)
+
+
+def forward(params: Params, x_t: jax.Array, h_prev: jax.Array, hidden_mask=None):
+    """One step: `x_t [n_in]`, `h_prev [H]` -> `(hidden [H], out [horizon, n_in])`."""
+    n_in, _, horizon = shapes(params)
+    hidden = jax.nn.sigmoid(x_t @ params["w_in"] + h_prev @ params["w_ctx"] + params["b_hidden"])
+    if hidden_mask is not None:
+        hidden = hidden * hidden_mask
+    out = jax.nn.sigmoid(hidden @ params["w_out"] + params["b_out"])
+    return hidden, out.reshape(horizon, n_in)
+
+
+def predict_log(params: Params, x: jax.Array, length, active_hidden=None):
+    """Run a log `x [T, n_in]` from a zero context.
+
+    Returns `(preds [T, horizon, n_in], hidden [T, H])`, both zero past `length`.
+    """
+    hidden_mask = _hidden_mask(params, active_hidden)
+    steps = jnp.arange(x.shape[0])
+
+    def body(h_prev, inputs):
+        x_t, t = inputs
+        hidden, out = forward(params, x_t, h_prev, hidden_mask)
+        valid = t < length
+        return hidden, (jnp.where(valid, out, 0.0), jnp.where(valid, hidden, 0.0))
+
+    h0 = jnp.zeros_like(params["b_hidden"])
+    _, (preds, hidden) = jax.lax.scan(body, h0, (x, steps))
+    return preds, hidden
+
+
+def targets_and_mask(x: jax.Array, length, horizon: int, active_horizon=None):
+    """Targets `[T, horizon, n_in]` (`x_{t+j}`) and mask `[T, horizon]` of those that exist."""
+    t_max = x.shape[0]
+    index = jnp.arange(t_max)[:, None] + jnp.arange(1, horizon + 1)[None, :]
+    mask = index < length
+    if active_horizon is not None:
+        mask = mask & (jnp.arange(horizon)[None, :] < active_horizon)
+    targets = x[jnp.minimum(index, t_max - 1)]
+    return targets, mask.astype(x.dtype)
+
+
+def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
+    """Hand-written backprop of one step's loss `0.5 * sum mask * (out - target)^2`.
+
+    Returns `(grads, hidden, loss)`; the context `h_prev` is a constant input.
+    """
+    n_in, _, horizon = shapes(params)
+    hidden, out = forward(params, x_t, h_prev, hidden_mask)
+    err = (out - target) * mask[:, None]
+    loss = 0.5 * jnp.sum(err * err)
+    delta_out = (err * out * (1.0 - out)).reshape(horizon * n_in)
+    delta_hidden = (params["w_out"] @ delta_out) * hidden * (1.0 - hidden) * hidden_mask
+    grads = {
+        "w_in": jnp.outer(x_t, delta_hidden),
+        "w_ctx": jnp.outer(h_prev, delta_hidden),
+        "b_hidden": delta_hidden,
+        "w_out": jnp.outer(hidden, delta_out),
+        "b_out": delta_out,
+    }
+    return grads, hidden, loss
+
+
+def train_pass(
+    params: Params,
+    velocity: Params,
+    x: jax.Array,
+    length,
+    lr=1e-3,
+    momentum=0.5,
+    active_hidden=None,
+    active_horizon=None,
+):
+    """One TRAINANTICIPATION pass over a log (SPEC §1).
+
+    At every step with at least one target: forward from the context, backprop the masked
+    multi-step loss, and update at once, `v = -lr * g + momentum * v; w = w + v`. Steps
+    with no target (the last step, padding) change nothing. Returns
+    `(params, velocity, loss)`, `loss` the mean per-step loss over the steps that trained.
+    """
+    _, _, horizon = shapes(params)
+    targets, mask = targets_and_mask(x, length, horizon, active_horizon)
+    hidden_mask = _hidden_mask(params, active_hidden)
+    n_updates = jnp.maximum(jnp.asarray(length) - 1, 0)
+
+    def body(t, carry):
+        params, velocity, h_prev, loss_sum = carry
+        grads, hidden, loss = step_gradient(params, x[t], h_prev, targets[t], mask[t], hidden_mask)
+        velocity = jax.tree.map(lambda v, g: momentum * v - lr * g, velocity, grads)
+        params = jax.tree.map(jnp.add, params, velocity)
+        return params, velocity, hidden, loss_sum + loss
+
+    # A dynamic trip count: padding past `length - 1` costs nothing and cannot train.
+    init = (params, velocity, jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0))
+    params, velocity, _, loss_sum = jax.lax.fori_loop(0, n_updates, body, init)
+    return params, velocity, loss_sum / jnp.maximum(n_updates, 1)
+
+
+def zeros_like(params: Params) -> Params:
+    """Zero velocity with the structure of `params`."""
+    return jax.tree.map(jnp.zeros_like, params)

@@ -1,0 +1,1 @@
+"""Simulators: pure, jittable worlds with no learning code."""

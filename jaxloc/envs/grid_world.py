@@ -1,0 +1,171 @@
+"""Grid world of the thesis "Implicit Robot Localization through Prediction" (SPEC.md §3).
+
+A square grid whose cells carry three smooth random colour values (R, G, B). A robot
+moves one cell per step (UP, DOWN, LEFT, RIGHT); a move succeeds with probability
+`move_prob`, otherwise the robot stays; moves off the grid are refused. It senses the
+colour of its cell with Gaussian noise. A teacher drives it along fixed paths and its
+sensorimotor log `x_t = (r_t, c_t)` (3 sensor + 4 command values) is what the
+anticipation networks learn from.
+
+Pure functions in the gymnax style: `reset(key, world, params)` and
+`step(key, state, action, params)` with `flax.struct` dataclasses.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+N_SENSORS = 3
+N_ACTIONS = 4
+N_IN = N_SENSORS + N_ACTIONS
+# UP, DOWN, LEFT, RIGHT as (row, col) displacements; row 0 is the top of the grid.
+MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int32)
+UP, DOWN, LEFT, RIGHT = range(4)
+
+START = (1, 1)
+# Paths as runs of (action, cells moved) from START. [ours]: the thesis shows its paths
+# only as pictures. "original": 150 cells, seven turns (eight straight runs), an inward
+# spiral. "overlapping" follows its first 42 cells, then leaves. "different" shares only
+# the start cell and keeps at least two cells away from the original everywhere else.
+PATH_RUNS: dict[str, tuple[tuple[int, int], ...]] = {
+    "original": ((RIGHT, 29), (DOWN, 29), (LEFT, 25), (UP, 20), (RIGHT, 19), (DOWN, 14),
+                 (LEFT, 10), (UP, 3)),
+    "overlapping": ((RIGHT, 29), (DOWN, 12), (LEFT, 4), (DOWN, 15), (LEFT, 18)),
+    "different": ((DOWN, 28), (RIGHT, 2), (UP, 21), (RIGHT, 18), (UP, 4), (LEFT, 14)),
+    "cross": ((RIGHT, 15), (DOWN, 20), (RIGHT, 5)),
+    "long_down": ((DOWN, 15), (RIGHT, 25), (DOWN, 10)),
+    "comb": ((RIGHT, 8), (DOWN, 25), (RIGHT, 12)),
+}
+
+
+@struct.dataclass
+class GridWorldParams:
+    """World and robot parameters (SPEC §3). Shape-defining fields are static."""
+
+    size: int = struct.field(pytree_node=False, default=32)
+    max_log_len: int = struct.field(pytree_node=False, default=200)
+    blur_sigma: float = struct.field(pytree_node=False, default=2.0)
+    move_prob: float = 0.95
+    sensor_noise: float = 0.05
+
+
+@struct.dataclass
+class GridWorldState:
+    world: jax.Array  # [size, size, 3]
+    pos: jax.Array  # [2] int32 (row, col)
+
+
+def _gaussian_kernel(sigma: float) -> np.ndarray:
+    radius = max(1, int(np.ceil(3 * sigma)))
+    offsets = np.arange(-radius, radius + 1)
+    kernel = np.exp(-0.5 * (offsets / sigma) ** 2)
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+def _blur_axis(image: jax.Array, kernel: np.ndarray, axis: int) -> jax.Array:
+    radius = len(kernel) // 2
+    pad = [(0, 0)] * image.ndim
+    pad[axis] = (radius, radius)
+    padded = jnp.pad(image, pad, mode="reflect")
+    n = image.shape[axis]
+    return sum(
+        w * jax.lax.slice_in_dim(padded, i, i + n, axis=axis) for i, w in enumerate(kernel)
+    )
+
+
+def make_world(key: jax.Array, params: GridWorldParams) -> jax.Array:
+    """Random smooth colour image `[size, size, 3]`, each channel stretched to [0, 1]."""
+    noise = jax.random.uniform(key, (params.size, params.size, N_SENSORS))
+    kernel = _gaussian_kernel(params.blur_sigma)
+    smooth = _blur_axis(_blur_axis(noise, kernel, 0), kernel, 1)
+    low = smooth.min(axis=(0, 1))
+    high = smooth.max(axis=(0, 1))
+    return (smooth - low) / (high - low)
+
+
+def path_from_runs(runs, start=START) -> np.ndarray:
+    """Cells `[N, 2]` (row, col) visited by following `runs` of (action, length)."""
+    cells = [np.array(start, dtype=np.int32)]
+    for action, length in runs:
+        for _ in range(length):
+            cells.append(cells[-1] + MOVES[action])
+    return np.stack(cells)
+
+
+def make_paths(params: GridWorldParams) -> dict[str, np.ndarray]:
+    """The six paths as `[N, 2]` int32 cell arrays; checks they fit the grid."""
+    paths = {name: path_from_runs(runs) for name, runs in PATH_RUNS.items()}
+    for name, cells in paths.items():
+        if cells.min() < 0 or cells.max() >= params.size:
+            raise ValueError(f"path {name!r} leaves a {params.size}x{params.size} grid")
+    return paths
+
+
+def sense(key: jax.Array, world: jax.Array, pos: jax.Array, params: GridWorldParams):
+    """Noisy colour `[3]` of the cell at `pos`, clipped to [0, 1]."""
+    clean = world[pos[0], pos[1]]
+    noisy = clean + params.sensor_noise * jax.random.normal(key, (N_SENSORS,))
+    return jnp.clip(noisy, 0.0, 1.0)
+
+
+def move(key: jax.Array, pos: jax.Array, action: jax.Array, params: GridWorldParams):
+    """Attempt `action`; succeeds with `move_prob`, refused if it would leave the grid."""
+    target = pos + jnp.asarray(MOVES)[action]
+    inside = jnp.all((target >= 0) & (target < params.size))
+    succeeds = jax.random.uniform(key) < params.move_prob
+    return jnp.where(inside & succeeds, target, pos)
+
+
+def reset(key: jax.Array, world: jax.Array, params: GridWorldParams, start=START):
+    """Robot at `start`; returns `(observation [3], state)`."""
+    state = GridWorldState(world=world, pos=jnp.asarray(start, dtype=jnp.int32))
+    return sense(key, world, state.pos, params), state
+
+
+def step(key: jax.Array, state: GridWorldState, action: jax.Array, params: GridWorldParams):
+    """Gymnax-style step: `(observation, state, reward, done, info)`; reward is always 0
+    because the task reward (from prediction error) belongs to the learner, not the world."""
+    key_move, key_sense = jax.random.split(key)
+    pos = move(key_move, state.pos, action, params)
+    state = state.replace(pos=pos)
+    obs = sense(key_sense, state.world, pos, params)
+    return obs, state, jnp.float32(0.0), jnp.bool_(False), {}
+
+
+def direction(pos: jax.Array, target: jax.Array) -> jax.Array:
+    """Action that moves from `pos` toward the neighbouring cell `target`."""
+    delta = target - pos
+    return jnp.argmax(jnp.all(jnp.asarray(MOVES) == delta, axis=-1))
+
+
+def teacher_log(key: jax.Array, world: jax.Array, path: jax.Array, params: GridWorldParams):
+    """Teacher traversal of `path` `[N, 2]`: returns `(x [max_log_len, 7], length)`.
+
+    At each step the teacher commands the move toward the next path cell, repeating it
+    after a failed move. The last recorded step is the arrival at the final cell; its
+    command part is zero (no command is executed after it) [ours]. Rows past `length`
+    are zero. A log that would not fit is cut at `max_log_len`.
+    """
+    path = jnp.asarray(path, dtype=jnp.int32)
+    last = path.shape[0] - 1
+
+    def body(carry, key_t):
+        pos, index, done = carry
+        key_sense, key_move = jax.random.split(key_t)
+        arrived = index == last
+        target = path[jnp.minimum(index + 1, last)]
+        action = direction(pos, target)
+        command = jnp.where(arrived, 0.0, jax.nn.one_hot(action, N_ACTIONS))
+        x_t = jnp.concatenate([sense(key_sense, world, pos, params), command])
+        x_t = jnp.where(done, 0.0, x_t)
+        new_pos = move(key_move, pos, action, params)
+        index = jnp.where(jnp.all(new_pos == target) & ~arrived, index + 1, index)
+        return (new_pos, index, done | arrived), (x_t, ~done)
+
+    keys = jax.random.split(key, params.max_log_len)
+    init = (path[0], jnp.int32(0), jnp.bool_(False))
+    _, (x, recorded) = jax.lax.scan(body, init, keys)
+    return x, recorded.sum().astype(jnp.int32)

@@ -1,0 +1,126 @@
+"""The alternating sequence (SPEC.md §2): blocks of zeros and ones, one input unit.
+
+A 1-step network can only learn "same as now" and so errs at every block edge; a
+network that must predict 9 steps ahead has to count its way through a block, which
+the multi-step loss rewards. Every trial sees the same sequence; trials differ in
+their initial weights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import jax
+import jax.numpy as jnp
+
+from jaxloc import elman, metrics
+from jaxloc.config import require
+from jaxloc.experiments import common
+
+METRICS = ("error", "accuracy_1step", "train_loss")
+
+
+@dataclasses.dataclass(frozen=True)
+class GridSection:
+    horizons: tuple[int, ...] = (1, 9)
+    hidden: tuple[int, ...] = (4,)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingSection:
+    lr: float = 0.001
+    momentum: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class SequenceSection:
+    block: int = 10
+    length: int = 200
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    sweep: common.SweepSection = common.SweepSection(chunk_passes=2000)
+    grid: GridSection = GridSection()
+    training: TrainingSection = TrainingSection()
+    sequence: SequenceSection = SequenceSection()
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupSpec:
+    hidden: int
+    horizon: int
+    root_seed: int
+    eval_every: int
+
+
+def validate(cfg: Config) -> None:
+    common.check_sweep(cfg.sweep)
+    g, s, t = cfg.grid, cfg.sequence, cfg.training
+    for name in ("horizons", "hidden"):
+        values = getattr(g, name)
+        require(all(v > 0 for v in values), f"grid.{name} must all be > 0, got {list(values)}")
+        require(len(set(values)) == len(values), f"grid.{name} has duplicates: {list(values)}")
+    require(s.block > 0, f"sequence.block must be > 0, got {s.block}")
+    require(s.length > 1, f"sequence.length must be > 1, got {s.length}")
+    require(max(g.horizons) < s.length,
+            f"grid.horizons: a horizon of {max(g.horizons)} is longer than the sequence "
+            f"({s.length} steps)")
+    require(t.lr > 0, f"training.lr must be > 0, got {t.lr}")
+    require(0 <= t.momentum < 1, f"training.momentum must be in [0, 1), got {t.momentum}")
+
+
+def sequence(block: int, length: int) -> jax.Array:
+    """`[length, 1]`: `block` zeros, `block` ones, repeated."""
+    return ((jnp.arange(length) // block) % 2).astype(jnp.float32)[:, None]
+
+
+def configurations(cfg: Config) -> list[dict]:
+    return [{"horizon": n, "hidden": h}
+            for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden)]
+
+
+def make_plan(cfg: Config) -> common.Plan:
+    validate(cfg)
+    confs = configurations(cfg)
+    groups = []
+    for cid, c in enumerate(confs):
+        records = [{"config_id": cid, "seed": seed, "lr": cfg.training.lr,
+                    "momentum": cfg.training.momentum} for seed in range(cfg.sweep.seeds)]
+        spec = GroupSpec(hidden=c["hidden"], horizon=c["horizon"],
+                         root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
+        groups.append(common.Group(name=f"n{c['horizon']}_h{c['hidden']}", static=spec,
+                                   rows=common.table(records)))
+    data = {"x": sequence(cfg.sequence.block, cfg.sequence.length)}
+    return common.Plan(groups=tuple(groups), data=data, metric_names=METRICS,
+                       passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
+                       chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
+
+
+def init(spec: GroupSpec, row, data):
+    key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
+    params = elman.init_params(key, 1, spec.hidden, spec.horizon)
+    return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
+
+
+def block(spec: GroupSpec, state, row, data, eval_index):
+    """Train `eval_every` passes over the sequence, then measure error and accuracy."""
+    x = data["x"]
+    length = x.shape[0]
+
+    def one_pass(carry, _):
+        params, velocity = carry
+        params, velocity, loss = elman.train_pass(params, velocity, x, length, lr=row["lr"],
+                                                  momentum=row["momentum"])
+        return (params, velocity), loss
+
+    (params, velocity), losses = jax.lax.scan(one_pass, (state["params"], state["velocity"]),
+                                              None, length=spec.eval_every)
+    preds, _ = elman.predict_log(params, x, length)
+    error = metrics.masked_mean(metrics.offline_prediction_error(preds, x, length), length)
+    correct = (preds[:-1, 0, 0] > 0.5) == (x[1:, 0] > 0.5)
+    values = jnp.stack([error, correct.mean(), losses.mean()])
+    new_state = {"params": params, "velocity": velocity,
+                 "passes": state["passes"] + spec.eval_every}
+    return new_state, values

@@ -1,0 +1,91 @@
+"""What every experiment shares: the sweep section of its config, the plan it hands to
+the program runner, and the keys derived from (configuration, seed) only."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxloc.config import require
+
+# Pseudo configuration id for data drawn per seed and shared by every configuration.
+DATA_STREAM = 2**32 - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSection:
+    seeds: int = 30
+    passes: int = 20_000
+    eval_every: int = 100
+    chunk_passes: int = 500
+    root_seed: int = 0
+
+
+def check_sweep(s: SweepSection) -> None:
+    for name in ("seeds", "passes", "eval_every", "chunk_passes"):
+        require(getattr(s, name) > 0, f"sweep.{name} must be > 0, got {getattr(s, name)}")
+    require(s.root_seed >= 0, f"sweep.root_seed must be >= 0, got {s.root_seed}")
+    require(
+        s.chunk_passes % s.eval_every == 0,
+        f"sweep.chunk_passes ({s.chunk_passes}) must be a multiple of sweep.eval_every "
+        f"({s.eval_every})",
+    )
+    require(
+        s.passes % s.chunk_passes == 0,
+        f"sweep.passes ({s.passes}) must be a multiple of sweep.chunk_passes ({s.chunk_passes})",
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """Experiments that share array shapes. `static` fixes the shapes (hashable);
+    `rows` holds one entry per experiment (int32/float32 columns of equal length)."""
+
+    name: str
+    static: Any
+    rows: dict[str, np.ndarray]
+
+    @property
+    def size(self) -> int:
+        return len(next(iter(self.rows.values())))
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """Everything the runner needs: the groups, the data every experiment reads
+    (replicated on every device), the metric names and the evaluation schedule."""
+
+    groups: tuple[Group, ...]
+    data: Any
+    metric_names: tuple[str, ...]
+    passes: int
+    eval_every: int
+    chunk_passes: int
+    configurations: tuple[dict, ...]  # one dict of labels per configuration id
+
+    @property
+    def n_evals(self) -> int:
+        return self.passes // self.eval_every
+
+
+def experiment_key(root_seed: int, config_id, seed) -> jax.Array:
+    """`fold_in(fold_in(root, config_id), seed)` (DESIGN.md)."""
+    root = jax.random.key(root_seed)
+    return jax.random.fold_in(jax.random.fold_in(root, config_id), seed)
+
+
+def data_key(root_seed: int, seed) -> jax.Array:
+    """Key of the data of one seed, shared by all configurations (paired comparison)."""
+    return experiment_key(root_seed, DATA_STREAM, seed)
+
+
+def table(records: list[dict]) -> dict[str, np.ndarray]:
+    """Columns from a list of per-experiment dicts of numbers."""
+    columns = {}
+    for name in records[0]:
+        values = np.array([r[name] for r in records])
+        columns[name] = values.astype(np.float32 if values.dtype.kind == "f" else np.int32)
+    return columns

@@ -1,0 +1,222 @@
+"""The grid-world anticipation sweep (SPEC.md §3): horizon x hidden x training logs,
+many seeds, faithful online training, evaluation every `eval_every` passes.
+
+Each seed draws its world and its logs once; every configuration of that seed trains
+on the same data (its training logs are the first `train_logs` of one pool), so
+configurations are compared on paired data. Network initialisation and evaluation
+noise come from `fold_in(fold_in(root, config_id), seed)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import jax
+import jax.numpy as jnp
+
+from jaxloc import control, elman, metrics
+from jaxloc.config import ConfigError, require
+from jaxloc.envs import grid_world
+from jaxloc.experiments import common
+
+METRICS = ("train", "test", "overlapping", "different", "control_distance",
+           "control_completion", "train_loss")
+EVAL_SETS = ("test", "overlapping", "different")
+
+
+@dataclasses.dataclass(frozen=True)
+class GridSection:
+    horizons: tuple[int, ...] = (1, 10)
+    hidden: tuple[int, ...] = (20, 40, 80)
+    train_logs: tuple[int, ...] = (1, 10, 100)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingSection:
+    lr: float = 0.001
+    momentum: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldSection:
+    size: int = 32
+    max_log_len: int = 200
+    blur_sigma: float = 2.0
+    move_prob: float = 0.95
+    sensor_noise: float = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSection:
+    test_logs: int = 10
+    overlapping_logs: int = 10
+    different_logs: int = 10
+    control_attempts: int = 100
+    control_max_steps: int = 180
+    control_lookahead: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    sweep: common.SweepSection = common.SweepSection()
+    grid: GridSection = GridSection()
+    training: TrainingSection = TrainingSection()
+    world: WorldSection = WorldSection()
+    eval: EvalSection = EvalSection()
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupSpec:
+    """Static description of one shape group (hashable: it keys the compiled program)."""
+
+    hidden: int
+    horizon: int
+    world: grid_world.GridWorldParams
+    eval: EvalSection
+    root_seed: int
+    eval_every: int
+
+
+def world_params(w: WorldSection) -> grid_world.GridWorldParams:
+    return grid_world.GridWorldParams(size=w.size, max_log_len=w.max_log_len,
+                                      blur_sigma=w.blur_sigma, move_prob=w.move_prob,
+                                      sensor_noise=w.sensor_noise)
+
+
+def validate(cfg: Config) -> None:
+    common.check_sweep(cfg.sweep)
+    g, w, e, t = cfg.grid, cfg.world, cfg.eval, cfg.training
+    for name in ("horizons", "hidden", "train_logs"):
+        values = getattr(g, name)
+        require(all(v > 0 for v in values), f"grid.{name} must all be > 0, got {list(values)}")
+        require(len(set(values)) == len(values), f"grid.{name} has duplicates: {list(values)}")
+    require(w.size >= 2, f"world.size must be >= 2, got {w.size}")
+    require(w.blur_sigma > 0, f"world.blur_sigma must be > 0, got {w.blur_sigma}")
+    require(0 < w.move_prob <= 1, f"world.move_prob must be in (0, 1], got {w.move_prob}")
+    require(w.sensor_noise >= 0, f"world.sensor_noise must be >= 0, got {w.sensor_noise}")
+    try:
+        paths = grid_world.make_paths(world_params(w))
+    except ValueError as err:
+        raise ConfigError(f"world.size {w.size}: {err}") from None
+    shortest = min(len(p) for p in paths.values())
+    require(w.max_log_len >= len(paths["original"]),
+            f"world.max_log_len ({w.max_log_len}) is shorter than the original path "
+            f"({len(paths['original'])} cells)")
+    require(max(g.horizons) < shortest,
+            f"grid.horizons: a horizon of {max(g.horizons)} is longer than the shortest "
+            f"log ({shortest} steps)")
+    for name in ("test_logs", "overlapping_logs", "different_logs", "control_attempts",
+                 "control_max_steps", "control_lookahead"):
+        require(getattr(e, name) > 0, f"eval.{name} must be > 0, got {getattr(e, name)}")
+    require(e.control_lookahead <= min(g.horizons),
+            f"eval.control_lookahead ({e.control_lookahead}) exceeds the smallest horizon "
+            f"({min(g.horizons)})")
+    require(t.lr > 0, f"training.lr must be > 0, got {t.lr}")
+    require(0 <= t.momentum < 1, f"training.momentum must be in [0, 1), got {t.momentum}")
+
+
+def configurations(cfg: Config) -> list[dict]:
+    """The configurations in a fixed order; their index is the configuration id."""
+    return [
+        {"horizon": n, "hidden": h, "train_logs": k}
+        for n, h, k in itertools.product(cfg.grid.horizons, cfg.grid.hidden, cfg.grid.train_logs)
+    ]
+
+
+def make_data(cfg: Config):
+    """Per-seed worlds and logs, stacked over seeds: a dict of `[seeds, ...]` arrays."""
+    gp = world_params(cfg.world)
+    paths = grid_world.make_paths(gp)
+    counts = {"train": max(cfg.grid.train_logs), "test": cfg.eval.test_logs,
+              "overlapping": cfg.eval.overlapping_logs, "different": cfg.eval.different_logs}
+    path_of = {"train": "original", "test": "original", "overlapping": "overlapping",
+               "different": "different"}
+
+    def one_seed(seed):
+        key_world, key_logs = jax.random.split(common.data_key(cfg.sweep.root_seed, seed))
+        world = grid_world.make_world(key_world, gp)
+        data = {"world": world}
+        for i, (name, count) in enumerate(counts.items()):
+            keys = jax.random.split(jax.random.fold_in(key_logs, i), count)
+            path = paths[path_of[name]]
+            x, length = jax.vmap(lambda k, p=path: grid_world.teacher_log(k, world, p, gp))(keys)
+            data[f"{name}_x"], data[f"{name}_len"] = x, length
+        return data
+
+    return jax.jit(jax.vmap(one_seed))(jnp.arange(cfg.sweep.seeds))
+
+
+def make_plan(cfg: Config) -> common.Plan:
+    validate(cfg)
+    gp = world_params(cfg.world)
+    confs = configurations(cfg)
+    groups = []
+    for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden):
+        records = [
+            {"config_id": cid, "seed": seed, "train_logs": c["train_logs"],
+             "lr": cfg.training.lr, "momentum": cfg.training.momentum}
+            for cid, c in enumerate(confs) if (c["horizon"], c["hidden"]) == (n, h)
+            for seed in range(cfg.sweep.seeds)
+        ]
+        spec = GroupSpec(hidden=h, horizon=n, world=gp, eval=cfg.eval,
+                         root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
+        groups.append(common.Group(name=f"n{n}_h{h}", static=spec, rows=common.table(records)))
+    return common.Plan(groups=tuple(groups), data=make_data(cfg), metric_names=METRICS,
+                       passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
+                       chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
+
+
+def init(spec: GroupSpec, row, data):
+    """Per-experiment training state: params, velocity and the pass counter."""
+    key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
+    params = elman.init_params(jax.random.fold_in(key, 0), grid_world.N_IN, spec.hidden,
+                               spec.horizon)
+    return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
+
+
+def mean_offline_error(params, x, length, weight=None):
+    """Mean over logs `x [L, T, d]` of each log's mean offline error; `weight [L]` selects."""
+    def one(x_log, n):
+        preds, _ = elman.predict_log(params, x_log, n)
+        return metrics.masked_mean(metrics.offline_prediction_error(preds, x_log, n), n)
+
+    errors = jax.vmap(one)(x, length)
+    if weight is None:
+        return errors.mean()
+    return jnp.sum(errors * weight) / jnp.sum(weight)
+
+
+def block(spec: GroupSpec, state, row, data, eval_index):
+    """Train `eval_every` passes (cycling through the training logs), then evaluate.
+
+    Returns `(state, metrics [len(METRICS)])`.
+    """
+    seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
+    n_logs = row["train_logs"]
+
+    def one_pass(carry, _):
+        params, velocity, passes = carry
+        log = passes % n_logs
+        params, velocity, loss = elman.train_pass(
+            params, velocity, seed_data["train_x"][log], seed_data["train_len"][log],
+            lr=row["lr"], momentum=row["momentum"])
+        return (params, velocity, passes + 1), loss
+
+    carry = (state["params"], state["velocity"], state["passes"])
+    (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
+                                                      length=spec.eval_every)
+
+    in_training_set = (jnp.arange(seed_data["train_len"].shape[0]) < n_logs).astype(jnp.float32)
+    errors = [mean_offline_error(params, seed_data["train_x"], seed_data["train_len"],
+                                 in_training_set)]
+    errors += [mean_offline_error(params, seed_data[f"{s}_x"], seed_data[f"{s}_len"])
+               for s in EVAL_SETS]
+    key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
+    path = grid_world.make_paths(spec.world)["original"]
+    distance, completion = control.grid_control(
+        jax.random.fold_in(key, 1 + eval_index), params, seed_data["world"], path, spec.world,
+        spec.eval.control_attempts, spec.eval.control_lookahead, spec.eval.control_max_steps)
+    values = jnp.stack(errors + [distance.astype(jnp.float32), completion.astype(jnp.float32),
+                                 losses.mean()])
+    return {"params": params, "velocity": velocity, "passes": passes}, values

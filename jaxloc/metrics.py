@@ -1,0 +1,51 @@
+"""Offline and online prediction error (SPEC.md §1) with masks for padded logs.
+
+`preds[t, j - 1]` is the prediction made at step `t` of `x_{t+j}`.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def _step_mask(x, length):
+    return (jnp.arange(x.shape[0]) < length).astype(x.dtype)
+
+
+def offline_prediction_error(preds, x, length, horizon=None):
+    """`e_i = sum_{j=1..n, i-j>=0} |x_i - P[i-j, j-1]|^2 / n`; `[T]`, zero past `length`.
+
+    `horizon` is the true `n` of a model padded to more predictions (default: all).
+    """
+    t_max, n_pred, _ = preds.shape
+    n = n_pred if horizon is None else horizon
+    i = jnp.arange(t_max)[:, None]
+    j = jnp.arange(1, n_pred + 1)[None, :]
+    made_at = i - j
+    exists = (made_at >= 0) & (j <= n)
+    earlier = preds[jnp.maximum(made_at, 0), j - 1]  # [T, n_pred, n_in]: P[i-j, j-1]
+    sq = jnp.sum((x[:, None, :] - earlier) ** 2, axis=-1)
+    return jnp.sum(jnp.where(exists, sq, 0.0), axis=1) / n * _step_mask(x, length)
+
+
+def online_prediction_error(preds, x, length, horizon=None):
+    """`e_0 = 0`, `e_i = (|x_i - P[i-1,0]|^2 + sum_{j=1..n-1} |P[i,j-1] - P[i-1,j]|^2) / n`.
+
+    Needs only what the robot knows at step `i`. `[T]`, zero past `length`.
+    """
+    n_pred = preds.shape[1]
+    n = n_pred if horizon is None else horizon
+    prev = jnp.concatenate([jnp.zeros_like(preds[:1]), preds[:-1]])  # P[i-1]
+    newest = jnp.sum((x - prev[:, 0]) ** 2, axis=-1)
+    if n_pred > 1:
+        changed = jnp.sum((preds[:, :-1] - prev[:, 1:]) ** 2, axis=-1)  # [T, n_pred - 1]
+        active = jnp.arange(1, n_pred) <= n - 1
+        newest = newest + jnp.sum(jnp.where(active, changed, 0.0), axis=1)
+    first = jnp.arange(x.shape[0]) == 0
+    return jnp.where(first, 0.0, newest / n) * _step_mask(x, length)
+
+
+def masked_mean(values, length):
+    """Mean of `values [T]` over the first `length` steps."""
+    total = jnp.sum(values * _step_mask(values, length))
+    return total / jnp.maximum(length, 1)

@@ -1,0 +1,150 @@
+"""One compiled program for a whole sweep (DESIGN.md).
+
+Every shape group of a plan advances through the same jitted chunk function: per
+experiment, a `lax.scan` over the chunk's evaluation blocks. How a group's batch of
+experiments is executed is the *batch strategy*:
+
+* `vmap`: all experiments of a device at once (accelerators);
+* `map`: one experiment at a time, its weights resident in cache (CPU);
+* `chunkK`: `K` experiments at a time (`lax.map` with `batch_size=K`).
+
+The experiment axis is sharded over the devices with `jax.shard_map`; each group's batch
+is padded to a multiple of the device count by repeating its last experiment, and the
+repeats are dropped from the results.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from jaxloc.experiments.common import Plan
+
+AXIS = "exp"
+
+
+def parse_strategy(name: str) -> tuple[str, int]:
+    """`"vmap" | "map" | "chunkK"` -> `(kind, K)`; raises `ValueError` on anything else."""
+    if name in ("vmap", "map"):
+        return name, 0
+    if name.startswith("chunk") and name[5:].isdigit() and int(name[5:]) > 0:
+        return "chunk", int(name[5:])
+    raise ValueError(f"unknown batch strategy {name!r} (use auto, vmap, map or chunkK, e.g. chunk4)")
+
+
+# Per-core cache share for the experiments a CPU device runs at once. Measured on a 2-core
+# EPYC (1 MiB L2 per core): chunks of k experiments whose states total about this much
+# beat both `map` (per-op overhead) and `vmap` of the whole batch (cache misses).
+CPU_CACHE_BUDGET = 512 * 1024
+
+
+def auto_strategies(experiment, plan: Plan, platform: str) -> list[str]:
+    """One strategy per group: `vmap` on accelerators; on CPU, chunks sized so that the
+    chunk's training state fits `CPU_CACHE_BUDGET`."""
+    if platform != "cpu":
+        return ["vmap"] * len(plan.groups)
+    strategies = []
+    for group in plan.groups:
+        row = jax.tree.map(lambda column: column[0], group.rows)
+        state = jax.eval_shape(lambda r, g=group: experiment.init(g.static, r, plan.data), row)
+        state_bytes = sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(state))
+        k = max(1, CPU_CACHE_BUDGET // state_bytes)
+        strategies.append("map" if k == 1 else "vmap" if k >= group.size else f"chunk{k}")
+    return strategies
+
+
+def _apply(strategy: str, fn, *batched):
+    kind, k = parse_strategy(strategy)
+    if kind == "vmap":
+        return jax.vmap(fn)(*batched)
+    return jax.lax.map(lambda args: fn(*args), batched, batch_size=k or None)
+
+
+def _pad_rows(rows: dict[str, np.ndarray], multiple: int) -> dict[str, np.ndarray]:
+    size = len(next(iter(rows.values())))
+    extra = -size % multiple
+    return {k: np.concatenate([v, np.repeat(v[-1:], extra, axis=0)]) for k, v in rows.items()}
+
+
+class Program:
+    """The compiled sweep: `init()` the states, then `chunk(states, first_eval)` repeatedly."""
+
+    def __init__(self, experiment, plan: Plan, strategies: list[str], devices=None):
+        if len(strategies) != len(plan.groups):
+            raise ValueError(f"need one strategy per group ({len(plan.groups)})")
+        for strategy in strategies:
+            parse_strategy(strategy)
+        self.experiment, self.plan, self.strategies = experiment, plan, list(strategies)
+        self.devices = list(devices or jax.devices())
+        self.mesh = Mesh(np.array(self.devices), (AXIS,))
+        self.batched = NamedSharding(self.mesh, P(AXIS))
+        self.replicated = NamedSharding(self.mesh, P())
+        self.sizes = [g.size for g in plan.groups]
+        self.rows = tuple(
+            jax.device_put(_pad_rows(g.rows, len(self.devices)), self.batched) for g in plan.groups
+        )
+        self.data = jax.device_put(plan.data, self.replicated)
+        self.evals_per_chunk = plan.chunk_passes // plan.eval_every
+        self.compile_seconds = 0.0
+        self._init = jax.jit(self._sharded(self._init_local, (P(AXIS), P())))
+        self._chunk = jax.jit(
+            self._sharded(self._chunk_local, (P(AXIS), P(AXIS), P(), P())), donate_argnums=0
+        )
+        self._compiled = None
+
+    def _sharded(self, local_fn, in_specs):
+        """shard_map over the experiment axis (`P(AXIS)`); `P()` arguments are replicated."""
+        return jax.shard_map(local_fn, mesh=self.mesh, in_specs=in_specs, out_specs=P(AXIS),
+                             check_vma=False)
+
+    def _init_local(self, rows, data):
+        out = []
+        for group, strategy, group_rows in zip(self.plan.groups, self.strategies, rows):
+            fn = lambda row, g=group: self.experiment.init(g.static, row, data)  # noqa: E731
+            out.append(_apply(strategy, fn, group_rows))
+        return tuple(out)
+
+    def _chunk_local(self, states, rows, data, first_eval):
+        new_states, chunk_metrics = [], []
+        for group, strategy, state, group_rows in zip(self.plan.groups, self.strategies, states,
+                                                      rows):
+            def one_experiment(state, row, spec=group.static):
+                def body(state, i):
+                    return self.experiment.block(spec, state, row, data, first_eval + i)
+                return jax.lax.scan(body, state, jnp.arange(self.evals_per_chunk))
+
+            state, values = _apply(strategy, one_experiment, state, group_rows)
+            new_states.append(state)
+            chunk_metrics.append(values)
+        return tuple(new_states), tuple(chunk_metrics)
+
+    def init(self):
+        """Initial states: a tuple (one per group) of pytrees with a sharded batch axis."""
+        return self._init(self.rows, self.data)
+
+    def compile(self, states) -> float:
+        """Compile the chunk program ahead of time; returns (and keeps) the seconds taken."""
+        start = time.perf_counter()
+        self._compiled = self._chunk.lower(states, self.rows, self.data, jnp.int32(0)).compile()
+        self.compile_seconds = time.perf_counter() - start
+        return self.compile_seconds
+
+    def chunk(self, states, first_eval: int):
+        """Advance every experiment one chunk. Returns `(states, metrics)`, metrics a tuple of
+        host arrays `[group size, evals_per_chunk, n_metrics]` (padding dropped)."""
+        if self._compiled is None:
+            self.compile(states)
+        states, values = self._compiled(states, self.rows, self.data, jnp.int32(first_eval))
+        values = [np.asarray(v)[:n] for v, n in zip(jax.device_get(values), self.sizes)]
+        return states, values
+
+    def to_host(self, states):
+        return jax.device_get(states)
+
+    def to_device(self, host_states):
+        return jax.device_put(host_states, self.batched)

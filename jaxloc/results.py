@@ -1,0 +1,123 @@
+"""Writing and reading a sweep's results folder: atomic files, metrics, summary, provenance.
+
+Layout of `results/NAME/` (written by `jaxloc.sweep`):
+
+* `config.json`     the resolved configuration (checked again on `--resume`)
+* `metrics.npz`     `metrics [n_experiments, n_evals, n_metrics]`, `metric_names`,
+                    `passes [n_evals]`, `config_id`, `seed` `[n_experiments]`, and one
+                    `config_<label>` array per configuration label (indexed by config id)
+* `summary.json`    final value of every metric per configuration: mean, std, min, max
+                    over seeds; experiments with non-finite values
+* `summary.md`      the same as a table
+* `provenance.json` command, git commit, versions, devices, strategies, timings
+* `figures/*.png`   made by `jaxloc.plots`
+* `checkpoints/`    orbax checkpoints of the run (not committed)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+RESULT_FILES = ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, then rename over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+def atomic_write_npz(path: Path, **arrays) -> None:
+    import io
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def metrics_arrays(metrics: np.ndarray, metric_names, passes, config_id, seed,
+                   configurations) -> dict[str, np.ndarray]:
+    arrays = {
+        "metrics": metrics.astype(np.float32),
+        "metric_names": np.array(metric_names),
+        "passes": np.asarray(passes, np.int64),
+        "config_id": np.asarray(config_id, np.int32),
+        "seed": np.asarray(seed, np.int32),
+    }
+    for label in configurations[0]:
+        arrays[f"config_{label}"] = np.array([c[label] for c in configurations])
+    return arrays
+
+
+def load_metrics(folder: Path) -> dict[str, np.ndarray]:
+    with np.load(Path(folder) / "metrics.npz") as f:
+        return {k: f[k] for k in f.files}
+
+
+def configurations_of(arrays: dict) -> list[dict]:
+    """Configuration label dicts back from a `metrics.npz`."""
+    labels = [k[len("config_"):] for k in arrays if k.startswith("config_") and k != "config_id"]
+    n = len(arrays[f"config_{labels[0]}"])
+    return [{label: arrays[f"config_{label}"][i].item() for label in labels} for i in range(n)]
+
+
+def summarize(arrays: dict) -> dict:
+    """Final value of each metric per configuration (mean/std/min/max over seeds)."""
+    metrics = arrays["metrics"]
+    names = [str(n) for n in arrays["metric_names"]]
+    confs = configurations_of(arrays)
+    finite = np.isfinite(metrics).all(axis=(1, 2))
+    per_config = []
+    for cid, labels in enumerate(confs):
+        rows = (arrays["config_id"] == cid) & finite
+        final = metrics[rows, -1, :]
+        stats = {}
+        for m, name in enumerate(names):
+            values = final[:, m]
+            stats[name] = ({"mean": float(values.mean()), "std": float(values.std()),
+                            "min": float(values.min()), "max": float(values.max())}
+                           if len(values) else None)
+        per_config.append({"config_id": cid, **labels, "seeds": int(rows.sum()),
+                           "final": stats})
+    faults = [{"config_id": int(c), **confs[int(c)], "seed": int(s)}
+              for c, s in zip(arrays["config_id"][~finite], arrays["seed"][~finite])]
+    return {"passes": int(arrays["passes"][-1]), "configurations": per_config,
+            "non_finite": faults}
+
+
+def summary_markdown(summary: dict) -> str:
+    confs = summary["configurations"]
+    labels = [k for k in confs[0] if k not in ("config_id", "seeds", "final")]
+    names = list(confs[0]["final"])
+    header = "| " + " | ".join(labels + ["seeds"] + names) + " |"
+    lines = [f"Final values after {summary['passes']} passes: mean ± std over seeds.", "",
+             header, "|" + "---|" * (len(labels) + 1 + len(names))]
+    for c in confs:
+        cells = [str(c[k]) for k in labels] + [str(c["seeds"])]
+        for name in names:
+            s = c["final"][name]
+            cells.append("n/a" if s is None else f"{s['mean']:.4g} ± {s['std']:.2g}")
+        lines.append("| " + " | ".join(cells) + " |")
+    if summary["non_finite"]:
+        lines += ["", "Experiments with non-finite values (excluded above):"]
+        lines += [f"- {f}" for f in summary["non_finite"]]
+    return "\n".join(lines) + "\n"

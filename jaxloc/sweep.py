@@ -1,0 +1,251 @@
+"""Run a sweep: `python -m jaxloc.sweep NAME [--quick] [--out DIR] [--resume] ...`.
+
+Reads `sweeps/NAME.toml`, builds the experiment's plan, compiles the whole sweep as one
+program, and runs it chunk by chunk: a progress bar, an orbax checkpoint and a NaN check
+after every chunk. `--resume` continues from the newest good checkpoint and gives
+bit-identical results. Bad input exits with code 2 and one line, writing nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+# Before JAX starts: one CPU device per core, so the experiment axis shards over all cores.
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               f" --xla_force_host_platform_device_count={os.cpu_count()}")
+
+import datetime  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from jaxloc import config as config_lib  # noqa: E402
+from jaxloc import results  # noqa: E402
+from jaxloc.config import ConfigError  # noqa: E402
+from jaxloc.experiments import EXPERIMENTS  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+SWEEPS = REPO / "sweeps"
+KEEP_CHECKPOINTS = 3
+
+
+class UsageError(Exception):
+    """Bad command-line use: reported as one line, exit code 2."""
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(prog="python -m jaxloc.sweep", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("name", help=f"sweep to run: {', '.join(EXPERIMENTS)}")
+    parser.add_argument("--quick", action="store_true",
+                        help="the [quick] profile of the sweep file (minutes, not hours)")
+    parser.add_argument("--config", type=Path, help="sweep file (default sweeps/NAME.toml)")
+    parser.add_argument("--out", type=Path,
+                        help="results folder (default results/NAME, or results/NAME/quick)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its newest checkpoint")
+    parser.add_argument("--force", action="store_true",
+                        help="replace the results already in --out")
+    parser.add_argument("--strategy", default="auto",
+                        help="batch strategy: auto (per platform), vmap, map or chunkK")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    return parser.parse_args(argv)
+
+
+def resolve(args):
+    """Validate everything before anything is written. Returns (experiment, cfg, out)."""
+    if args.name not in EXPERIMENTS:
+        raise UsageError(f"unknown sweep {args.name!r} (known: {', '.join(EXPERIMENTS)})")
+    if args.resume and args.force:
+        raise UsageError("--resume and --force exclude each other")
+    from jaxloc.program import parse_strategy
+
+    if args.strategy != "auto":
+        try:
+            parse_strategy(args.strategy)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+    experiment = EXPERIMENTS[args.name]
+    path = args.config or SWEEPS / f"{args.name}.toml"
+    cfg = config_lib.load(path, experiment.Config, quick=args.quick)
+    experiment.validate(cfg)
+    out = args.out or Path("results") / args.name / ("quick" if args.quick else "")
+    out = out.resolve()
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder")
+    held = [f for f in (*results.RESULT_FILES, "checkpoints") if (out / f).exists()]
+    if args.resume:
+        if not (out / "checkpoints").is_dir() or not (out / "config.json").is_file():
+            raise UsageError(f"--resume: {out} holds no checkpointed run")
+        saved = json.loads((out / "config.json").read_text())
+        if saved != json.loads(json.dumps(config_lib.to_dict(cfg))):
+            raise UsageError(f"--resume: the configuration differs from the run in {out}")
+    elif held and not args.force:
+        raise UsageError(f"{out} already holds results ({', '.join(held)}); "
+                         "use --resume to continue that run or --force to replace it")
+    return experiment, cfg, out
+
+
+def git_commit() -> str:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=REPO, capture_output=True, text=True).stdout.strip()
+        return commit + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+class Checkpoints:
+    """Orbax checkpoints of (states, metrics so far, next chunk), newest few kept. A damaged
+    newest checkpoint is skipped with a warning in favour of the one before it."""
+
+    def __init__(self, folder: Path):
+        import orbax.checkpoint as ocp
+
+        self._ocp = ocp
+        self.manager = ocp.CheckpointManager(
+            folder, options=ocp.CheckpointManagerOptions(max_to_keep=KEEP_CHECKPOINTS,
+                                                         create=True))
+
+    def save(self, step: int, tree) -> None:
+        self.manager.save(step, args=self._ocp.args.StandardSave(tree))
+        self.manager.wait_until_finished()
+
+    def restore_latest(self, target):
+        for step in sorted(self.manager.all_steps(), reverse=True):
+            try:
+                return self.manager.restore(step, args=self._ocp.args.StandardRestore(target))
+            except Exception as err:  # a damaged checkpoint: fall back to an older one
+                warnings.warn(f"checkpoint {step} is unreadable ({type(err).__name__}); "
+                              "trying the previous one", stacklevel=2)
+        raise UsageError("--resume: no readable checkpoint")
+
+    def close(self) -> None:
+        self.manager.close()
+
+
+def run(args) -> Path:
+    experiment, cfg, out = resolve(args)
+    import jax
+    from tqdm import tqdm
+
+    from jaxloc.program import Program, auto_strategies
+
+    started = time.perf_counter()
+    plan = experiment.make_plan(cfg)
+    platform_name = jax.devices()[0].platform
+    strategies = (auto_strategies(experiment, plan, platform_name) if args.strategy == "auto"
+                  else [args.strategy] * len(plan.groups))
+    program = Program(experiment, plan, strategies)
+
+    if args.force:
+        for name in (*results.RESULT_FILES, "checkpoints", "figures"):
+            target = out / name
+            shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.resume:
+        results.atomic_write_json(out / "config.json", config_lib.to_dict(cfg))
+
+    n_chunks = plan.passes // plan.chunk_passes
+    per_chunk = program.evals_per_chunk
+    metrics = [np.full((g.size, plan.n_evals, len(plan.metric_names)), np.nan, np.float32)
+               for g in plan.groups]
+    states = program.init()
+    checkpoints = Checkpoints(out / "checkpoints")
+    first_chunk = 0
+    if args.resume:
+        target = {"states": program.to_host(states), "metrics": metrics,
+                  "next_chunk": np.array(0)}
+        restored = checkpoints.restore_latest(target)
+        states = program.to_device(restored["states"])
+        metrics = [np.asarray(m) for m in restored["metrics"]]
+        first_chunk = int(restored["next_chunk"])
+
+    compile_seconds = program.compile(states)
+    faults_seen: set = set()
+    bar = tqdm(total=plan.passes, initial=first_chunk * plan.chunk_passes, unit="pass",
+               desc=f"{args.name} ({sum(program.sizes)} experiments)", mininterval=5,
+               file=sys.stderr)
+    train_started = time.perf_counter()
+    for chunk in range(first_chunk, n_chunks):
+        states, values = program.chunk(states, chunk * per_chunk)
+        for m, v in zip(metrics, values):
+            m[:, chunk * per_chunk:(chunk + 1) * per_chunk] = v
+        report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
+        checkpoints.save(chunk + 1, {"states": program.to_host(states), "metrics": metrics,
+                                     "next_chunk": np.array(chunk + 1)})
+        bar.update(plan.chunk_passes)
+    bar.close()
+    checkpoints.close()
+    train_seconds = time.perf_counter() - train_started
+
+    arrays = results.metrics_arrays(
+        np.concatenate(metrics), plan.metric_names,
+        plan.eval_every * np.arange(1, plan.n_evals + 1),
+        np.concatenate([g.rows["config_id"] for g in plan.groups]),
+        np.concatenate([g.rows["seed"] for g in plan.groups]), plan.configurations)
+    results.atomic_write_npz(out / "metrics.npz", **arrays)
+    summary = results.summarize(arrays)
+    results.atomic_write_json(out / "summary.json", summary)
+    results.atomic_write_bytes(out / "summary.md", results.summary_markdown(summary).encode())
+    provenance = {
+        "command": "python -m jaxloc.sweep " + " ".join(sys.argv[1:]),
+        "git_commit": git_commit(),
+        "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "resumed_from_chunk": first_chunk if args.resume else None,
+        "machine": {"node": platform.node(), "processor": platform.processor() or
+                    platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version()},
+        "jax": jax.__version__,
+        "devices": [str(d) for d in program.devices],
+        "strategies": {g.name: s for g, s in zip(plan.groups, strategies)},
+        "experiments": sum(program.sizes),
+        "compile_seconds": round(compile_seconds, 2),
+        "run_seconds": round(train_seconds, 2),
+        "wall_seconds": round(time.perf_counter() - started, 2),
+    }
+    results.atomic_write_json(out / "provenance.json", provenance)
+    if not args.no_figures:
+        from jaxloc import plots
+
+        plots.plot_sweep(args.name, out)
+    return out
+
+
+def report_faults(plan, metrics, filled: int, seen: set, bar) -> None:
+    """Name every experiment whose first `filled` evaluations hold a NaN or Inf (once each)."""
+    for group, m in zip(plan.groups, metrics):
+        for i in np.where(~np.isfinite(m[:, :filled]).all(axis=(1, 2)))[0]:
+            key = (int(group.rows["config_id"][i]), int(group.rows["seed"][i]))
+            if key not in seen:
+                seen.add(key)
+                bar.write(f"warning: non-finite metrics in configuration {key[0]} "
+                          f"{plan.configurations[key[0]]}, seed {key[1]}")
+
+
+def main(argv=None) -> int:
+    try:
+        args = parse_args(argv)
+        out = run(args)
+    except (ConfigError, UsageError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: continue with the same command plus --resume", file=sys.stderr)
+        return 130
+    print(f"results in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

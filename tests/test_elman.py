@@ -1,0 +1,47 @@
+"""elman: the faithful online rule against an independent per-step jax.grad formulation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxloc import elman
+
+
+def reference_pass(params, velocity, x, length, lr, momentum):
+    """SPEC §1 written step by step in Python with jax.grad (no shared code but forward)."""
+    n_in, _, horizon = elman.shapes(params)
+
+    def loss_fn(p, x_t, h_prev, t):
+        hidden, out = elman.forward(p, x_t, h_prev)
+        total = 0.0
+        for j in range(1, horizon + 1):
+            if t + j < length:
+                total = total + 0.5 * jnp.sum((out[j - 1] - x[t + j]) ** 2)
+        return total, hidden
+
+    h = jnp.zeros_like(params["b_hidden"])
+    losses = []
+    for t in range(length - 1):
+        (loss, hidden), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, x[t], h, t)
+        velocity = {k: momentum * velocity[k] - lr * grads[k] for k in params}
+        params = {k: params[k] + velocity[k] for k in params}
+        h = hidden
+        losses.append(loss)
+    return params, velocity, float(np.mean(losses))
+
+
+@pytest.mark.parametrize("n_hidden,horizon", [(5, 1), (6, 3)])
+def test_train_pass_matches_per_step_grad(n_hidden, horizon):
+    key = jax.random.key(0)
+    x = jax.random.uniform(jax.random.key(1), (12, 4))
+    length = 9
+    x = x.at[length:].set(0.0)
+    params = elman.init_params(key, 4, n_hidden, horizon)
+    velocity = jax.tree.map(lambda p: 0.01 * jnp.ones_like(p), params)  # carried momentum
+    got_p, got_v, got_loss = elman.train_pass(params, velocity, x, length, lr=0.1, momentum=0.5)
+    ref_p, ref_v, ref_loss = reference_pass(params, velocity, x, length, 0.1, 0.5)
+    for k in params:
+        np.testing.assert_allclose(got_p[k], ref_p[k], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(got_v[k], ref_v[k], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got_loss, ref_loss, rtol=1e-5)

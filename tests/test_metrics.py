@@ -1,0 +1,57 @@
+"""metrics: offline and online prediction error against literal loops over SPEC §1."""
+
+import numpy as np
+import pytest
+
+from jaxloc import metrics
+
+
+def literal_offline(P, x, length):
+    n = P.shape[1]
+    e = np.zeros(len(x))
+    for i in range(length):
+        for j in range(1, n + 1):
+            if i - j >= 0:
+                e[i] += np.sum((x[i] - P[i - j, j - 1]) ** 2)
+    return e / n
+
+
+def literal_online(P, x, length):
+    n = P.shape[1]
+    e = np.zeros(len(x))
+    for i in range(1, length):
+        total = np.sum((x[i] - P[i - 1, 0]) ** 2)
+        for j in range(1, n):
+            total += np.sum((P[i, j - 1] - P[i - 1, j]) ** 2)
+        e[i] = total / n
+    return e
+
+
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_errors_match_literal_definitions(horizon):
+    rng = np.random.default_rng(0)
+    x = rng.uniform(size=(10, 2)).astype(np.float32)
+    P = rng.uniform(size=(10, horizon, 2)).astype(np.float32)
+    length = 7
+    np.testing.assert_allclose(metrics.offline_prediction_error(P, x, length),
+                               literal_offline(P, x, length), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(metrics.online_prediction_error(P, x, length),
+                               literal_online(P, x, length), rtol=1e-5, atol=1e-7)
+
+
+def test_hand_computed_offline_error():
+    # x = [0, 1, 1]; a 1-step model predicting 0.5 everywhere: e = [0, 0.25, 0.25].
+    x = np.array([[0.0], [1.0], [1.0]], np.float32)
+    P = np.full((3, 1, 1), 0.5, np.float32)
+    np.testing.assert_allclose(metrics.offline_prediction_error(P, x, 3), [0, 0.25, 0.25])
+    assert float(metrics.masked_mean(metrics.offline_prediction_error(P, x, 3), 3)) == \
+        pytest.approx(0.5 / 3)
+
+
+def test_padded_horizon_ignores_extra_predictions():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(size=(8, 2)).astype(np.float32)
+    P = rng.uniform(size=(8, 2, 2)).astype(np.float32)
+    padded = np.concatenate([P, rng.uniform(size=(8, 3, 2)).astype(np.float32)], axis=1)
+    for fn in (metrics.offline_prediction_error, metrics.online_prediction_error):
+        np.testing.assert_allclose(fn(padded, x, 6, horizon=2), fn(P, x, 6), rtol=1e-6)
