@@ -44,9 +44,9 @@ def grid_attempt(key, params, world, path, gp: grid_world.GridWorldParams, looka
     def body(carry):
         step, key, pos, h_prev, pending, action, best, alive = carry
         key, key_sense, key_move = jax.random.split(key, 3)
-        on_path = jnp.all(path == pos, axis=-1)
+        on_path = jnp.all(path == pos[None, :], axis=-1)
         best = jnp.maximum(best, jnp.max(jnp.where(on_path, jnp.arange(last + 1), -1)))
-        near = jnp.any(jnp.max(jnp.abs(path - pos), axis=-1) <= 1)
+        near = jnp.any(jnp.max(jnp.abs(path - pos[None, :]), axis=-1) <= 1)
         alive = near & (best < last) & (step < max_steps)
         r = grid_world.sense(key_sense, world, pos, gp)
         x = jnp.concatenate([r, jax.nn.one_hot(action, grid_world.N_ACTIONS)])

@@ -40,7 +40,7 @@ def online_prediction_error(preds, x, length, horizon=None):
     if n_pred > 1:
         changed = jnp.sum((preds[:, :-1] - prev[:, 1:]) ** 2, axis=-1)  # [T, n_pred - 1]
         active = jnp.arange(1, n_pred) <= n - 1
-        newest = newest + jnp.sum(jnp.where(active, changed, 0.0), axis=1)
+        newest = newest + jnp.sum(jnp.where(active[None, :], changed, 0.0), axis=1)
     first = jnp.arange(x.shape[0]) == 0
     return jnp.where(first, 0.0, newest / n) * _step_mask(x, length)
 

@@ -34,7 +34,8 @@ def parse_strategy(name: str) -> tuple[str, int]:
         return name, 0
     if name.startswith("chunk") and name[5:].isdigit() and int(name[5:]) > 0:
         return "chunk", int(name[5:])
-    raise ValueError(f"unknown batch strategy {name!r} (use auto, vmap, map or chunkK, e.g. chunk4)")
+    raise ValueError(
+        f"unknown batch strategy {name!r} (use auto, vmap, map or chunkK, e.g. chunk4)")
 
 
 # Per-core cache share for the experiments a CPU device runs at once. Measured on a 2-core

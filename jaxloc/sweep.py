@@ -42,9 +42,14 @@ class UsageError(Exception):
     """Bad command-line use: reported as one line, exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(f"{message} (see python -m jaxloc.sweep --help)")
+
+
 def parse_args(argv):
-    parser = argparse.ArgumentParser(prog="python -m jaxloc.sweep", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="python -m jaxloc.sweep", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("name", help=f"sweep to run: {', '.join(EXPERIMENTS)}")
     parser.add_argument("--quick", action="store_true",
                         help="the [quick] profile of the sweep file (minutes, not hours)")
@@ -204,8 +209,9 @@ def run(args) -> Path:
         "git_commit": git_commit(),
         "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "resumed_from_chunk": first_chunk if args.resume else None,
-        "machine": {"node": platform.node(), "processor": platform.processor() or
-                    platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version()},
+        "machine": {"node": platform.node(),
+                    "processor": platform.processor() or platform.machine(),
+                    "cpus": os.cpu_count(), "python": platform.python_version()},
         "jax": jax.__version__,
         "devices": [str(d) for d in program.devices],
         "strategies": {g.name: s for g, s in zip(plan.groups, strategies)},

@@ -29,7 +29,7 @@ START = (1, 1)
 # Paths as runs of (action, cells moved) from START. [ours]: the thesis shows its paths
 # only as pictures. "original": 150 cells, seven turns (eight straight runs), an inward
 # spiral. "overlapping" follows its first 42 cells, then leaves. "different" shares only
-# the start cell and keeps at least two cells away from the original everywhere else.
+# the start cell and, from its second step on, keeps at least two cells away.
 PATH_RUNS: dict[str, tuple[tuple[int, int], ...]] = {
     "original": ((RIGHT, 29), (DOWN, 29), (LEFT, 25), (UP, 20), (RIGHT, 19), (DOWN, 14),
                  (LEFT, 10), (UP, 3)),
@@ -81,8 +81,8 @@ def make_world(key: jax.Array, params: GridWorldParams) -> jax.Array:
     noise = jax.random.uniform(key, (params.size, params.size, N_SENSORS))
     kernel = _gaussian_kernel(params.blur_sigma)
     smooth = _blur_axis(_blur_axis(noise, kernel, 0), kernel, 1)
-    low = smooth.min(axis=(0, 1))
-    high = smooth.max(axis=(0, 1))
+    low = smooth.min(axis=(0, 1))[None, None, :]
+    high = smooth.max(axis=(0, 1))[None, None, :]
     return (smooth - low) / (high - low)
 
 
@@ -138,7 +138,7 @@ def step(key: jax.Array, state: GridWorldState, action: jax.Array, params: GridW
 def direction(pos: jax.Array, target: jax.Array) -> jax.Array:
     """Action that moves from `pos` toward the neighbouring cell `target`."""
     delta = target - pos
-    return jnp.argmax(jnp.all(jnp.asarray(MOVES) == delta, axis=-1))
+    return jnp.argmax(jnp.all(jnp.asarray(MOVES) == delta[None, :], axis=-1))
 
 
 def teacher_log(key: jax.Array, world: jax.Array, path: jax.Array, params: GridWorldParams):

@@ -28,12 +28,6 @@ class GridSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainingSection:
-    lr: float = 0.001
-    momentum: float = 0.5
-
-
-@dataclasses.dataclass(frozen=True)
 class SequenceSection:
     block: int = 10
     length: int = 200
@@ -43,7 +37,7 @@ class SequenceSection:
 class Config:
     sweep: common.SweepSection = common.SweepSection(chunk_passes=2000)
     grid: GridSection = GridSection()
-    training: TrainingSection = TrainingSection()
+    training: common.TrainingSection = common.TrainingSection()
     sequence: SequenceSection = SequenceSection()
 
 
@@ -57,18 +51,15 @@ class GroupSpec:
 
 def validate(cfg: Config) -> None:
     common.check_sweep(cfg.sweep)
-    g, s, t = cfg.grid, cfg.sequence, cfg.training
+    common.check_training(cfg.training)
+    g, s = cfg.grid, cfg.sequence
     for name in ("horizons", "hidden"):
-        values = getattr(g, name)
-        require(all(v > 0 for v in values), f"grid.{name} must all be > 0, got {list(values)}")
-        require(len(set(values)) == len(values), f"grid.{name} has duplicates: {list(values)}")
+        common.check_sizes(f"grid.{name}", getattr(g, name))
     require(s.block > 0, f"sequence.block must be > 0, got {s.block}")
     require(s.length > 1, f"sequence.length must be > 1, got {s.length}")
     require(max(g.horizons) < s.length,
             f"grid.horizons: a horizon of {max(g.horizons)} is longer than the sequence "
             f"({s.length} steps)")
-    require(t.lr > 0, f"training.lr must be > 0, got {t.lr}")
-    require(0 <= t.momentum < 1, f"training.momentum must be in [0, 1), got {t.momentum}")
 
 
 def sequence(block: int, length: int) -> jax.Array:
@@ -99,9 +90,7 @@ def make_plan(cfg: Config) -> common.Plan:
 
 
 def init(spec: GroupSpec, row, data):
-    key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
-    params = elman.init_params(key, 1, spec.hidden, spec.horizon)
-    return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
+    return common.init_network(spec.root_seed, row, 1, spec.hidden, spec.horizon)
 
 
 def block(spec: GroupSpec, state, row, data, eval_index):

@@ -7,8 +7,10 @@ import dataclasses
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from jaxloc import elman
 from jaxloc.config import require
 
 # Pseudo configuration id for data drawn per seed and shared by every configuration.
@@ -22,6 +24,30 @@ class SweepSection:
     eval_every: int = 100
     chunk_passes: int = 500
     root_seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingSection:
+    lr: float = 0.001
+    momentum: float = 0.5
+
+
+def check_sizes(name: str, values) -> None:
+    """A configuration axis: positive, no duplicates."""
+    require(all(v > 0 for v in values), f"{name} must all be > 0, got {list(values)}")
+    require(len(set(values)) == len(values), f"{name} has duplicates: {list(values)}")
+
+
+def check_training(t: TrainingSection) -> None:
+    require(t.lr > 0, f"training.lr must be > 0, got {t.lr}")
+    require(0 <= t.momentum < 1, f"training.momentum must be in [0, 1), got {t.momentum}")
+
+
+def init_network(root_seed: int, row, n_in: int, n_hidden: int, horizon: int):
+    """Training state of one experiment: its Elman network, zero velocity, pass counter."""
+    key = experiment_key(root_seed, row["config_id"], row["seed"])
+    params = elman.init_params(jax.random.fold_in(key, 0), n_in, n_hidden, horizon)
+    return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
 
 
 def check_sweep(s: SweepSection) -> None:

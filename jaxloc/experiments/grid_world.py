@@ -33,12 +33,6 @@ class GridSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainingSection:
-    lr: float = 0.001
-    momentum: float = 0.5
-
-
-@dataclasses.dataclass(frozen=True)
 class WorldSection:
     size: int = 32
     max_log_len: int = 200
@@ -61,7 +55,7 @@ class EvalSection:
 class Config:
     sweep: common.SweepSection = common.SweepSection()
     grid: GridSection = GridSection()
-    training: TrainingSection = TrainingSection()
+    training: common.TrainingSection = common.TrainingSection()
     world: WorldSection = WorldSection()
     eval: EvalSection = EvalSection()
 
@@ -86,11 +80,10 @@ def world_params(w: WorldSection) -> grid_world.GridWorldParams:
 
 def validate(cfg: Config) -> None:
     common.check_sweep(cfg.sweep)
-    g, w, e, t = cfg.grid, cfg.world, cfg.eval, cfg.training
+    common.check_training(cfg.training)
+    g, w, e = cfg.grid, cfg.world, cfg.eval
     for name in ("horizons", "hidden", "train_logs"):
-        values = getattr(g, name)
-        require(all(v > 0 for v in values), f"grid.{name} must all be > 0, got {list(values)}")
-        require(len(set(values)) == len(values), f"grid.{name} has duplicates: {list(values)}")
+        common.check_sizes(f"grid.{name}", getattr(g, name))
     require(w.size >= 2, f"world.size must be >= 2, got {w.size}")
     require(w.blur_sigma > 0, f"world.blur_sigma must be > 0, got {w.blur_sigma}")
     require(0 < w.move_prob <= 1, f"world.move_prob must be in (0, 1], got {w.move_prob}")
@@ -112,8 +105,6 @@ def validate(cfg: Config) -> None:
     require(e.control_lookahead <= min(g.horizons),
             f"eval.control_lookahead ({e.control_lookahead}) exceeds the smallest horizon "
             f"({min(g.horizons)})")
-    require(t.lr > 0, f"training.lr must be > 0, got {t.lr}")
-    require(0 <= t.momentum < 1, f"training.momentum must be in [0, 1), got {t.momentum}")
 
 
 def configurations(cfg: Config) -> list[dict]:
@@ -169,10 +160,7 @@ def make_plan(cfg: Config) -> common.Plan:
 
 def init(spec: GroupSpec, row, data):
     """Per-experiment training state: params, velocity and the pass counter."""
-    key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
-    params = elman.init_params(jax.random.fold_in(key, 0), grid_world.N_IN, spec.hidden,
-                               spec.horizon)
-    return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
+    return common.init_network(spec.root_seed, row, grid_world.N_IN, spec.hidden, spec.horizon)
 
 
 def mean_offline_error(params, x, length, weight=None):

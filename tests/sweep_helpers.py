@@ -1,0 +1,29 @@
+"""A tiny grid-world sweep file for tests: every configuration axis, seconds to run."""
+
+TINY_GRID_WORLD = """
+[sweep]
+seeds = 2
+passes = 40
+eval_every = 10
+chunk_passes = 20
+root_seed = 3
+
+[grid]
+horizons = [1, 3]
+hidden = [3, 5]
+train_logs = [1, 2]
+
+[training]
+lr = 0.01
+momentum = 0.5
+
+[eval]
+test_logs = 2
+overlapping_logs = 2
+different_logs = 2
+control_attempts = 4
+control_max_steps = 40
+
+[quick.sweep]
+passes = 20
+"""

@@ -1,0 +1,93 @@
+"""Bad input: exit code 2, one line naming the problem, nothing written or overwritten."""
+
+import pytest
+from sweep_helpers import TINY_GRID_WORLD
+
+from jaxloc import sweep
+
+
+def edit(text, old, new):
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+# (id, edited sweep file or None for the tiny one, extra CLI args, words the message names)
+CASES = [
+    ("unknown-sweep", None, ["--name", "nonesuch"], "unknown sweep 'nonesuch'"),
+    ("bad-strategy", None, ["--strategy", "turbo"], "unknown batch strategy 'turbo'"),
+    ("resume-and-force", None, ["--resume", "--force"], "exclude each other"),
+    ("resume-nothing", None, ["--resume"], "holds no checkpointed run"),
+    ("missing-file", None, ["--config", "/nonexistent/sweep.toml"], "does not exist"),
+    ("unknown-option", None, ["--fast"], "unrecognized arguments: --fast"),
+    ("unknown-key", ("seeds = 2", "seeds = 2\nseedz = 3"), [], "unknown key 'seedz' in [sweep]"),
+    ("unknown-section", ("[grid]", "[gird]\n[grid]"), [], "unknown key 'gird'"),
+    ("unknown-quick-key", ("[quick.sweep]\n", "[quick.sweep]\nwarp = 1\n"), [],
+     "unknown key 'warp' in [quick.sweep]"),
+    ("wrong-type", ("seeds = 2", 'seeds = "two"'), [], "sweep.seeds must be int"),
+    ("float-for-int", ("seeds = 2", "seeds = 2.5"), [], "sweep.seeds must be int"),
+    ("zero-seeds", ("seeds = 2", "seeds = 0"), [], "sweep.seeds must be > 0"),
+    ("zero-hidden", ("hidden = [3, 5]", "hidden = [0, 5]"), [], "grid.hidden must all be > 0"),
+    ("empty-hidden", ("hidden = [3, 5]", "hidden = []"), [], "grid.hidden must be a non-empty"),
+    ("duplicate-horizon", ("horizons = [1, 3]", "horizons = [3, 3]"), [], "duplicates"),
+    ("horizon-too-long", ("horizons = [1, 3]", "horizons = [1, 60]"), [],
+     "longer than the shortest log"),
+    ("zero-train-logs", ("train_logs = [1, 2]", "train_logs = [0, 2]"), [],
+     "grid.train_logs must all be > 0"),
+    ("chunk-not-multiple", ("chunk_passes = 20", "chunk_passes = 15"), [],
+     "must be a multiple of sweep.eval_every"),
+    ("passes-not-multiple", ("passes = 40", "passes = 50"), [],
+     "must be a multiple of sweep.chunk_passes"),
+    ("negative-lr", ("lr = 0.01", "lr = -0.01"), [], "training.lr must be > 0"),
+    ("momentum-one", ("momentum = 0.5", "momentum = 1.5"), [], "training.momentum"),
+    ("lookahead", ("control_max_steps = 40", "control_max_steps = 40\ncontrol_lookahead = 2"),
+     [], "eval.control_lookahead (2) exceeds the smallest horizon (1)"),
+    ("tiny-world", ("[eval]", "[world]\nsize = 8\n[eval]"), [], "leaves a 8x8 grid"),
+    ("short-logs", ("[eval]", "[world]\nmax_log_len = 100\n[eval]"), [],
+     "world.max_log_len (100) is shorter than the original path"),
+    ("bad-toml", ("seeds = 2", "seeds = = 2"), [], "is not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_exits_2_and_writes_nothing(case, tmp_path, capsys):
+    _, change, extra, words = case
+    text = TINY_GRID_WORLD if change is None else edit(TINY_GRID_WORLD, *change)
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(text)
+    out = tmp_path / "out"
+    name = "grid_world"
+    if "--name" in extra:
+        name = extra[extra.index("--name") + 1]
+        extra = []
+    args = [name, "--config", str(cfg), "--out", str(out), *extra]
+    if "--config" in extra:  # the case names its own file
+        args = [name, "--out", str(out), *extra]
+    assert sweep.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("error: ") and words in err, err
+    assert not out.exists()
+
+
+def test_existing_results_are_never_overwritten(tmp_path, capsys):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "summary.json").write_text("precious")
+    assert sweep.main(["grid_world", "--config", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "already holds results (summary.json)" in err and "--resume" in err
+    assert (out / "summary.json").read_text() == "precious"
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+
+
+def test_resume_with_another_configuration_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)
+    out = tmp_path / "out"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "config.json").write_text('{"sweep": {}}')
+    assert sweep.main(["grid_world", "--config", str(cfg), "--out", str(out), "--resume"]) == 2
+    assert "configuration differs" in capsys.readouterr().err
+    assert (out / "config.json").read_text() == '{"sweep": {}}'

@@ -1,0 +1,75 @@
+"""Padding never changes results, and a new log length does not recompile."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxloc import elman
+
+
+def random_log(key, t_max, length, n_in=4):
+    x = jax.random.uniform(key, (t_max, n_in))
+    garbage = 10.0 * jax.random.normal(jax.random.fold_in(key, 1), (t_max, n_in))
+    return jnp.where(jnp.arange(t_max)[:, None] < length, x, garbage)  # padding never read
+
+
+def test_padded_log_trains_exactly_like_the_unpadded_one():
+    params = elman.init_params(jax.random.key(0), 4, 6, 3)
+    velocity = elman.zeros_like(params)
+    x = random_log(jax.random.key(1), 40, 17)
+    short = elman.train_pass(params, velocity, x[:17], 17)
+    long = elman.train_pass(params, velocity, x, 17)
+    for a, b in zip(jax.tree.leaves(short), jax.tree.leaves(long)):
+        np.testing.assert_array_equal(a, b)
+    preds_short, _ = elman.predict_log(params, x[:17], 17)
+    preds_long, hidden_long = elman.predict_log(params, x, 17)
+    np.testing.assert_array_equal(preds_short, preds_long[:17])
+    assert np.all(np.asarray(preds_long[17:]) == 0) and np.all(np.asarray(hidden_long[17:]) == 0)
+
+
+def test_padded_units_change_nothing():
+    n_in, hidden, horizon = 4, 5, 2
+    params = elman.init_params(jax.random.key(2), n_in, hidden, horizon)
+    velocity = elman.zeros_like(params)
+    big = elman.pad_params(params, 9, 4)
+    big_velocity = elman.zeros_like(big)
+    x = random_log(jax.random.key(3), 30, 25, n_in)
+    for _ in range(3):
+        params, velocity, loss = elman.train_pass(params, velocity, x, 25, lr=0.05)
+        big, big_velocity, big_loss = elman.train_pass(big, big_velocity, x, 25, lr=0.05,
+                                                       active_hidden=hidden,
+                                                       active_horizon=horizon)
+    np.testing.assert_allclose(big_loss, loss, rtol=1e-6)
+    unpadded = elman.pad_params(params, 9, 4)
+    for k in params:
+        np.testing.assert_allclose(big[k], unpadded[k], rtol=1e-5, atol=1e-7)
+    preds, _ = elman.predict_log(params, x, 25)
+    big_preds, _ = elman.predict_log(big, x, 25, active_hidden=hidden)
+    np.testing.assert_allclose(big_preds[:, :horizon], preds, rtol=1e-5, atol=1e-7)
+
+
+def test_new_log_length_does_not_recompile():
+    traces = []
+
+    @jax.jit
+    def train(params, velocity, x, length):
+        traces.append(1)
+        return elman.train_pass(params, velocity, x, length)
+
+    params = elman.init_params(jax.random.key(4), 4, 5, 2)
+    velocity = elman.zeros_like(params)
+    x = random_log(jax.random.key(5), 30, 30)
+    losses = [train(params, velocity, x, jnp.int32(n))[2] for n in (10, 20, 30)]
+    assert len(traces) == 1
+    assert len({float(v) for v in losses}) == 3  # the lengths really differ
+
+    predicts = []
+
+    @jax.jit
+    def predict(params, x, length):
+        predicts.append(1)
+        return elman.predict_log(params, x, length)
+
+    for n in (5, 25):
+        predict(params, x, jnp.int32(n))
+    assert len(predicts) == 1

@@ -1,0 +1,110 @@
+"""The one-program sweep: same numbers under every batch strategy, chunk size and device
+count; the CLI writes its results and resumes bit-identically."""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+from sweep_helpers import TINY_GRID_WORLD
+
+from jaxloc import config, results, sweep
+from jaxloc.experiments import grid_world
+from jaxloc.program import Program
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
+    path.write_text(TINY_GRID_WORLD)
+    return config.load(path, grid_world.Config)
+
+
+def run_program(cfg, strategy, devices=None):
+    plan = grid_world.make_plan(cfg)
+    program = Program(grid_world, plan, [strategy] * len(plan.groups), devices=devices)
+    states = program.init()
+    chunks = []
+    for chunk in range(plan.passes // plan.chunk_passes):
+        states, values = program.chunk(states, chunk * program.evals_per_chunk)
+        chunks.append(np.concatenate(values))
+    return np.concatenate(chunks, axis=1), program.to_host(states)
+
+
+@pytest.fixture(scope="module")
+def reference(tiny_cfg):
+    return run_program(tiny_cfg, "map")
+
+
+@pytest.mark.parametrize("strategy", ["vmap", "chunk2"])
+def test_strategies_agree(tiny_cfg, reference, strategy):
+    metrics, states = run_program(tiny_cfg, strategy)
+    np.testing.assert_allclose(metrics, reference[0], rtol=1e-6, atol=1e-6)
+    for a, b in zip(jax.tree.leaves(states), jax.tree.leaves(reference[1])):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_chunk_size_and_device_count_do_not_matter(tiny_cfg, reference):
+    assert len(jax.devices()) == 2
+    one_chunk = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep,
+                                                                        chunk_passes=40))
+    metrics, _ = run_program(one_chunk, "map", devices=jax.devices()[:1])
+    np.testing.assert_allclose(metrics, reference[0], rtol=1e-6, atol=1e-6)
+
+
+def test_training_reduces_the_error(reference):
+    metrics = reference[0]
+    names = grid_world.METRICS
+    train = metrics[:, :, names.index("train")]
+    assert np.all(train[:, -1] < train[:, 0])
+    completion = metrics[:, :, names.index("control_completion")]
+    assert np.all((completion >= 0) & (completion <= 1))
+
+
+def test_cli_writes_results_and_resumes_identically(tmp_path):
+    cfg_path = tmp_path / "tiny.toml"
+    cfg_path.write_text(TINY_GRID_WORLD)
+    out = tmp_path / "out"
+    args = ["grid_world", "--config", str(cfg_path), "--out", str(out), "--no-figures"]
+    assert sweep.main(args) == 0
+    for name in ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["configurations"]) == 8 and summary["passes"] == 40
+    provenance = json.loads((out / "provenance.json").read_text())
+    assert provenance["experiments"] == 16 and provenance["compile_seconds"] > 0
+    first = np.load(out / "metrics.npz")["metrics"]
+    # Drop the newest checkpoint: the resumed run recomputes the last chunk.
+    import shutil
+    checkpoints = sorted((out / "checkpoints").iterdir(), key=lambda p: int(p.name))
+    shutil.rmtree(checkpoints[-1])
+    assert sweep.main(args + ["--resume"]) == 0
+    np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"], first)
+
+
+def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
+    plan = grid_world.make_plan(tiny_cfg)
+    group = plan.groups[0]
+    rows = dict(group.rows)
+    rows["lr"] = rows["lr"].copy()
+    rows["lr"][1] = 1e30  # absurd: this one experiment overflows
+    poisoned = dataclasses.replace(plan, groups=(dataclasses.replace(group, rows=rows),
+                                                 *plan.groups[1:]))
+    program = Program(grid_world, poisoned, ["map"] * len(plan.groups))
+    states = program.init()
+    chunks = []
+    for chunk in range(plan.passes // plan.chunk_passes):
+        states, values = program.chunk(states, chunk * program.evals_per_chunk)
+        chunks.append(np.concatenate(values))
+    metrics = np.concatenate(chunks, axis=1)
+    bad = ~np.isfinite(metrics).all(axis=(1, 2))
+    assert bad.tolist() == [i == 1 for i in range(len(bad))]
+    np.testing.assert_allclose(metrics[~bad], reference[0][~bad], rtol=1e-6, atol=1e-6)
+    arrays = results.metrics_arrays(
+        metrics, plan.metric_names, plan.eval_every * np.arange(1, plan.n_evals + 1),
+        np.concatenate([g.rows["config_id"] for g in plan.groups]),
+        np.concatenate([g.rows["seed"] for g in plan.groups]), plan.configurations)
+    summary = results.summarize(arrays)
+    culprit = {"config_id": int(group.rows["config_id"][1]), "seed": int(group.rows["seed"][1])}
+    assert [{k: f[k] for k in culprit} for f in summary["non_finite"]] == [culprit]
