@@ -21,7 +21,6 @@ import datetime  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import shutil  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -33,8 +32,7 @@ from jaxloc import results  # noqa: E402
 from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 
-REPO = Path(__file__).resolve().parent.parent
-SWEEPS = REPO / "sweeps"
+SWEEPS = results.REPO / "sweeps"
 KEEP_CHECKPOINTS = 3
 
 
@@ -98,17 +96,6 @@ def resolve(args):
         raise UsageError(f"{out} already holds results ({', '.join(held)}); "
                          "use --resume to continue that run or --force to replace it")
     return experiment, cfg, out
-
-
-def git_commit() -> str:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=REPO, capture_output=True, text=True).stdout.strip()
-        return commit + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 class Checkpoints:
@@ -206,11 +193,10 @@ def run(args) -> Path:
     results.atomic_write_bytes(out / "summary.md", results.summary_markdown(summary).encode())
     provenance = {
         "command": "python -m jaxloc.sweep " + " ".join(sys.argv[1:]),
-        "git_commit": git_commit(),
+        "git_commit": results.git_commit(),
         "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "resumed_from_chunk": first_chunk if args.resume else None,
-        "machine": {"node": platform.node(),
-                    "processor": platform.processor() or platform.machine(),
+        "machine": {"node": platform.node(), "cpu": results.cpu_model(),
                     "cpus": os.cpu_count(), "python": platform.python_version()},
         "jax": jax.__version__,
         "devices": [str(d) for d in program.devices],

@@ -50,3 +50,4 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     assert done.returncode == 0, done.stderr
     np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"],
                                   np.load(reference / "metrics.npz")["metrics"])
+    assert sorted(int(p.name) for p in checkpoints(out)) == [4, 5, 6]  # old ones pruned

@@ -75,12 +75,18 @@ def test_cli_writes_results_and_resumes_identically(tmp_path):
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["experiments"] == 16 and provenance["compile_seconds"] > 0
     first = np.load(out / "metrics.npz")["metrics"]
-    # Drop the newest checkpoint: the resumed run recomputes the last chunk.
-    import shutil
-    checkpoints = sorted((out / "checkpoints").iterdir(), key=lambda p: int(p.name))
-    shutil.rmtree(checkpoints[-1])
-    assert sweep.main(args + ["--resume"]) == 0
+    # Damage the newest checkpoint: resume warns, falls back to the one before it and
+    # recomputes the last chunk.
+    steps = sorted((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
+                   key=lambda p: int(p.name))
+    assert [p.name for p in steps] == ["1", "2"]
+    for f in steps[-1].rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"damaged")
+    with pytest.warns(UserWarning, match="checkpoint 2 is unreadable"):
+        assert sweep.main(args + ["--resume"]) == 0
     np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"], first)
+    assert json.loads((out / "provenance.json").read_text())["resumed_from_chunk"] == 1
 
 
 def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
@@ -88,7 +94,7 @@ def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
     group = plan.groups[0]
     rows = dict(group.rows)
     rows["lr"] = rows["lr"].copy()
-    rows["lr"][1] = 1e30  # absurd: this one experiment overflows
+    rows["lr"][1] = np.inf  # absurd: this one experiment turns to NaN
     poisoned = dataclasses.replace(plan, groups=(dataclasses.replace(group, rows=rows),
                                                  *plan.groups[1:]))
     program = Program(grid_world, poisoned, ["map"] * len(plan.groups))

@@ -1,0 +1,120 @@
+"""Shared helpers of the benchmark scripts: forced CPU devices, machine info, output folder,
+and writing a result as JSON plus a Markdown table.
+
+Import this module before JAX: `force_cpu_devices()` must run before `import jax`.
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import re
+import shlex
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from jaxloc.results import cpu_model, git_commit  # no JAX import: safe before force_cpu_devices
+
+REPO = Path(__file__).resolve().parent.parent
+RESULTS = REPO / "results" / "benchmarks"
+
+
+def force_cpu_devices(count: int = 2) -> None:
+    """Ask XLA for `count` host CPU devices, replacing any count already in `XLA_FLAGS`.
+
+    Must run before JAX is imported (raises `RuntimeError` otherwise).
+    """
+    if "jax" in sys.modules:
+        raise RuntimeError("force_cpu_devices must run before jax is imported")
+    flags = re.sub(r"--xla_force_host_platform_device_count=\S*", "",
+                   os.environ.get("XLA_FLAGS", ""))
+    os.environ["XLA_FLAGS"] = f"{flags.strip()} --xla_force_host_platform_device_count={count}"
+
+
+def machine_info() -> dict:
+    """What produced a measurement: machine, versions, devices, date, commit."""
+    import jax
+    import numpy as np
+
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "load_average_1min_at_start": round(os.getloadavg()[0], 2),
+        "node": platform.node(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "jax": jax.__version__,
+        "jaxlib": importlib.metadata.version("jaxlib"),
+        "devices": [str(d) for d in jax.devices()],
+        "xla_flags": os.environ.get("XLA_FLAGS", "").strip(),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "git_commit": git_commit(),
+    }
+
+
+def command_line() -> str:
+    """The exact command that is running, as a shell would take it."""
+    return shlex.join(["python", *sys.argv])
+
+
+def output_folder(out: Path | None, smoke: bool) -> Path:
+    """`--out`, else results/benchmarks (full runs) or a fresh temporary folder (smoke).
+
+    A smoke run never writes into results/: asking for that raises `SystemExit(2)`.
+    """
+    if out is None:
+        out = Path(tempfile.mkdtemp(prefix="jaxloc-bench-smoke-")) if smoke else RESULTS
+    out = out.resolve()
+    if smoke and out.is_relative_to(REPO / "results"):
+        print(f"error: --smoke must not write into results/ (got --out {out})", file=sys.stderr)
+        raise SystemExit(2)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def check_finite(obj, where: str = "result") -> None:
+    """Raise `ValueError` if any float in a nested dict/list is NaN or infinite."""
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            check_finite(value, f"{where}.{key}")
+    elif isinstance(obj, list | tuple):
+        for i, value in enumerate(obj):
+            check_finite(value, f"{where}[{i}]")
+    elif isinstance(obj, float) and not math.isfinite(obj):
+        raise ValueError(f"{where} is {obj}")
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence]) -> str:
+    """A GitHub Markdown table; floats are printed with 3 significant digits or more."""
+    def cell(value) -> str:
+        if isinstance(value, float):
+            return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+        return str(value)
+
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def machine_markdown(info: dict, command: str) -> str:
+    """A short Markdown paragraph naming the machine and the command."""
+    return (f"Command: `{command}`\n\n"
+            f"Machine: {info['cpu']}, {info['cores']} cores (1-min load "
+            f"{info['load_average_1min_at_start']} at start); JAX {info['jax']}, NumPy "
+            f"{info['numpy']}, devices {', '.join(info['devices'])}; {info['date']}; "
+            f"commit {info['git_commit']}.\n")
+
+
+def write_result(out: Path, name: str, result: dict, markdown: str) -> tuple[Path, Path]:
+    """Write `out/NAME.json` and `out/NAME.md`; returns both paths."""
+    check_finite(result)
+    json_path, md_path = out / f"{name}.json", out / f"{name}.md"
+    json_path.write_text(json.dumps(result, indent=2) + "\n")
+    md_path.write_text(markdown)
+    return json_path, md_path

@@ -1,0 +1,374 @@
+"""The whole grid-world sweep (reduced seeds and passes) run three ways: throughput in
+experiment-passes per second (training and evaluation), and compile time.
+
+    python benchmarks/sweep.py                 # full run -> results/benchmarks/sweep.*
+    python benchmarks/sweep.py --smoke         # seconds, into a temporary folder
+
+Variants, all on the same plan (sweeps/grid_world.toml with `--seeds`, `--passes`,
+`--eval-every`, `--chunk-passes` replaced) and all CPU devices:
+
+* `fused`: one `Program` over all shape groups (six) with `auto_strategies`, as
+  `python -m jaxloc.sweep` builds it;
+* `per_configuration`: one program per configuration (18), run one after another,
+  each over that configuration's seeds only, strategies again from `auto_strategies`;
+* `padded_vmap` / `padded_auto`: every experiment padded to the largest shape (the most
+  hidden units, the longest horizon) in one group, batched with `vmap` or with the
+  strategy `auto_strategies` picks for it. Padded hidden units and predictions are
+  switched off with `elman.train_pass(active_hidden=, active_horizon=)`, so the padded
+  program computes what the fused one does (checked: max differences are reported).
+
+Each variant runs the plan's chunks from Python as `jaxloc.sweep` does, minus the
+checkpoints and NaN checks. `setup` = building the program and its initial states
+(including compiling `init`), `compile` = compiling the chunk program ahead of time,
+`run` = every chunk; throughput = experiments x passes / run seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import common  # before jax: it forces the CPU device count
+
+common.force_cpu_devices(2)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxloc import config as config_lib  # noqa: E402
+from jaxloc import control, elman, metrics  # noqa: E402
+from jaxloc.envs import grid_world as env  # noqa: E402
+from jaxloc.experiments import common as exp_common  # noqa: E402
+from jaxloc.experiments import grid_world  # noqa: E402
+from jaxloc.program import Program, auto_strategies  # noqa: E402
+
+SWEEP_FILE = common.REPO / "sweeps" / "grid_world.toml"
+ERROR_METRICS = ("train", "test", "overlapping", "different", "train_loss")
+CONTROL_METRICS = ("control_distance", "control_completion")
+
+
+# --------------------------------------------------------------------------------------
+# The padded experiment: every configuration at the largest shape, in one group
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PaddedSpec:
+    """One group at the padded shape `base.hidden x base.horizon`; `shapes[row["shape"]]`
+    is the true `(hidden, horizon)` of an experiment."""
+
+    base: grid_world.GroupSpec
+    shapes: tuple[tuple[int, int], ...]
+
+
+class PaddedGridWorld:
+    """`grid_world` with every model zero-padded to one shape: same keys, same data, same
+    training and evaluation, extra units switched off. Built on public jaxloc functions."""
+
+    @staticmethod
+    def init(spec: PaddedSpec, row, data):
+        """The true-shape `grid_world.init` parameters, zero-padded (`lax.switch` on shape)."""
+        del data
+        base = spec.base
+        key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
+
+        def branch(hidden: int, horizon: int):
+            return lambda k: elman.pad_params(elman.init_params(k, env.N_IN, hidden, horizon),
+                                              base.hidden, base.horizon)
+
+        params = jax.lax.switch(row["shape"], [branch(h, n) for h, n in spec.shapes],
+                                jax.random.fold_in(key, 0))
+        return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
+
+    @staticmethod
+    def block(spec: PaddedSpec, state, row, data, eval_index):
+        """`grid_world.block` with `active_hidden` / `active_horizon` = the true shape."""
+        base = spec.base
+        seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
+        n_logs, hidden, horizon = row["train_logs"], row["hidden"], row["horizon"]
+
+        def one_pass(carry, _):
+            params, velocity, passes = carry
+            log = passes % n_logs
+            params, velocity, loss = elman.train_pass(
+                params, velocity, seed_data["train_x"][log], seed_data["train_len"][log],
+                lr=row["lr"], momentum=row["momentum"], active_hidden=hidden,
+                active_horizon=horizon)
+            return (params, velocity, passes + 1), loss
+
+        carry = (state["params"], state["velocity"], state["passes"])
+        (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
+                                                          length=base.eval_every)
+
+        def error(name: str, weight=None):
+            return padded_offline_error(params, seed_data[f"{name}_x"], seed_data[f"{name}_len"],
+                                        hidden, horizon, weight)
+
+        in_training_set = (jnp.arange(seed_data["train_len"].shape[0]) < n_logs)
+        errors = [error("train", in_training_set.astype(jnp.float32))]
+        errors += [error(name) for name in grid_world.EVAL_SETS]
+        # Padded hidden units have zero outgoing weights: the unmasked forward of the
+        # controller predicts exactly what the true-shape model does.
+        key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
+        path = env.make_paths(base.world)["original"]
+        distance, completion = control.grid_control(
+            jax.random.fold_in(key, 1 + eval_index), params, seed_data["world"], path,
+            base.world, base.eval.control_attempts, base.eval.control_lookahead,
+            base.eval.control_max_steps)
+        values = jnp.stack(errors + [distance.astype(jnp.float32),
+                                     completion.astype(jnp.float32), losses.mean()])
+        return {"params": params, "velocity": velocity, "passes": passes}, values
+
+
+def padded_offline_error(params, x, length, hidden, horizon, weight=None):
+    """`grid_world.mean_offline_error` of a padded model with true `hidden` and `horizon`."""
+    def one(x_log, n):
+        preds, _ = elman.predict_log(params, x_log, n, active_hidden=hidden)
+        return metrics.masked_mean(
+            metrics.offline_prediction_error(preds, x_log, n, horizon=horizon), n)
+
+    errors = jax.vmap(one)(x, length)
+    if weight is None:
+        return errors.mean()
+    return jnp.sum(errors * weight) / jnp.sum(weight)
+
+
+def padded_plan(plan: exp_common.Plan) -> exp_common.Plan:
+    """All groups of `plan` as one group at the largest hidden size and horizon."""
+    shapes = tuple((g.static.hidden, g.static.horizon) for g in plan.groups)
+    base = dataclasses.replace(plan.groups[0].static, hidden=max(h for h, _ in shapes),
+                               horizon=max(n for _, n in shapes))
+    rows = {name: np.concatenate([g.rows[name] for g in plan.groups])
+            for name in plan.groups[0].rows}
+    sizes = [g.size for g in plan.groups]
+    for name, values in (("shape", range(len(shapes))), ("hidden", [h for h, _ in shapes]),
+                         ("horizon", [n for _, n in shapes])):
+        rows[name] = np.repeat(np.asarray(list(values), np.int32), sizes)
+    group = exp_common.Group(name=f"padded_n{base.horizon}_h{base.hidden}",
+                             static=PaddedSpec(base=base, shapes=shapes), rows=rows)
+    return dataclasses.replace(plan, groups=(group,))
+
+
+def per_configuration_plans(plan: exp_common.Plan) -> list[exp_common.Plan]:
+    """One plan per configuration id: its group's static, only its rows."""
+    plans = []
+    for config_id in range(len(plan.configurations)):
+        for group in plan.groups:
+            keep = group.rows["config_id"] == config_id
+            if keep.any():
+                rows = {name: column[keep] for name, column in group.rows.items()}
+                one = exp_common.Group(name=f"{group.name}_c{config_id}", static=group.static,
+                                       rows=rows)
+                plans.append(dataclasses.replace(plan, groups=(one,)))
+    return plans
+
+
+# --------------------------------------------------------------------------------------
+# Running and timing
+# --------------------------------------------------------------------------------------
+
+
+def run_plan(experiment, plan: exp_common.Plan, strategies: list[str]) -> dict:
+    """Build, compile and run every chunk of one program; times and metrics."""
+    start = time.perf_counter()
+    program = Program(experiment, plan, strategies)
+    states = jax.block_until_ready(program.init())
+    setup = time.perf_counter() - start
+    compile_seconds = program.compile(states)
+    start = time.perf_counter()
+    chunks = []
+    for chunk in range(plan.passes // plan.chunk_passes):
+        states, values = program.chunk(states, chunk * program.evals_per_chunk)
+        chunks.append(np.concatenate(values))
+    run = time.perf_counter() - start
+    keys = np.concatenate([np.stack([g.rows["config_id"], g.rows["seed"]], axis=1)
+                           for g in plan.groups])
+    return {"setup": setup, "compile": compile_seconds, "run": run,
+            "metrics": np.concatenate(chunks, axis=1), "keys": keys,
+            "experiments": sum(program.sizes)}
+
+
+def run_variant(name: str, experiment, plans: list[exp_common.Plan], strategy: str,
+                platform: str) -> dict:
+    """Run `plans` one after another (`strategy` "auto" or a fixed one); sum the times."""
+    totals = {"setup": 0.0, "compile": 0.0, "run": 0.0}
+    metrics_list, keys_list, experiments, used = [], [], 0, []
+    for plan in plans:
+        strategies = (auto_strategies(experiment, plan, platform) if strategy == "auto"
+                      else [strategy] * len(plan.groups))
+        out = run_plan(experiment, plan, strategies)
+        for field in totals:
+            totals[field] += out[field]
+        metrics_list.append(out["metrics"])
+        keys_list.append(out["keys"])
+        experiments += out["experiments"]
+        used += [f"{g.name}:{s}" for g, s in zip(plan.groups, strategies, strict=True)]
+    passes = plans[0].passes
+    print(f"{name:>18}: setup {totals['setup']:6.1f} s, compile {totals['compile']:6.1f} s, "
+          f"run {totals['run']:7.1f} s, {experiments * passes / totals['run']:8.1f} exp-passes/s",
+          flush=True)
+    keys = np.concatenate(keys_list)
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    return {
+        "name": name,
+        "programs": len(plans),
+        "strategies": used,
+        "experiments": experiments,
+        "setup_seconds": totals["setup"],
+        "compile_seconds": totals["compile"],
+        "run_seconds": totals["run"],
+        "total_seconds": sum(totals.values()),
+        "experiment_passes_per_second": experiments * passes / totals["run"],
+        "end_to_end_experiment_passes_per_second": experiments * passes / sum(totals.values()),
+        "_metrics": np.concatenate(metrics_list)[order],
+    }
+
+
+def max_differences(variant: dict, reference: dict, metric_names) -> dict:
+    """Largest |difference| from the reference's metrics, over error and control metrics."""
+    diff = np.abs(variant["_metrics"] - reference["_metrics"])
+    pick = {"errors": ERROR_METRICS, "control": CONTROL_METRICS}
+    return {label: float(diff[..., [metric_names.index(m) for m in names]].max())
+            for label, names in pick.items()}
+
+
+def make_config(args) -> grid_world.Config:
+    """The paper sweep file with the benchmark's sweep section (and, smoke, a tiny grid)."""
+    cfg = config_lib.load(SWEEP_FILE, grid_world.Config)
+    sweep = dataclasses.replace(cfg.sweep, seeds=args.seeds, passes=args.passes,
+                                eval_every=args.eval_every, chunk_passes=args.chunk_passes)
+    cfg = dataclasses.replace(cfg, sweep=sweep)
+    if args.smoke:
+        grid = grid_world.GridSection(horizons=(1, 3), hidden=(3, 5), train_logs=(2,))
+        evals = dataclasses.replace(cfg.eval, test_logs=2, overlapping_logs=2,
+                                    different_logs=2, control_attempts=4, control_max_steps=40)
+        cfg = dataclasses.replace(cfg, grid=grid, eval=evals)
+    grid_world.validate(cfg)
+    return cfg
+
+
+def benchmark(args, cfg: grid_world.Config) -> dict:
+    """The variants on one plan; the fused one is the reference for the differences."""
+    plan = grid_world.make_plan(cfg)
+    platform = jax.devices()[0].platform
+    variants = [run_variant("fused", grid_world, [plan], "auto", platform),
+                run_variant("per_configuration", grid_world, per_configuration_plans(plan),
+                            "auto", platform)]
+    padded = padded_plan(plan)
+    for strategy in args.padded_strategies:
+        variants.append(run_variant(f"padded_{strategy}", PaddedGridWorld, [padded], strategy,
+                                    platform))
+    fused = variants[0]
+    for variant in variants:
+        variant["max_abs_difference_vs_fused"] = max_differences(variant, fused,
+                                                                 plan.metric_names)
+    alternatives = variants[1:]
+    best = max(alternatives, key=lambda v: v["experiment_passes_per_second"])
+    best_e2e = max(alternatives, key=lambda v: v["end_to_end_experiment_passes_per_second"])
+    return {
+        "benchmark": "sweep",
+        "method": __doc__.split("\n\n", 2)[2].strip(),
+        "settings": {
+            "smoke": args.smoke,
+            "sweep_file": str(SWEEP_FILE.relative_to(common.REPO)),
+            "configurations": len(plan.configurations),
+            "groups": [g.name for g in plan.groups],
+            "padded_shape": [padded.groups[0].static.base.hidden,
+                             padded.groups[0].static.base.horizon],
+            **dataclasses.asdict(cfg.sweep),
+            "experiments": sum(g.size for g in plan.groups),
+        },
+        "variants": [{k: v for k, v in variant.items() if not k.startswith("_")}
+                     for variant in variants],
+        "fused_over_best_alternative": {
+            "run_throughput": fused["experiment_passes_per_second"]
+            / best["experiment_passes_per_second"],
+            "best_alternative": best["name"],
+            "end_to_end_throughput": fused["end_to_end_experiment_passes_per_second"]
+            / best_e2e["end_to_end_experiment_passes_per_second"],
+            "best_alternative_end_to_end": best_e2e["name"],
+        },
+    }
+
+
+def strategy_counts(used: list[str]) -> list[str]:
+    """`["g1:vmap", "g2:vmap", "g3:map"]` -> `["vmap x2", "map x1"]`."""
+    names = [u.split(":", 1)[1] for u in used]
+    return [f"{name} x{names.count(name)}" for name in dict.fromkeys(names)]
+
+
+def to_markdown(result: dict, info: dict, command: str) -> str:
+    """One table of the variants and the fused / best-alternative ratio."""
+    s, ratio = result["settings"], result["fused_over_best_alternative"]
+    rows = [[v["name"], v["programs"], v["setup_seconds"], v["compile_seconds"],
+             v["run_seconds"], v["experiment_passes_per_second"],
+             v["end_to_end_experiment_passes_per_second"],
+             v["max_abs_difference_vs_fused"]["errors"],
+             v["max_abs_difference_vs_fused"]["control"]] for v in result["variants"]]
+    strategies = "; ".join(f"{v['name']}: {', '.join(strategy_counts(v['strategies']))}"
+                           for v in result["variants"])
+    return "\n".join([
+        "# Whole grid-world sweep: fused program vs alternatives\n",
+        common.machine_markdown(info, command),
+        "## Method\n",
+        f"{result['method']}\n",
+        "## Results\n",
+        f"{s['configurations']} configurations x {s['seeds']} seeds = {s['experiments']} "
+        f"experiments, {s['passes']} passes, evaluation every {s['eval_every']}, chunks of "
+        f"{s['chunk_passes']}; padded shape {s['padded_shape'][0]} hidden x horizon "
+        f"{s['padded_shape'][1]}.\n",
+        common.markdown_table(["variant", "programs", "setup s", "compile s", "run s",
+                               "exp-passes/s (run)", "exp-passes/s (end to end)",
+                               "max diff errors", "max diff control"], rows),
+        f"Strategies: {strategies}.\n",
+        f"Fused / best alternative: **{ratio['run_throughput']:.2f}x** run throughput "
+        f"(vs {ratio['best_alternative']}), {ratio['end_to_end_throughput']:.2f}x end to end "
+        f"(vs {ratio['best_alternative_end_to_end']}).\n",
+    ])
+
+
+def parse_args(argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--smoke", action="store_true",
+                        help="seconds: a 4-configuration toy grid, 2 seeds, 20 passes "
+                             "(writes to a temporary folder unless --out)")
+    parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
+    parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--passes", type=int, default=400)
+    parser.add_argument("--eval-every", type=int, default=100)
+    parser.add_argument("--chunk-passes", type=int, default=200)
+    parser.add_argument("--name", default="sweep",
+                        help="base name of the output files (default sweep: sweep.json, .md)")
+    parser.add_argument("--padded-strategies", type=lambda t: t.split(","),
+                        help="strategies of the padded variant, comma-separated (default "
+                             "vmap,auto; smoke: vmap)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.seeds, args.passes, args.eval_every, args.chunk_passes = 2, 20, 10, 10
+        if args.padded_strategies is None:
+            args.padded_strategies = ["vmap"]
+    args.padded_strategies = args.padded_strategies or ["vmap", "auto"]
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        cfg = make_config(args)
+    except config_lib.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = common.output_folder(args.out, args.smoke)
+    command, info = common.command_line(), common.machine_info()
+    result = {"command": command, "machine": info, **benchmark(args, cfg)}
+    paths = common.write_result(out, args.name, result, to_markdown(result, info, command))
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,300 @@
+"""Microseconds per experiment-step of faithful training, per shape, batch strategy and
+device count, against the plain-NumPy reference measured in the same run.
+
+    python benchmarks/train_step.py            # full run -> results/benchmarks/train_step.*
+    python benchmarks/train_step.py --smoke    # seconds, into a temporary folder
+
+What is timed is the real runner: a `jaxloc.program.Program` over one shape group of the
+grid-world plan (3 training-log counts x `--seeds` seeds = 30 experiments by default, real
+teacher logs), whose per-experiment block is the training half of
+`jaxloc.experiments.grid_world.block` (the same `lax.scan` of `elman.train_pass` over
+`eval_every` passes, cycling through the training logs) with the evaluation left out. So
+the timings include the batch strategy (`jaxloc.program._apply`), the `shard_map` over
+1 or 2 CPU devices, buffer donation and the host round trip of one chunk, but no
+evaluation. One chunk = `--passes` passes of every experiment; it is compiled ahead of
+time (compile time reported separately), run once untimed, then timed `--repeats` times.
+A time per experiment-step is the chunk's wall time divided by the number of updating
+steps it performs (sum over experiments and passes of `length - 1` of the log trained on),
+so with 2 devices it is the combined throughput of both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import time
+import types
+from pathlib import Path
+
+import common  # before jax: it forces the CPU device count
+
+common.force_cpu_devices(2)
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import numpy_reference  # noqa: E402
+
+from jaxloc import elman  # noqa: E402
+from jaxloc.experiments import common as exp_common  # noqa: E402
+from jaxloc.experiments import grid_world  # noqa: E402
+from jaxloc.program import Program, auto_strategies, parse_strategy  # noqa: E402
+
+SHAPES = tuple((h, n) for n in (1, 10) for h in (20, 40, 80))  # (hidden, horizon)
+STRATEGIES = ("vmap", "map", "chunk2", "chunk5", "chunk15")
+DEVICE_COUNTS = (1, 2)
+TRAIN_LOGS = (1, 10, 100)
+
+
+def train_block(spec: grid_world.GroupSpec, state, row, data, eval_index):
+    """The training half of `grid_world.block`: `eval_every` faithful passes, no evaluation.
+
+    Returns `(state, [mean training loss])` so the runner has one metric to hand back.
+    """
+    del eval_index
+    train_x, train_len = data["train_x"][row["seed"]], data["train_len"][row["seed"]]
+    n_logs = row["train_logs"]
+
+    def one_pass(carry, _):
+        params, velocity, passes = carry
+        log = passes % n_logs
+        params, velocity, loss = elman.train_pass(params, velocity, train_x[log],
+                                                  train_len[log], lr=row["lr"],
+                                                  momentum=row["momentum"])
+        return (params, velocity, passes + 1), loss
+
+    carry = (state["params"], state["velocity"], state["passes"])
+    (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
+                                                      length=spec.eval_every)
+    return {"params": params, "velocity": velocity, "passes": passes}, losses.mean()[None]
+
+
+# The grid-world experiment with its evaluation removed (same `init`, same training).
+TRAIN_ONLY = types.SimpleNamespace(init=grid_world.init, block=train_block)
+
+
+def make_plan(seeds: int, passes: int) -> exp_common.Plan:
+    """The grid-world plan (six shape groups of 3 x `seeds` experiments, real teacher logs)
+    with one block of `passes` passes per chunk."""
+    sweep = exp_common.SweepSection(seeds=seeds, passes=passes, eval_every=passes,
+                                    chunk_passes=passes)
+    grid = grid_world.GridSection(horizons=(1, 10), hidden=(20, 40, 80), train_logs=TRAIN_LOGS)
+    return grid_world.make_plan(grid_world.Config(sweep=sweep, grid=grid))
+
+
+def steps_per_chunk(group: exp_common.Group, data, passes: int, chunk: int) -> int:
+    """Updating steps of every experiment of `group` during chunk number `chunk`."""
+    train_len = np.asarray(data["train_len"])
+    total = 0
+    for seed, n_logs in zip(group.rows["seed"], group.rows["train_logs"], strict=True):
+        logs = np.arange(chunk * passes, (chunk + 1) * passes) % n_logs
+        total += int(np.maximum(train_len[seed][logs] - 1, 0).sum())
+    return total
+
+
+def time_program(plan: exp_common.Plan, group: exp_common.Group, strategy: str, devices,
+                 repeats: int) -> dict:
+    """Compile, warm up and time one chunk of training of `group` under `strategy`."""
+    start = time.perf_counter()
+    sub_plan = dataclasses.replace(plan, groups=(group,))
+    program = Program(TRAIN_ONLY, sub_plan, [strategy], devices=devices)
+    states = jax.block_until_ready(program.init())
+    setup = time.perf_counter() - start
+    compile_seconds = program.compile(states)
+    start = time.perf_counter()
+    states, values = program.chunk(states, 0)
+    first_run = time.perf_counter() - start
+    times, steps = [], []
+    for chunk in range(1, repeats + 1):
+        start = time.perf_counter()
+        states, values = program.chunk(states, 0)
+        times.append(time.perf_counter() - start)
+        steps.append(steps_per_chunk(group, plan.data, plan.passes, chunk))
+    if not np.all(np.isfinite(values[0])):
+        raise FloatingPointError(f"non-finite training loss in {group.name} / {strategy}")
+    per_step = [t / s for t, s in zip(times, steps, strict=True)]
+    return {
+        "setup_seconds": setup,
+        "compile_seconds": compile_seconds,
+        "first_run_seconds": first_run,
+        "run_seconds": times,
+        "experiment_steps_per_run": steps,
+        "us_per_step": 1e6 * min(per_step),
+        "us_per_step_median": 1e6 * statistics.median(per_step),
+    }
+
+
+def time_numpy(shapes, passes: int) -> list[dict]:
+    """`numpy_reference.time_train_step` in float32 and float64 for every shape."""
+    rows = []
+    for hidden, horizon in shapes:
+        row = {"hidden": hidden, "horizon": horizon}
+        for dtype in (np.float32, np.float64):
+            seconds = numpy_reference.time_train_step(hidden, horizon, dtype, passes)
+            row[f"{np.dtype(dtype).name}_us_per_step"] = 1e6 * seconds
+        rows.append(row)
+    return rows
+
+
+def benchmark(args) -> dict:
+    """Every (shape, strategy, device count), then the NumPy reference."""
+    plan = make_plan(args.seeds, args.passes)
+    groups = {(g.static.hidden, g.static.horizon): g for g in plan.groups}
+    rows = []
+    for hidden, horizon in args.shapes:
+        group = groups[(hidden, horizon)]
+        for strategy in args.strategies:
+            row = {"hidden": hidden, "horizon": horizon, "strategy": strategy, "devices": {}}
+            for count in DEVICE_COUNTS:
+                row["devices"][str(count)] = time_program(plan, group, strategy,
+                                                          jax.devices()[:count], args.repeats)
+                print(f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7} {count} device(s):"
+                      f" {row['devices'][str(count)]['us_per_step']:8.3f} us/step", flush=True)
+            t1, t2 = (row["devices"][str(c)]["us_per_step"] for c in DEVICE_COUNTS)
+            row["two_device_efficiency"] = t1 / (2 * t2)
+            rows.append(row)
+    numpy_rows = time_numpy(args.shapes, args.numpy_passes)
+    auto = {}
+    for hidden, horizon in args.shapes:
+        one_group = dataclasses.replace(plan, groups=(groups[(hidden, horizon)],))
+        auto[f"{hidden}x{horizon}"] = auto_strategies(TRAIN_ONLY, one_group, "cpu")[0]
+    lengths = np.asarray(plan.data["train_len"])
+    return {
+        "benchmark": "train_step",
+        "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
+        "settings": {
+            "smoke": args.smoke,
+            "seeds": args.seeds,
+            "train_logs": list(TRAIN_LOGS),
+            "experiments_per_shape": groups[args.shapes[0]].size,
+            "passes_per_run": args.passes,
+            "repeats": args.repeats,
+            "numpy_passes": args.numpy_passes,
+            "mean_log_length": float(lengths.mean()),
+            "strategies": list(args.strategies),
+            "device_counts": list(DEVICE_COUNTS),
+            "auto_strategy": auto,
+        },
+        "results": rows,
+        "numpy": numpy_rows,
+        "summary": summarize(rows, numpy_rows),
+    }
+
+
+def summarize(rows: list[dict], numpy_rows: list[dict]) -> list[dict]:
+    """Per shape: the best strategy on 1 and on 2 devices, and the speed-up over NumPy."""
+    out = []
+    for ref in numpy_rows:
+        shape_rows = [r for r in rows if (r["hidden"], r["horizon"]) ==
+                      (ref["hidden"], ref["horizon"])]
+        entry = dict(ref)
+        for count in DEVICE_COUNTS:
+            best = min(shape_rows, key=lambda r, c=str(count): r["devices"][c]["us_per_step"])
+            us = best["devices"][str(count)]["us_per_step"]
+            entry[f"best_{count}_device"] = {
+                "strategy": best["strategy"],
+                "us_per_step": us,
+                "speedup_vs_numpy_float32": ref["float32_us_per_step"] / us,
+                "speedup_vs_numpy_float64": ref["float64_us_per_step"] / us,
+            }
+        out.append(entry)
+    return out
+
+
+def to_markdown(result: dict, info: dict, command: str) -> str:
+    """Tables: us per step, compile seconds, and the per-shape summary."""
+    strategies = result["settings"]["strategies"]
+    numpy_by_shape = {(r["hidden"], r["horizon"]): r for r in result["numpy"]}
+    by_key = {(r["hidden"], r["horizon"], r["strategy"]): r for r in result["results"]}
+    shapes = list(numpy_by_shape)
+    cols = [f"{s} {c}d" for s in strategies for c in DEVICE_COUNTS]
+
+    def grid(field: str) -> list[list]:
+        return [[h, n] + [by_key[(h, n, s)]["devices"][str(c)][field]
+                          for s in strategies for c in DEVICE_COUNTS] for h, n in shapes]
+
+    us_rows = [row + [numpy_by_shape[tuple(row[:2])]["float32_us_per_step"],
+                      numpy_by_shape[tuple(row[:2])]["float64_us_per_step"]]
+               for row in grid("us_per_step")]
+    eff_rows = [[h, n] + [by_key[(h, n, s)]["two_device_efficiency"] for s in strategies]
+                for h, n in shapes]
+    summary_rows = [[e["hidden"], e["horizon"],
+                     e["best_1_device"]["strategy"], e["best_1_device"]["us_per_step"],
+                     e["best_2_device"]["strategy"], e["best_2_device"]["us_per_step"],
+                     e["best_2_device"]["speedup_vs_numpy_float32"],
+                     e["best_2_device"]["speedup_vs_numpy_float64"],
+                     result["settings"]["auto_strategy"][f"{e['hidden']}x{e['horizon']}"]]
+                    for e in result["summary"]]
+    s = result["settings"]
+    return "\n".join([
+        "# Training step: microseconds per experiment-step\n",
+        common.machine_markdown(info, command),
+        f"Method: {result['method']}\n",
+        f"{s['experiments_per_shape']} experiments per shape (train logs "
+        f"{s['train_logs']} x {s['seeds']} seeds), {s['passes_per_run']} passes per timed run,"
+        f" best of {s['repeats']} runs; NumPy: {s['numpy_passes']} passes, one log; mean log "
+        f"length {s['mean_log_length']:.1f} steps.\n",
+        "## Microseconds per experiment-step (best of runs; `Nd` = N CPU devices)\n",
+        common.markdown_table(["hidden", "horizon", *cols, "numpy f32", "numpy f64"], us_rows),
+        "## Two-device efficiency t1 / (2 t2)\n",
+        common.markdown_table(["hidden", "horizon", *strategies], eff_rows),
+        "## Compile seconds (chunk program, ahead of time)\n",
+        common.markdown_table(["hidden", "horizon", *cols], grid("compile_seconds")),
+        "## Best strategy per shape\n",
+        common.markdown_table(["hidden", "horizon", "best 1d", "us 1d", "best 2d", "us 2d",
+                               "x numpy f32 (2d)", "x numpy f64 (2d)", "auto picks"],
+                              summary_rows),
+    ])
+
+
+def parse_shape(text: str) -> tuple[int, int]:
+    """`"80x10"` -> `(80, 10)` (hidden x horizon)."""
+    hidden, horizon = text.lower().split("x")
+    return int(hidden), int(horizon)
+
+
+def parse_args(argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--smoke", action="store_true",
+                        help="seconds: one shape, vmap/map/chunk2, 2 seeds, 2 passes "
+                             "(writes to a temporary folder unless --out)")
+    parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
+    parser.add_argument("--shapes", type=lambda t: [parse_shape(s) for s in t.split(",")],
+                        help="comma-separated HIDDENxHORIZON (default: all six)")
+    parser.add_argument("--strategies", type=lambda t: t.split(","),
+                        help=f"comma-separated batch strategies (default: {','.join(STRATEGIES)})")
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per training-log count")
+    parser.add_argument("--passes", type=int, default=20, help="passes per timed run")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs")
+    parser.add_argument("--numpy-passes", type=int, default=5)
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.shapes = args.shapes or [(20, 1)]
+        args.strategies = args.strategies or ["vmap", "map", "chunk2"]
+        args.seeds, args.passes, args.repeats, args.numpy_passes = 2, 2, 2, 1
+    args.shapes = args.shapes or list(SHAPES)
+    args.strategies = args.strategies or list(STRATEGIES)
+    for strategy in args.strategies:
+        try:
+            parse_strategy(strategy)
+        except ValueError as err:
+            parser.error(str(err))
+    unknown = [s for s in args.shapes if s not in SHAPES]
+    if unknown:
+        parser.error(f"unknown shape {unknown[0]} (grid-world shapes: {SHAPES})")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = common.output_folder(args.out, args.smoke)
+    command, info = common.command_line(), common.machine_info()
+    result = {"command": command, "machine": info, **benchmark(args)}
+    paths = common.write_result(out, "train_step", result, to_markdown(result, info, command))
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
