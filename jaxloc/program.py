@@ -66,10 +66,10 @@ def _apply(strategy: str, fn, *batched):
     return jax.lax.map(lambda args: fn(*args), batched, batch_size=k or None)
 
 
-def _pad_rows(rows: dict[str, np.ndarray], multiple: int) -> dict[str, np.ndarray]:
-    size = len(next(iter(rows.values())))
-    extra = -size % multiple
-    return {k: np.concatenate([v, np.repeat(v[-1:], extra, axis=0)]) for k, v in rows.items()}
+def _pad_axis0(array: np.ndarray, multiple: int) -> np.ndarray:
+    """Repeat the last row until the leading axis is a multiple of `multiple`."""
+    extra = -array.shape[0] % multiple
+    return np.concatenate([array, np.repeat(array[-1:], extra, axis=0)])
 
 
 class Program:
@@ -87,7 +87,9 @@ class Program:
         self.replicated = NamedSharding(self.mesh, P())
         self.sizes = [g.size for g in plan.groups]
         self.rows = tuple(
-            jax.device_put(_pad_rows(g.rows, len(self.devices)), self.batched) for g in plan.groups
+            jax.device_put({k: _pad_axis0(v, len(self.devices)) for k, v in g.rows.items()},
+                           self.batched)
+            for g in plan.groups
         )
         self.data = jax.device_put(plan.data, self.replicated)
         self.evals_per_chunk = plan.chunk_passes // plan.eval_every
@@ -145,7 +147,15 @@ class Program:
         return states, values
 
     def to_host(self, states):
-        return jax.device_get(states)
+        """Host copy of the states without the padding rows (a checkpoint therefore does
+        not depend on the device count)."""
+        host = jax.device_get(states)
+        return tuple(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], group)
+                     for group, n in zip(host, self.sizes))
 
     def to_device(self, host_states):
-        return jax.device_put(host_states, self.batched)
+        """Inverse of `to_host`: pad for this program's devices and shard."""
+        multiple = len(self.devices)
+        padded = tuple(jax.tree.map(lambda a: _pad_axis0(np.asarray(a), multiple), group)
+                       for group in host_states)
+        return jax.device_put(padded, self.batched)

@@ -20,6 +20,7 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
 import datetime  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
+import shlex  # noqa: E402
 import shutil  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
@@ -127,7 +128,7 @@ class Checkpoints:
         self.manager.close()
 
 
-def run(args) -> Path:
+def run(args, command: str) -> Path:
     experiment, cfg, out = resolve(args)
     import jax
     from tqdm import tqdm
@@ -192,7 +193,7 @@ def run(args) -> Path:
     results.atomic_write_json(out / "summary.json", summary)
     results.atomic_write_bytes(out / "summary.md", results.summary_markdown(summary).encode())
     provenance = {
-        "command": "python -m jaxloc.sweep " + " ".join(sys.argv[1:]),
+        "command": command,
         "git_commit": results.git_commit(),
         "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "resumed_from_chunk": first_chunk if args.resume else None,
@@ -227,8 +228,9 @@ def report_faults(plan, metrics, filled: int, seen: set, bar) -> None:
 
 def main(argv=None) -> int:
     try:
+        argv = sys.argv[1:] if argv is None else list(argv)
         args = parse_args(argv)
-        out = run(args)
+        out = run(args, "python -m jaxloc.sweep " + shlex.join(argv))
     except (ConfigError, UsageError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

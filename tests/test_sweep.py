@@ -114,3 +114,20 @@ def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
     summary = results.summarize(arrays)
     culprit = {"config_id": int(group.rows["config_id"][1]), "seed": int(group.rows["seed"][1])}
     assert [{k: f[k] for k in culprit} for f in summary["non_finite"]] == [culprit]
+
+
+def test_a_checkpoint_moves_between_device_counts(tiny_cfg):
+    # Three experiments per group: padded to four on two devices, not padded on one.
+    odd = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=3),
+                              grid=dataclasses.replace(tiny_cfg.grid, train_logs=(1,)))
+    plan = grid_world.make_plan(odd)
+    one = Program(grid_world, plan, ["map"] * len(plan.groups), devices=jax.devices()[:1])
+    two = Program(grid_world, plan, ["map"] * len(plan.groups))
+    states, first = two.chunk(two.init(), 0)
+    host = two.to_host(states)
+    assert all(leaf.shape[0] == 3 for leaf in jax.tree.leaves(host))
+    _, second = one.chunk(one.to_device(host), one.evals_per_chunk)
+    states, expect_first = one.chunk(one.init(), 0)
+    _, expect_second = one.chunk(states, one.evals_per_chunk)
+    for got, want in zip(first + second, expect_first + expect_second):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
