@@ -12,8 +12,9 @@ from sweep_helpers import TINY_GRID_WORLD
 
 from jaxloc import sweep
 
-# Six chunks of 20 passes: long enough that the kill lands before the end.
-SIX_CHUNKS = TINY_GRID_WORLD.replace("passes = 40", "passes = 120")
+# Six chunks of 400 passes (about a second each): the kill lands well before the end.
+SIX_CHUNKS = TINY_GRID_WORLD.replace("passes = 40", "passes = 2400").replace(
+    "chunk_passes = 20", "chunk_passes = 400")
 
 
 def sweep_command(cfg, out, *extra):
@@ -34,14 +35,14 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
 
     out = tmp_path / "killed"
     rng = random.Random()
-    wait_for = rng.randint(1, 4)  # checkpoints written before the kill
+    wait_for = rng.randint(1, 3)  # checkpoints written before the kill
     process = subprocess.Popen(sweep_command(cfg, out), stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
     while len(checkpoints(out)) < wait_for and process.poll() is None:
         assert time.monotonic() < deadline, "the sweep wrote no checkpoint in time"
         time.sleep(0.05)
-    time.sleep(rng.uniform(0.0, 0.5))  # anywhere inside the next chunk
+    time.sleep(rng.uniform(0.0, 0.3))  # somewhere inside the next chunk
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
     assert not (out / "metrics.npz").exists()  # it really died before the end
