@@ -93,7 +93,6 @@ class Program:
         )
         self.data = jax.device_put(plan.data, self.replicated)
         self.evals_per_chunk = plan.chunk_passes // plan.eval_every
-        self.compile_seconds = 0.0
         self._init = jax.jit(self._sharded(self._init_local, (P(AXIS), P())))
         self._chunk = jax.jit(
             self._sharded(self._chunk_local, (P(AXIS), P(AXIS), P(), P())), donate_argnums=0
@@ -131,11 +130,10 @@ class Program:
         return self._init(self.rows, self.data)
 
     def compile(self, states) -> float:
-        """Compile the chunk program ahead of time; returns (and keeps) the seconds taken."""
+        """Compile the chunk program ahead of time; returns the seconds taken."""
         start = time.perf_counter()
         self._compiled = self._chunk.lower(states, self.rows, self.data, jnp.int32(0)).compile()
-        self.compile_seconds = time.perf_counter() - start
-        return self.compile_seconds
+        return time.perf_counter() - start
 
     def chunk(self, states, first_eval: int):
         """Advance every experiment one chunk. Returns `(states, metrics)`, metrics a tuple of
