@@ -83,6 +83,11 @@ def load(path: Path, cls, quick: bool = False):
     return _build(cls, table, "")
 
 
+def from_dict(cls, table: dict):
+    """Inverse of `to_dict` (checked like a sweep file)."""
+    return _build(cls, table, "")
+
+
 def to_dict(config) -> dict:
     """Plain nested dict (for provenance and for checking a resumed run's config)."""
     return dataclasses.asdict(config)

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -28,21 +29,27 @@ def offline_prediction_error(preds, x, length, horizon=None):
     return jnp.sum(jnp.where(exists, sq, 0.0), axis=1) / n * _step_mask(x, length)
 
 
+def online_step_error(prev_preds, preds, x_t, horizon=None):
+    """Online error of one step `i >= 1` from `P[i-1]`, `P[i]` (`[n_pred, n_in]`) and `x_i`:
+    `(|x_i - P[i-1,0]|^2 + sum_{j=1..n-1} |P[i,j-1] - P[i-1,j]|^2) / n`."""
+    n_pred = preds.shape[0]
+    n = n_pred if horizon is None else horizon
+    newest = jnp.sum((x_t - prev_preds[0]) ** 2)
+    if n_pred > 1:
+        changed = jnp.sum((preds[:-1] - prev_preds[1:]) ** 2, axis=-1)  # [n_pred - 1]
+        newest = newest + jnp.sum(jnp.where(jnp.arange(1, n_pred) <= n - 1, changed, 0.0))
+    return newest / n
+
+
 def online_prediction_error(preds, x, length, horizon=None):
     """`e_0 = 0`, `e_i = (|x_i - P[i-1,0]|^2 + sum_{j=1..n-1} |P[i,j-1] - P[i-1,j]|^2) / n`.
 
     Needs only what the robot knows at step `i`. `[T]`, zero past `length`.
     """
-    n_pred = preds.shape[1]
-    n = n_pred if horizon is None else horizon
     prev = jnp.concatenate([jnp.zeros_like(preds[:1]), preds[:-1]])  # P[i-1]
-    newest = jnp.sum((x - prev[:, 0]) ** 2, axis=-1)
-    if n_pred > 1:
-        changed = jnp.sum((preds[:, :-1] - prev[:, 1:]) ** 2, axis=-1)  # [T, n_pred - 1]
-        active = jnp.arange(1, n_pred) <= n - 1
-        newest = newest + jnp.sum(jnp.where(active[None, :], changed, 0.0), axis=1)
+    errors = jax.vmap(lambda p, q, x_t: online_step_error(p, q, x_t, horizon))(prev, preds, x)
     first = jnp.arange(x.shape[0]) == 0
-    return jnp.where(first, 0.0, newest / n) * _step_mask(x, length)
+    return jnp.where(first, 0.0, errors) * _step_mask(x, length)
 
 
 def masked_mean(values, length):

@@ -4,7 +4,8 @@ Layout of `results/NAME/` (written by `jaxloc.sweep`):
 
 * `config.json`     the resolved configuration (checked again on `--resume`)
 * `metrics.npz`     `metrics [n_experiments, n_evals, n_metrics]`, `metric_names`,
-                    `passes [n_evals]`, `config_id`, `seed` `[n_experiments]`, and one
+                    `passes [n_evals]` (counted in `unit`: pass or episode),
+                    `config_id`, `seed` `[n_experiments]`, and one
                     `config_<label>` array per configuration label (indexed by config id)
 * `summary.json`    final value of every metric per configuration: mean, std, min, max
                     over seeds; experiments with non-finite values
@@ -83,8 +84,9 @@ def atomic_write_npz(path: Path, **arrays) -> None:
 
 
 def metrics_arrays(metrics: np.ndarray, metric_names, passes, config_id, seed,
-                   configurations) -> dict[str, np.ndarray]:
+                   configurations, unit: str = "pass") -> dict[str, np.ndarray]:
     arrays = {
+        "unit": np.array(unit),
         "metrics": metrics.astype(np.float32),
         "metric_names": np.array(metric_names),
         "passes": np.asarray(passes, np.int64),
@@ -128,7 +130,8 @@ def summarize(arrays: dict) -> dict:
                            "final": stats})
     faults = [{"config_id": int(c), **confs[int(c)], "seed": int(s)}
               for c, s in zip(arrays["config_id"][~finite], arrays["seed"][~finite])]
-    return {"passes": int(arrays["passes"][-1]), "configurations": per_config,
+    return {"passes": int(arrays["passes"][-1]), "unit": str(arrays.get("unit", "pass")),
+            "configurations": per_config,
             "non_finite": faults}
 
 
@@ -137,7 +140,9 @@ def summary_markdown(summary: dict) -> str:
     labels = [k for k in confs[0] if k not in ("config_id", "seeds", "final")]
     names = list(confs[0]["final"])
     header = "| " + " | ".join(labels + ["seeds"] + names) + " |"
-    lines = [f"Final values after {summary['passes']} passes: mean ± std over seeds.", "",
+    unit = summary.get("unit", "pass")
+    plural = unit + ("es" if unit.endswith("s") else "s")
+    lines = [f"Final values after {summary['passes']} {plural}: mean ± std over seeds.", "",
              header, "|" + "---|" * (len(labels) + 1 + len(names))]
     for c in confs:
         cells = [str(c[k]) for k in labels] + [str(c["seeds"])]

@@ -23,18 +23,17 @@ import platform  # noqa: E402
 import shlex  # noqa: E402
 import shutil  # noqa: E402
 import time  # noqa: E402
-import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from jaxloc import config as config_lib  # noqa: E402
 from jaxloc import results  # noqa: E402
+from jaxloc.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
 from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 
 SWEEPS = results.REPO / "sweeps"
-KEEP_CHECKPOINTS = 3
 
 
 class UsageError(Exception):
@@ -99,35 +98,6 @@ def resolve(args):
     return experiment, cfg, out
 
 
-class Checkpoints:
-    """Orbax checkpoints of (states, metrics so far, next chunk), newest few kept. A damaged
-    newest checkpoint is skipped with a warning in favour of the one before it."""
-
-    def __init__(self, folder: Path):
-        import orbax.checkpoint as ocp
-
-        self._ocp = ocp
-        self.manager = ocp.CheckpointManager(
-            folder, options=ocp.CheckpointManagerOptions(max_to_keep=KEEP_CHECKPOINTS,
-                                                         create=True))
-
-    def save(self, step: int, tree) -> None:
-        self.manager.save(step, args=self._ocp.args.StandardSave(tree))
-        self.manager.wait_until_finished()
-
-    def restore_latest(self, target):
-        for step in sorted(self.manager.all_steps(), reverse=True):
-            try:
-                return self.manager.restore(step, args=self._ocp.args.StandardRestore(target))
-            except Exception as err:  # a damaged checkpoint: fall back to an older one
-                warnings.warn(f"checkpoint {step} is unreadable ({type(err).__name__}); "
-                              "trying the previous one", stacklevel=2)
-        raise UsageError("--resume: no readable checkpoint")
-
-    def close(self) -> None:
-        self.manager.close()
-
-
 def run(args, command: str) -> Path:
     experiment, cfg, out = resolve(args)
     import jax
@@ -160,14 +130,17 @@ def run(args, command: str) -> Path:
     if args.resume:
         target = {"states": program.to_host(states), "metrics": metrics,
                   "next_chunk": np.array(0)}
-        restored = checkpoints.restore_latest(target)
+        try:
+            restored = checkpoints.restore_latest(target)
+        except NoCheckpointError as err:
+            raise UsageError(f"--resume: {err}") from None
         states = program.to_device(restored["states"])
         metrics = [np.asarray(m) for m in restored["metrics"]]
         first_chunk = int(restored["next_chunk"])
 
     compile_seconds = program.compile(states)
     faults_seen: set = set()
-    bar = tqdm(total=plan.passes, initial=first_chunk * plan.chunk_passes, unit="pass",
+    bar = tqdm(total=plan.passes, initial=first_chunk * plan.chunk_passes, unit=plan.unit,
                desc=f"{args.name} ({sum(program.sizes)} experiments)", mininterval=5,
                file=sys.stderr)
     train_started = time.perf_counter()
@@ -187,7 +160,7 @@ def run(args, command: str) -> Path:
         np.concatenate(metrics), plan.metric_names,
         plan.eval_every * np.arange(1, plan.n_evals + 1),
         np.concatenate([g.rows["config_id"] for g in plan.groups]),
-        np.concatenate([g.rows["seed"] for g in plan.groups]), plan.configurations)
+        np.concatenate([g.rows["seed"] for g in plan.groups]), plan.configurations, plan.unit)
     results.atomic_write_npz(out / "metrics.npz", **arrays)
     summary = results.summarize(arrays)
     results.atomic_write_json(out / "summary.json", summary)

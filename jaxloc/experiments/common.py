@@ -91,6 +91,7 @@ class Plan:
     eval_every: int
     chunk_passes: int
     configurations: tuple[dict, ...]  # one dict of labels per configuration id
+    unit: str = "pass"  # what `passes` counts (an RL sweep counts episodes)
 
     @property
     def n_evals(self) -> int:

@@ -11,11 +11,16 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from jaxloc import config as config_lib
 from jaxloc import control, elman, metrics
+from jaxloc.checkpoints import Checkpoints, NoCheckpointError
 from jaxloc.config import ConfigError, require
 from jaxloc.envs import grid_world
 from jaxloc.experiments import common
@@ -138,24 +143,77 @@ def make_data(cfg: Config):
     return jax.jit(jax.vmap(one_seed))(jnp.arange(cfg.sweep.seeds))
 
 
+def group_records(cfg: Config) -> list[tuple[tuple[int, int], list[dict]]]:
+    """Shape groups in plan order: `((horizon, hidden), one record per experiment)`."""
+    confs = configurations(cfg)
+    return [
+        ((n, h), [{"config_id": cid, "seed": seed, "train_logs": c["train_logs"],
+                   "lr": cfg.training.lr, "momentum": cfg.training.momentum}
+                  for cid, c in enumerate(confs) if (c["horizon"], c["hidden"]) == (n, h)
+                  for seed in range(cfg.sweep.seeds)])
+        for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden)
+    ]
+
+
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
     gp = world_params(cfg.world)
-    confs = configurations(cfg)
     groups = []
-    for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden):
-        records = [
-            {"config_id": cid, "seed": seed, "train_logs": c["train_logs"],
-             "lr": cfg.training.lr, "momentum": cfg.training.momentum}
-            for cid, c in enumerate(confs) if (c["horizon"], c["hidden"]) == (n, h)
-            for seed in range(cfg.sweep.seeds)
-        ]
+    for (n, h), records in group_records(cfg):
         spec = GroupSpec(hidden=h, horizon=n, world=gp, eval=cfg.eval,
                          root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
         groups.append(common.Group(name=f"n{n}_h{h}", static=spec, rows=common.table(records)))
     return common.Plan(groups=tuple(groups), data=make_data(cfg), metric_names=METRICS,
                        passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
-                       chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
+                       chunk_passes=cfg.sweep.chunk_passes,
+                       configurations=tuple(configurations(cfg)))
+
+
+def check_finished_run(folder: Path) -> Config:
+    """The configuration of the finished grid-world run in `folder`; `ConfigError` naming
+    the command that makes it when there is none."""
+    folder = Path(folder)
+    make = "python -m jaxloc.sweep grid_world" + (" --quick" if folder.name == "quick" else "")
+    if not (folder / "config.json").is_file() or not (folder / "checkpoints").is_dir():
+        raise ConfigError(f"no grid-world run in {folder} (its config.json and checkpoints/ "
+                          f"are missing); make it with: {make}")
+    if not (folder / "metrics.npz").is_file():
+        raise ConfigError(f"the grid-world run in {folder} is unfinished; finish it with: "
+                          f"{make} --resume")
+    try:
+        return config_lib.from_dict(Config, json.loads((folder / "config.json").read_text()))
+    except (ValueError, ConfigError) as err:
+        raise ConfigError(f"{folder / 'config.json'} is not a grid-world configuration: "
+                          f"{err}") from None
+
+
+def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
+    """The final networks of a finished grid-world run, from its newest checkpoint.
+
+    Returns `(config, groups)`: per shape group `{"horizon", "hidden", "config_id" [n],
+    "seed" [n], "params": {name: [n, ...]}}` in plan order.
+    """
+    cfg = check_finished_run(folder)
+    store = Checkpoints(Path(folder).resolve() / "checkpoints", create=False)
+    try:
+        saved = store.restore_latest()
+    except NoCheckpointError as err:
+        raise ConfigError(str(err)) from None
+    finally:
+        store.close()
+    n_chunks = cfg.sweep.passes // cfg.sweep.chunk_passes
+    if int(saved["next_chunk"]) != n_chunks:
+        raise ConfigError(f"the newest checkpoint in {folder} is from chunk "
+                          f"{int(saved['next_chunk'])} of {n_chunks}, not the end of the run")
+    groups = []
+    for ((n, h), records), state in zip(group_records(cfg), saved["states"]):
+        params = {k: np.asarray(v) for k, v in state["params"].items()}
+        if params["w_in"].shape != (len(records), grid_world.N_IN, h):
+            raise ConfigError(f"checkpoint in {folder} does not match its config.json")
+        groups.append({"horizon": n, "hidden": h, "params": params,
+                       "config_id": np.array([r["config_id"] for r in records], np.int32),
+                       "seed": np.array([r["seed"] for r in records], np.int32)})
+    return cfg, groups
 
 
 def init(spec: GroupSpec, row, data):

@@ -1,0 +1,41 @@
+"""Orbax checkpoints of a sweep: the newest few kept, a damaged one skipped with a warning."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+KEEP = 3
+
+
+class NoCheckpointError(Exception):
+    """A checkpoint folder without one readable checkpoint."""
+
+
+class Checkpoints:
+    """Numbered checkpoints of one pytree (a sweep saves states, metrics and next chunk)."""
+
+    def __init__(self, folder: Path, create: bool = True):
+        import orbax.checkpoint as ocp
+
+        self._ocp = ocp
+        self.manager = ocp.CheckpointManager(
+            folder, options=ocp.CheckpointManagerOptions(max_to_keep=KEEP, create=create))
+
+    def save(self, step: int, tree) -> None:
+        self.manager.save(step, args=self._ocp.args.StandardSave(tree))
+        self.manager.wait_until_finished()
+
+    def restore_latest(self, target=None):
+        """The newest readable checkpoint, restored into the structure of `target` (or as
+        saved: dicts, lists and numpy arrays, when `target` is None)."""
+        for step in sorted(self.manager.all_steps(), reverse=True):
+            try:
+                return self.manager.restore(step, args=self._ocp.args.StandardRestore(target))
+            except Exception as err:  # a damaged checkpoint: fall back to an older one
+                warnings.warn(f"checkpoint {step} is unreadable ({type(err).__name__}); "
+                              "trying the previous one", stacklevel=2)
+        raise NoCheckpointError(f"no readable checkpoint in {self.manager.directory}")
+
+    def close(self) -> None:
+        self.manager.close()

@@ -1,0 +1,177 @@
+"""Q-learning from prediction error in the grid world (SPEC.md §3), on the trained
+networks of a finished grid-world sweep (read from its checkpoints).
+
+Every network of the chosen horizons (the 10-step ones: 9 configurations x 30 seeds)
+gets its own Q-learning agent, in its own seed's world, from the path's first cell. All
+agents are one compiled program; each reported point is an epoch of `epoch` episodes.
+Agent keys come from `fold_in(fold_in(root, config_id), seed)` and the episode number.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxloc import results, rl
+from jaxloc.config import require
+from jaxloc.envs import grid_world as gw
+from jaxloc.experiments import common
+from jaxloc.experiments import grid_world as source_sweep
+
+METRICS = ("distance", "completion", "moved", "steps")
+
+
+@dataclasses.dataclass(frozen=True)
+class SourceSection:
+    results: str = "results/grid_world"  # a finished grid-world run (relative to the repo)
+    horizons: tuple[int, ...] = (10,)  # the networks that get an agent
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduleSection:
+    training_episodes: int = 10_000
+    greedy_episodes: int = 5_000
+    epoch: int = 100  # episodes per reported point
+    chunk_episodes: int = 1_000  # one checkpoint per chunk
+    max_steps: int = 180
+    learn_while_greedy: bool = True  # [ours]: greedy episodes still update Q online
+    root_seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentSection:
+    q_hidden: int = 30
+    lr: float = 0.01
+    momentum: float = 0.5
+    discount: float = 0.9
+    epsilon_min: float = 1e-4
+    epsilon_max: float = 0.2
+    good_below: float = 0.05
+    end_above: float = 0.2
+    good: float = 1.0
+    middle: float = 0.0
+    end_reward: float = -1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    source: SourceSection = SourceSection()
+    schedule: ScheduleSection = ScheduleSection()
+    agent: AgentSection = AgentSection()
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupSpec:
+    hidden: int
+    horizon: int
+    q_hidden: int
+    world: gw.GridWorldParams
+    schedule: ScheduleSection
+
+
+def source_folder(cfg: Config) -> Path:
+    folder = Path(cfg.source.results)
+    return folder if folder.is_absolute() else results.REPO / folder
+
+
+def validate(cfg: Config) -> None:
+    s, a = cfg.schedule, cfg.agent
+    for name in ("training_episodes", "epoch", "chunk_episodes", "max_steps"):
+        require(getattr(s, name) > 0, f"schedule.{name} must be > 0, got {getattr(s, name)}")
+    for name in ("greedy_episodes", "root_seed"):
+        require(getattr(s, name) >= 0, f"schedule.{name} must be >= 0, got {getattr(s, name)}")
+    total = s.training_episodes + s.greedy_episodes
+    require(s.chunk_episodes % s.epoch == 0, f"schedule.chunk_episodes ({s.chunk_episodes}) "
+            f"must be a multiple of schedule.epoch ({s.epoch})")
+    require(total % s.chunk_episodes == 0, f"schedule: training + greedy episodes ({total}) "
+            f"must be a multiple of schedule.chunk_episodes ({s.chunk_episodes})")
+    require(a.q_hidden > 0, f"agent.q_hidden must be > 0, got {a.q_hidden}")
+    require(a.lr > 0, f"agent.lr must be > 0, got {a.lr}")
+    require(0 <= a.momentum < 1, f"agent.momentum must be in [0, 1), got {a.momentum}")
+    require(0 <= a.discount < 1, f"agent.discount must be in [0, 1), got {a.discount}")
+    require(0 < a.epsilon_min <= a.epsilon_max <= 1,
+            f"agent: need 0 < epsilon_min <= epsilon_max <= 1, got {a.epsilon_min}, "
+            f"{a.epsilon_max}")
+    require(a.good_below <= a.end_above, f"agent.good_below ({a.good_below}) exceeds "
+            f"agent.end_above ({a.end_above})")
+    source_cfg = source_sweep.check_finished_run(source_folder(cfg))
+    missing = sorted(set(cfg.source.horizons) - set(source_cfg.grid.horizons))
+    require(not missing, f"source.horizons {missing} are not in the grid-world run in "
+            f"{source_folder(cfg)} (it has {list(source_cfg.grid.horizons)})")
+
+
+def agent_params(a: AgentSection) -> rl.Agent:
+    fields = {f.name for f in dataclasses.fields(rl.Agent)}
+    return rl.Agent(**{k: v for k, v in dataclasses.asdict(a).items() if k in fields})
+
+
+def make_plan(cfg: Config) -> common.Plan:
+    validate(cfg)
+    source_cfg, networks = source_sweep.trained_networks(source_folder(cfg))
+    source_confs = source_sweep.configurations(source_cfg)
+    chosen = [cid for cid, c in enumerate(source_confs) if c["horizon"] in cfg.source.horizons]
+    confs = tuple(source_confs[cid] for cid in chosen)
+    new_id = {cid: i for i, cid in enumerate(chosen)}
+    gp = source_sweep.world_params(source_cfg.world)
+    groups = []
+    for net in networks:
+        if net["horizon"] not in cfg.source.horizons:
+            continue
+        rows = {"config_id": np.array([new_id[c] for c in net["config_id"]], np.int32),
+                "seed": net["seed"], **{f"net_{k}": v for k, v in net["params"].items()}}
+        spec = GroupSpec(hidden=net["hidden"], horizon=net["horizon"],
+                         q_hidden=cfg.agent.q_hidden, world=gp, schedule=cfg.schedule)
+        groups.append(common.Group(name=f"n{net['horizon']}_h{net['hidden']}", static=spec,
+                                   rows=rows))
+    worlds = source_sweep.make_data(source_cfg)["world"]
+    data = {"world": worlds, "agent": agent_params(cfg.agent)}
+    s = cfg.schedule
+    return common.Plan(groups=tuple(groups), data=data, metric_names=METRICS,
+                       passes=s.training_episodes + s.greedy_episodes, eval_every=s.epoch,
+                       chunk_passes=s.chunk_episodes, configurations=confs, unit="episode")
+
+
+def network(row) -> dict:
+    return {k[len("net_"):]: v for k, v in row.items() if k.startswith("net_")}
+
+
+def init(spec: GroupSpec, row, data):
+    """Per-agent state: Q network, its velocity, the best distance so far."""
+    key = common.experiment_key(spec.schedule.root_seed, row["config_id"], row["seed"])
+    q = rl.init_q(jax.random.fold_in(key, 0), gw.N_IN + spec.hidden, spec.q_hidden,
+                  gw.N_ACTIONS)
+    return {"q": q, "velocity": jax.tree.map(jnp.zeros_like, q), "best": jnp.int32(0)}
+
+
+def block(spec: GroupSpec, state, row, data, eval_index):
+    """One epoch of `spec.schedule.epoch` episodes. Returns `(state, metrics)`, the means
+    over the epoch of distance, completion, cells moved and episode length."""
+    s = spec.schedule
+    key = jax.random.fold_in(
+        common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
+    world = data["world"][row["seed"]]
+    path = gw.make_paths(spec.world)["original"]
+    net = network(row)
+
+    def one_episode(carry, i):
+        q, velocity, best = carry
+        episode = eval_index * s.epoch + i
+        training = episode < s.training_episodes
+        q, velocity, stats = rl.grid_episode(
+            jax.random.fold_in(key, episode), q, velocity, net, world, path, spec.world,
+            data["agent"], best, explore=training, learn=training | s.learn_while_greedy,
+            max_steps=s.max_steps)
+        best = jnp.where(training, jnp.maximum(best, stats["distance"]), best)
+        values = jnp.stack([stats["distance"].astype(jnp.float32),
+                            stats["completed"].astype(jnp.float32),
+                            stats["moved"].astype(jnp.float32),
+                            stats["steps"].astype(jnp.float32)])
+        return (q, velocity, best), values
+
+    carry = (state["q"], state["velocity"], state["best"])
+    (q, velocity, best), values = jax.lax.scan(one_episode, carry, jnp.arange(s.epoch))
+    return {"q": q, "velocity": velocity, "best": best}, values.mean(axis=0)
