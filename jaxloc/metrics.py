@@ -13,11 +13,9 @@ def _step_mask(x, length):
     return (jnp.arange(x.shape[0]) < length).astype(x.dtype)
 
 
-def offline_prediction_error(preds, x, length, horizon=None):
-    """`e_i = sum_{j=1..n, i-j>=0} |x_i - P[i-j, j-1]|^2 / n`; `[T]`, zero past `length`.
-
-    `horizon` is the true `n` of a model padded to more predictions (default: all).
-    """
+def offline_error_terms(preds, x, length, horizon=None):
+    """`|x_i - P[i-j, j-1]|^2` for each horizon `j` (zero where that prediction does not
+    exist); `[T, n_pred]`, zero past `length`. `offline_prediction_error` is their sum / n."""
     t_max, n_pred, _ = preds.shape
     n = n_pred if horizon is None else horizon
     i = jnp.arange(t_max)[:, None]
@@ -26,7 +24,16 @@ def offline_prediction_error(preds, x, length, horizon=None):
     exists = (made_at >= 0) & (j <= n)
     earlier = preds[jnp.maximum(made_at, 0), j - 1]  # [T, n_pred, n_in]: P[i-j, j-1]
     sq = jnp.sum((x[:, None, :] - earlier) ** 2, axis=-1)
-    return jnp.sum(jnp.where(exists, sq, 0.0), axis=1) / n * _step_mask(x, length)
+    return jnp.where(exists, sq, 0.0) * _step_mask(x, length)[:, None]
+
+
+def offline_prediction_error(preds, x, length, horizon=None):
+    """`e_i = sum_{j=1..n, i-j>=0} |x_i - P[i-j, j-1]|^2 / n`; `[T]`, zero past `length`.
+
+    `horizon` is the true `n` of a model padded to more predictions (default: all).
+    """
+    n = preds.shape[1] if horizon is None else horizon
+    return jnp.sum(offline_error_terms(preds, x, length, horizon), axis=1) / n
 
 
 def online_step_error(prev_preds, preds, x_t, horizon=None):

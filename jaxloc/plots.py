@@ -1,9 +1,10 @@
 """Figures from a finished sweep's `metrics.npz`: `python -m jaxloc.plots NAME FOLDER`.
 
 `plot_sweep(name, folder)` writes PNGs into `folder/figures/` and returns their paths. Each
-sweep has one entry in `PLOTTERS`, a function from the loaded arrays to named figures, so a
-new sweep only needs a new entry. Figures are built as plain `matplotlib.figure.Figure`s on
-the Agg canvas (no pyplot, no global state, no JAX), so this also runs on headless machines.
+sweep has one entry in `PLOTTERS`, a function from the loaded arrays (and the folder, for
+what else the run recorded) to named figures, so a new sweep only needs a new entry.
+Figures are built as plain `matplotlib.figure.Figure`s on the Agg canvas (no pyplot, no
+global state, no JAX), so this also runs on headless machines.
 
 Aggregation over seeds: experiments with any non-finite metric are left out (as in
 `summary.json`); curves are the mean over the remaining seeds, bands mean ± one std.
@@ -12,6 +13,7 @@ Aggregation over seeds: experiments with any non-finite metric are left out (as 
 from __future__ import annotations
 
 import io
+import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -320,33 +322,120 @@ def alternating_figures(arrays: dict) -> dict[str, Figure]:
     return {"curves.png": alternating_figure(arrays)}
 
 
-PLOTTERS: dict[str, Callable[[dict], dict[str, Figure]]] = {
-    "grid_world": grid_world_figures,
-    "alternating": alternating_figures,
+# --- grid-world Q-learning ---------------------------------------------------------------
+
+def source_control(folder: Path) -> dict | None:
+    """Final predictive-control distance and completion of the grid-world run an RL run
+    learned from, per (hidden, train_logs, horizon); None when that run is not at hand."""
+    try:
+        cfg = json.loads((folder / "config.json").read_text())
+        source = Path(cfg["source"]["results"])
+        arrays = results.load_metrics(source if source.is_absolute() else results.REPO / source)
+    except (OSError, KeyError, ValueError):
+        return None
+    out = {}
+    for cid, c in enumerate(configs(arrays)):
+        key = (c["hidden"], c["train_logs"], c["horizon"])
+        out[key] = {m: seed_runs(arrays, cid, f"control_{m}")[:, -1].mean()
+                    for m in ("distance", "completion")}
+    return out
+
+
+def rl_figure(arrays: dict, folder: Path) -> Figure:
+    """Distance (top) and completion % (bottom) per epoch; one column per hidden size,
+    one curve per training-log count; dashed: predictive control of the same networks."""
+    confs = configs(arrays)
+    episodes = arrays["passes"]
+    hiddens = unique(c["hidden"] for c in confs)
+    logs = unique(c["train_logs"] for c in confs)
+    colours = dict(zip(logs, ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=False))
+    control = source_control(folder)
+    try:
+        schedule = json.loads((folder / "config.json").read_text())["schedule"]
+        greedy_from = schedule["training_episodes"]
+    except (OSError, KeyError, ValueError):
+        greedy_from = None
+
+    fig = new_figure(4.0 * len(hiddens) + 1.0, 6.4)
+    axes = fig.subplots(2, len(hiddens), sharex=True, sharey="row", squeeze=False)
+    for col, hidden in enumerate(hiddens):
+        top, bottom = axes[:, col]
+        for cid, c in enumerate(confs):
+            if c["hidden"] != hidden:
+                continue
+            colour = colours.get(c["train_logs"], "0.3")
+            draw_band(top, episodes, seed_runs(arrays, cid, "distance"), color=colour,
+                      linewidth=1.3)
+            draw_band(bottom, episodes, 100 * seed_runs(arrays, cid, "completion"),
+                      limits=(0, 100), color=colour, linewidth=1.3)
+            if control is not None:
+                ref = control.get((c["hidden"], c["train_logs"], c["horizon"]))
+                if ref is not None:
+                    top.axhline(ref["distance"], color=colour, linestyle="--", linewidth=1)
+                    bottom.axhline(100 * ref["completion"], color=colour, linestyle="--",
+                                   linewidth=1)
+        top.set_title(f"{hidden} hidden units", fontsize=10)
+        for ax in (top, bottom):
+            if greedy_from is not None:
+                ax.axvline(greedy_from, color="0.5", linewidth=0.8, linestyle=":")
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=8)
+        bottom.set_xlabel("episodes", fontsize=9)
+    axes[0, 0].set_ylabel("distance along the path (cells)", fontsize=9)
+    axes[1, 0].set_ylabel("episodes completing the path (%)", fontsize=9)
+    axes[1, 0].set_ylim(-3, 103)
+    axes[0, 0].set_ylim(bottom=0)
+    handles = [Line2D([], [], color=col, linewidth=2, label=plural(n, "training log"))
+               for n, col in colours.items()]
+    if control is not None:
+        handles.append(Line2D([], [], color="0.3", linestyle="--", linewidth=1,
+                              label="predictive control, same networks"))
+    if greedy_from is not None:
+        handles.append(Line2D([], [], color="0.5", linestyle=":", linewidth=0.8,
+                              label="greedy from here"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9,
+               frameon=False)
+    fig.suptitle("Grid world: Q-learning from prediction error, per epoch "
+                 f"(mean ± std over {seed_note(arrays)})", fontsize=11)
+    return fig
+
+
+def grid_world_rl_figures(arrays: dict, folder: Path) -> dict[str, Figure]:
+    return {"q_learning.png": rl_figure(arrays, folder)}
+
+
+PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
+    "grid_world": lambda arrays, folder: grid_world_figures(arrays),
+    "alternating": lambda arrays, folder: alternating_figures(arrays),
+    "grid_world_rl": grid_world_rl_figures,
 }
 
 
 # --- entry points -------------------------------------------------------------------------
 
-def plotter(name: str) -> Callable[[dict], dict[str, Figure]]:
+def plotter(name: str) -> Callable[[dict, Path], dict[str, Figure]]:
     if name not in PLOTTERS:
         raise ValueError(f"no figures for sweep {name!r} (known: {', '.join(PLOTTERS)})")
     return PLOTTERS[name]
+
+
+def save_figures(figures: dict[str, Figure], folder: Path) -> list[Path]:
+    """Write each figure as `folder/NAME` (atomically: never a half-written PNG)."""
+    written = []
+    for filename, fig in figures.items():
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png")
+        path = Path(folder) / filename
+        results.atomic_write_bytes(path, buffer.getvalue())
+        written.append(path)
+    return written
 
 
 def plot_sweep(name: str, folder) -> list[Path]:
     """Write the figures of sweep `name` from `folder/metrics.npz` into `folder/figures/`."""
     make = plotter(name)  # an unknown name fails before anything is read
     folder = Path(folder)
-    figures = make(results.load_metrics(folder))
-    written = []
-    for filename, fig in figures.items():
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png")
-        path = folder / "figures" / filename
-        results.atomic_write_bytes(path, buffer.getvalue())  # never a half-written PNG
-        written.append(path)
-    return written
+    return save_figures(make(results.load_metrics(folder), folder), folder / "figures")
 
 
 def main(argv=None) -> int:

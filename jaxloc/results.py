@@ -54,6 +54,25 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def provenance(command: str, wall_seconds: float, **fields) -> dict:
+    """What produced a results folder: command, commit, machine, JAX and its devices, time."""
+    import datetime
+
+    import jax
+
+    return {
+        "command": command,
+        "git_commit": git_commit(),
+        "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "machine": {"node": platform.node(), "cpu": cpu_model(), "cpus": os.cpu_count(),
+                    "python": platform.python_version()},
+        "jax": jax.__version__,
+        "devices": [str(d) for d in jax.devices()],
+        **fields,
+        "wall_seconds": round(wall_seconds, 2),
+    }
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write to a temporary file in the same folder, then rename over `path`."""
     path = Path(path)

@@ -17,9 +17,7 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                f" --xla_force_host_platform_device_count={os.cpu_count()}")
 
-import datetime  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import shlex  # noqa: E402
 import shutil  # noqa: E402
 import time  # noqa: E402
@@ -165,21 +163,13 @@ def run(args, command: str) -> Path:
     summary = results.summarize(arrays)
     results.atomic_write_json(out / "summary.json", summary)
     results.atomic_write_bytes(out / "summary.md", results.summary_markdown(summary).encode())
-    provenance = {
-        "command": command,
-        "git_commit": results.git_commit(),
-        "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "resumed_from_chunk": first_chunk if args.resume else None,
-        "machine": {"node": platform.node(), "cpu": results.cpu_model(),
-                    "cpus": os.cpu_count(), "python": platform.python_version()},
-        "jax": jax.__version__,
-        "devices": [str(d) for d in program.devices],
-        "strategies": {g.name: s for g, s in zip(plan.groups, strategies)},
-        "experiments": sum(program.sizes),
-        "compile_seconds": round(compile_seconds, 2),
-        "run_seconds": round(train_seconds, 2),
-        "wall_seconds": round(time.perf_counter() - started, 2),
-    }
+    provenance = results.provenance(
+        command, time.perf_counter() - started,
+        resumed_from_chunk=first_chunk if args.resume else None,
+        devices=[str(d) for d in program.devices],
+        strategies={g.name: s for g, s in zip(plan.groups, strategies)},
+        experiments=sum(program.sizes), compile_seconds=round(compile_seconds, 2),
+        run_seconds=round(train_seconds, 2))
     results.atomic_write_json(out / "provenance.json", provenance)
     if not args.no_figures:
         from jaxloc import plots

@@ -141,8 +141,11 @@ def direction(pos: jax.Array, target: jax.Array) -> jax.Array:
     return jnp.argmax(jnp.all(jnp.asarray(MOVES) == delta[None, :], axis=-1))
 
 
-def teacher_log(key: jax.Array, world: jax.Array, path: jax.Array, params: GridWorldParams):
-    """Teacher traversal of `path` `[N, 2]`: returns `(x [max_log_len, 7], length)`.
+def teacher_log(key: jax.Array, world: jax.Array, path: jax.Array, params: GridWorldParams,
+                with_index: bool = False):
+    """Teacher traversal of `path` `[N, 2]`: returns `(x [max_log_len, 7], length)`, and
+    with `with_index` also the path index of the robot's cell at every step (`[max_log_len]`,
+    int32, -1 past `length`).
 
     At each step the teacher commands the move toward the next path cell, repeating it
     after a failed move. The last recorded step is the arrival at the final cell; its
@@ -162,10 +165,12 @@ def teacher_log(key: jax.Array, world: jax.Array, path: jax.Array, params: GridW
         x_t = jnp.concatenate([sense(key_sense, world, pos, params), command])
         x_t = jnp.where(done, 0.0, x_t)
         new_pos = move(key_move, pos, action, params)
+        at = jnp.where(done, -1, index)
         index = jnp.where(jnp.all(new_pos == target) & ~arrived, index + 1, index)
-        return (new_pos, index, done | arrived), (x_t, ~done)
+        return (new_pos, index, done | arrived), (x_t, ~done, at)
 
     keys = jax.random.split(key, params.max_log_len)
     init = (path[0], jnp.int32(0), jnp.bool_(False))
-    _, (x, recorded) = jax.lax.scan(body, init, keys)
-    return x, recorded.sum().astype(jnp.int32)
+    _, (x, recorded, at) = jax.lax.scan(body, init, keys)
+    length = recorded.sum().astype(jnp.int32)
+    return (x, length, at) if with_index else (x, length)

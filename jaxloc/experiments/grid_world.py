@@ -121,7 +121,8 @@ def configurations(cfg: Config) -> list[dict]:
 
 
 def make_data(cfg: Config):
-    """Per-seed worlds and logs, stacked over seeds: a dict of `[seeds, ...]` arrays."""
+    """Per-seed worlds and logs, stacked over seeds: a dict of `[seeds, ...]` arrays
+    (`world`; per log set `_x`, `_len` and `_index`, the path index at every step)."""
     gp = world_params(cfg.world)
     paths = grid_world.make_paths(gp)
     counts = {"train": max(cfg.grid.train_logs), "test": cfg.eval.test_logs,
@@ -136,8 +137,9 @@ def make_data(cfg: Config):
         for i, (name, count) in enumerate(counts.items()):
             keys = jax.random.split(jax.random.fold_in(key_logs, i), count)
             path = paths[path_of[name]]
-            x, length = jax.vmap(lambda k, p=path: grid_world.teacher_log(k, world, p, gp))(keys)
-            data[f"{name}_x"], data[f"{name}_len"] = x, length
+            x, length, index = jax.vmap(
+                lambda k, p=path: grid_world.teacher_log(k, world, p, gp, with_index=True))(keys)
+            data[f"{name}_x"], data[f"{name}_len"], data[f"{name}_index"] = x, length, index
         return data
 
     return jax.jit(jax.vmap(one_seed))(jnp.arange(cfg.sweep.seeds))

@@ -1,0 +1,206 @@
+"""Q-learning from prediction error: known optimal Q, reward and exploration schedules,
+an episode with a known outcome, loading the grid-world checkpoints, the CLI."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from sweep_helpers import TINY_GRID_WORLD
+
+from jaxloc import elman, metrics, rl, sweep
+from jaxloc.envs import grid_world as gw
+from jaxloc.experiments import grid_world, grid_world_rl
+from jaxloc.program import Program
+
+# A two-state MDP with a closed-form optimal Q (discount 0.9):
+# state 0: action 0 stays (reward 1), action 1 goes to state 1 (reward 0);
+# state 1: action 0 goes to state 0 (reward 0), action 1 stays (reward 0.5).
+# V(0) = 1 / (1 - 0.9) = 10; V(1) = max(0.5 / 0.1, 0.9 * 10) = 9.
+NEXT = np.array([[0, 1], [0, 1]])
+REWARD = np.array([[1.0, 0.0], [0.0, 0.5]], np.float32)
+Q_STAR = np.array([[10.0, 0.9 * 9.0], [0.9 * 10.0, 0.5 + 0.9 * 9.0]])
+
+
+def test_q_learning_converges_to_the_closed_form_optimum():
+    states = jnp.eye(2)
+
+    @jax.jit
+    def learn(key):
+        q = rl.init_q(jax.random.key(0), 2, 30, 2)
+
+        def step(carry, key):
+            q, velocity = carry
+            k_s, k_a = jax.random.split(key)
+            s = jax.random.randint(k_s, (), 0, 2)  # uniform exploration (off-policy)
+            a = jax.random.randint(k_a, (), 0, 2)
+            s_next = jnp.asarray(NEXT)[s, a]
+            target = rl.td_target(jnp.asarray(REWARD)[s, a], rl.q_values(q, states[s_next]),
+                                  0.9, jnp.bool_(False))
+            return rl.q_update(q, velocity, states[s], a, target, 0.02, 0.5), None
+
+        (q, _), _ = jax.lax.scan(step, (q, jax.tree.map(jnp.zeros_like, q)),
+                                 jax.random.split(key, 60_000))
+        return jax.vmap(lambda s: rl.q_values(q, s))(states)
+
+    np.testing.assert_allclose(learn(jax.random.key(1)), Q_STAR, atol=0.15)
+
+
+def test_terminal_targets_do_not_bootstrap():
+    assert rl.td_target(1.0, jnp.array([5.0, 7.0]), 0.9, jnp.bool_(True)) == 1.0
+    np.testing.assert_allclose(rl.td_target(1.0, jnp.array([5.0, 7.0]), 0.9, jnp.bool_(False)),
+                               1.0 + 0.9 * 7.0)
+
+
+def test_reward_of_a_hand_made_error_trace():
+    errors = jnp.array([0.0, 0.049, 0.05, 0.12, 0.2, 0.2001, 0.9])
+    reward, ends = rl.prediction_reward(errors, rl.Agent())
+    np.testing.assert_array_equal(reward, [1, 1, 0, 0, 0, -1, -1])
+    np.testing.assert_array_equal(ends, [0, 0, 0, 0, 0, 1, 1])
+    sonar_like = rl.Agent(good_below=0.03, end_above=0.1875, good=1.0, middle=0.1,
+                          end_reward=0.0)
+    reward, ends = rl.prediction_reward(jnp.array([0.01, 0.05, 0.3]), sonar_like)
+    np.testing.assert_allclose(reward, [1.0, 0.1, 0.0])
+    np.testing.assert_array_equal(ends, [0, 0, 1])
+
+
+def test_exploration_rises_log_linearly_to_the_best_distance():
+    agent = rl.Agent()
+    steps = jnp.arange(0, 61)
+    eps = rl.epsilon(steps, 40, agent)
+    np.testing.assert_allclose(eps[0], 1e-4, rtol=1e-5)
+    np.testing.assert_allclose(eps[20], np.sqrt(1e-4 * 0.2), rtol=1e-4)  # halfway: geometric
+    np.testing.assert_allclose(eps[40:], 0.2, rtol=1e-5)
+    assert np.all(np.diff(np.asarray(eps)) >= 0)
+
+
+def test_online_step_error_matches_the_log_formula():
+    key = jax.random.key(2)
+    params = elman.init_params(key, 7, 6, 4)
+    x = jax.random.uniform(jax.random.fold_in(key, 1), (12, 7))
+    preds, _ = elman.predict_log(params, x, 12)
+    whole = metrics.online_prediction_error(preds, x, 12)
+    steps = [metrics.online_step_error(preds[i - 1], preds[i], x[i]) for i in range(1, 12)]
+    np.testing.assert_allclose(whole[1:], steps, rtol=1e-6)
+
+
+def test_an_episode_with_a_known_outcome():
+    """A Q function that always picks RIGHT, certain moves and an error limit that never
+    ends the episode: the robot runs the original path's first straight (29 cells), one
+    cell past it, and stops at the grid's edge."""
+    gp = gw.GridWorldParams(move_prob=1.0, sensor_noise=0.0)
+    world = gw.make_world(jax.random.key(0), gp)
+    path = gw.make_paths(gp)["original"]
+    net = elman.init_params(jax.random.key(1), gw.N_IN, 5, 2)
+    q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
+    q = {**jax.tree.map(jnp.zeros_like, q), "b2": jnp.array([0.0, 0.0, 0.0, 1.0])}
+    agent = rl.Agent(end_above=1e9)
+
+    def run(max_steps):
+        _, _, stats = rl.grid_episode(jax.random.key(3), q, jax.tree.map(jnp.zeros_like, q),
+                                      net, world, path, gp, agent, best=0, explore=False,
+                                      learn=False, max_steps=max_steps)
+        return {k: int(v) for k, v in stats.items()}
+
+    assert run(20) == {"distance": 20, "completed": 0, "moved": 20, "steps": 20}
+    assert run(40) == {"distance": 29, "completed": 0, "moved": 30, "steps": 40}
+
+
+def test_a_large_error_ends_the_episode_at_once():
+    gp = gw.GridWorldParams()
+    world = gw.make_world(jax.random.key(0), gp)
+    path = gw.make_paths(gp)["original"]
+    zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
+    q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
+    # Every prediction is sigmoid(0) = 0.5: the command part alone errs by 4 * 0.25 / 2.
+    _, _, stats = rl.grid_episode(jax.random.key(3), q, jax.tree.map(jnp.zeros_like, q),
+                                  zero_net, world, path, gp, rl.Agent(), best=0, explore=True,
+                                  learn=True, max_steps=50)
+    assert int(stats["steps"]) == 2
+
+
+# --- the grid_world_rl sweep on the networks of a tiny grid-world run ---------------------
+
+def tiny_rl_file(source, tmp_path, extra=""):
+    text = f"""
+[source]
+results = "{source}"
+horizons = [3]
+[schedule]
+training_episodes = 40
+greedy_episodes = 20
+epoch = 20
+chunk_episodes = 20
+max_steps = 30
+{extra}"""
+    path = tmp_path / "rl.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def source_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("grid")
+    (folder / "tiny.toml").write_text(TINY_GRID_WORLD)
+    out = folder / "run"
+    assert sweep.main(["grid_world", "--config", str(folder / "tiny.toml"), "--out", str(out),
+                       "--no-figures"]) == 0
+    return out
+
+
+def test_checkpoint_loading_round_trip(source_run):
+    """The loaded networks reproduce the run's own last evaluation of the test error."""
+    cfg, groups = grid_world.trained_networks(source_run)
+    data = grid_world.make_data(cfg)
+    saved = np.load(source_run / "metrics.npz")
+    test = list(saved["metric_names"]).index("test")
+    assert sum(len(g["seed"]) for g in groups) == len(saved["seed"])
+    for g in groups:
+        for i, (cid, seed) in enumerate(zip(g["config_id"], g["seed"])):
+            params = {k: jnp.asarray(v[i]) for k, v in g["params"].items()}
+            error = grid_world.mean_offline_error(params, data["test_x"][seed],
+                                                  data["test_len"][seed])
+            row = np.flatnonzero((saved["config_id"] == cid) & (saved["seed"] == seed))[0]
+            np.testing.assert_allclose(error, saved["metrics"][row, -1, test], rtol=1e-5)
+
+
+def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path):
+    cfg_path = tiny_rl_file(source_run, tmp_path)
+    out = tmp_path / "rl"
+    assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out),
+                       "--no-figures"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["unit"] == "episode" and summary["passes"] == 60
+    assert [c["horizon"] for c in summary["configurations"]] == [3] * 4
+    saved = np.load(out / "metrics.npz")
+    assert saved["metrics"].shape == (8, 3, len(grid_world_rl.METRICS))
+
+    from jaxloc import config
+
+    plan = grid_world_rl.make_plan(config.load(cfg_path, grid_world_rl.Config))
+    for strategy in ("vmap", "map"):
+        program = Program(grid_world_rl, plan, [strategy] * len(plan.groups))
+        states, chunks = program.init(), []
+        for chunk in range(3):
+            states, values = program.chunk(states, chunk)
+            chunks.append(np.concatenate(values))
+        np.testing.assert_allclose(np.concatenate(chunks, axis=1), saved["metrics"],
+                                   rtol=1e-6, atol=1e-6)
+
+
+def test_missing_grid_world_results_name_the_command(tmp_path, capsys):
+    cfg_path = tiny_rl_file(tmp_path / "nothing", tmp_path)
+    out = tmp_path / "rl"
+    assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "python -m jaxloc.sweep grid_world" in err, err
+    assert not out.exists()
+
+
+def test_a_horizon_the_source_lacks_is_refused(source_run, tmp_path, capsys):
+    cfg_path = tiny_rl_file(source_run, tmp_path)
+    cfg_path.write_text(cfg_path.read_text().replace("horizons = [3]", "horizons = [10]"))
+    assert sweep.main(["grid_world_rl", "--config", str(cfg_path),
+                       "--out", str(tmp_path / "rl")]) == 2
+    assert "source.horizons [10] are not in the grid-world run" in capsys.readouterr().err
