@@ -36,12 +36,12 @@ _YB = 0.5 * (CORRIDOR_B[0] + CORRIDOR_B[1])  # 5.7
 _XC = 0.5 * (CROSS[0][0] + CROSS[0][1])  # 13.1
 
 # [ours] Routes, all from the same start at the west end of corridor A (upper left).
-# "training": 11.6 m east, right into the cross corridor, 6.8 m south, left, 1 m east
-# (19.4 m, two corners). "overlapping" follows it to the first corner (11.6 m), then
+# "training": 11.6 m east, right into the cross corridor, 6.8 m south, left, 2.6 m east
+# (21 m, two corners). "overlapping" follows it to the first corner (11.6 m), then
 # keeps going east and turns left into a north room. "different" leaves at once: south
 # through the pass-through ward, east along corridor B, right into a south room.
 _ROUTES = {
-    "training": ((1.5, _YA), (_XC, _YA), (_XC, _YB), (_XC + 1.0, _YB)),
+    "training": ((1.5, _YA), (_XC, _YA), (_XC, _YB), (_XC + 2.6, _YB)),
     "overlapping": ((1.5, _YA), (18.0, _YA), (18.0, 15.8)),
     "different": ((1.5, _YA), (2.0, _YA), (2.0, _YB), (7.5, _YB), (7.5, 2.3)),
 }
