@@ -1,4 +1,5 @@
-"""Predictive control: an anticipation network drives the robot (SPEC.md §1, §3).
+"""Predictive control: an anticipation network drives the robot (SPEC.md §1, §3, §4),
+and open-loop replay of a logged drive for comparison.
 
 At step `i` the network sees `x_i = (r_i, c_i)`; the next command `c_{i+1}` is the
 argmax of the mean command part of every prediction of `x_{i+1}` made within the
@@ -11,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxloc import elman
-from jaxloc.envs import grid_world
+from jaxloc.envs import grid_world, sonar
 
 
 def shift_and_add(pending: jax.Array, newest: jax.Array) -> jax.Array:
@@ -71,3 +72,64 @@ def grid_control(key, params, world, path, gp, attempts: int, lookahead: int = 1
         lambda k: grid_attempt(k, params, world, path, gp, lookahead, max_steps)
     )(keys)
     return distance.mean(), completed.mean()
+
+
+def sonar_drive(key, start, walls, sp: sonar.SonarParams, first_command, policy, policy_state,
+                goal, arrive_radius: float, max_steps: int):
+    """Drive the sonar robot from `start` `[3]` for `max_steps` periods, or until it is
+    within `arrive_radius` of `goal` `[2]` (then it stays).
+
+    `policy(policy_state, t, readings [16], velocity [2], command) -> (next command,
+    policy_state)` sees what the robot senses at step `t` and the command it executes now.
+    Returns `(poses [max_steps, 3], collided [max_steps] bool, arrived_at)`, `arrived_at`
+    the first step within the radius (`max_steps` if never); rows after arrival repeat
+    the final pose and record no collision.
+    """
+    def body(carry, t):
+        state, command, p_state, arrived_at = carry
+        k_sense, k_move = jax.random.split(jax.random.fold_in(key, t))
+        done = arrived_at < max_steps
+        readings = sonar.sense(k_sense, state.pose, walls, sp)
+        next_command, p_state = policy(p_state, t, readings, state.velocity, command)
+        moved, collided = sonar.move(k_move, state, command, walls, sp)
+        state = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, moved)
+        here = jnp.linalg.norm(state.pose[:2] - goal) < arrive_radius
+        arrived_at = jnp.where(~done & here, t + 1, arrived_at)
+        return (state, next_command, p_state, arrived_at), (state.pose, collided & ~done)
+
+    state = sonar.SonarState(pose=jnp.asarray(start, jnp.float32),
+                             velocity=jnp.zeros(2, jnp.float32))
+    init = (state, jnp.asarray(first_command, jnp.int32), policy_state, jnp.int32(max_steps))
+    (_, _, _, arrived_at), (poses, collided) = jax.lax.scan(body, init, jnp.arange(max_steps))
+    return poses, collided, arrived_at
+
+
+def replay_policy(commands, length):
+    """Open-loop replay of logged `commands [T]` (int), STOP after the first `length`."""
+    def policy(p_state, t, readings, velocity, command):
+        nxt = jnp.where(t + 1 < length, commands[jnp.minimum(t + 1, commands.shape[0] - 1)],
+                        sonar.STOP)
+        return nxt.astype(jnp.int32), p_state
+
+    return policy, jnp.int32(0)
+
+
+def predictive_policy(params, encoder, sp: sonar.SonarParams, lookahead: int):
+    """Predictive control (SPEC §1) for the sonar robot: the network sees
+    `x_t = (encoder(readings), motor_vector(velocity, command))`; the next command is
+    the argmax of the summed command parts of the predictions of `x_{t+1}` within the
+    lookahead. `encoder` maps readings `[16]` to the sensor part `r_t`."""
+    n_in, _, horizon = elman.shapes(params)
+    if not 1 <= lookahead <= horizon:
+        raise ValueError(f"lookahead {lookahead} must be in 1..{horizon}")
+
+    def policy(p_state, t, readings, velocity, command):
+        h_prev, pending = p_state
+        x = jnp.concatenate([encoder(readings), sonar.motor_vector(velocity, command, sp)])
+        hidden, out = elman.forward(params, x, h_prev)
+        pending = shift_and_add(pending, out[:lookahead, n_in - sonar.N_COMMANDS:])
+        return jnp.argmax(pending[0]).astype(jnp.int32), (hidden, pending)
+
+    init = (jnp.zeros_like(params["b_hidden"]),
+            jnp.zeros((lookahead, sonar.N_COMMANDS), jnp.float32))
+    return policy, init

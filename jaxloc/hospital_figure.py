@@ -26,22 +26,13 @@ def _runs(value) -> list[np.ndarray]:
     return [np.asarray(v) for v in value]
 
 
-def plot_hospital_map(walls: np.ndarray, routes: Mapping[str, np.ndarray],
-                      trajectories: Mapping[str, np.ndarray | Sequence[np.ndarray]],
-                      path: str | Path, *, collisions: Mapping[str, np.ndarray] | None = None,
-                      title: str = "Simulated hospital: routes and teacher trajectories",
-                      dpi: int = 150) -> Path:
-    """Write the map as a PNG at `path` and return it.
-
-    `walls` `[S, 4]` (x0, y0, x1, y1) m; `routes` name -> waypoints `[K, 2]` (dashed, with
-    markers; the start is a circle); `trajectories` name -> `[T, >=2]` poses or several
-    such runs (thin solid lines, same colour as the route of that name); `collisions`
-    name -> `[N, 2]` places (crosses).
-    """
+def draw_map(ax, walls: np.ndarray, routes: Mapping[str, np.ndarray],
+             trajectories: Mapping[str, np.ndarray | Sequence[np.ndarray]], *,
+             collisions: Mapping[str, np.ndarray] | None = None, title: str = "",
+             legend: bool = True) -> list[Line2D]:
+    """Draw walls, routes, trajectories and collision places on `ax`; returns the legend
+    handles (also drawn below the axes when `legend`)."""
     walls = np.asarray(walls, dtype=np.float64)
-    fig = Figure(figsize=(12, 6.2))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
     ax.add_collection(LineCollection(walls.reshape(-1, 2, 2), colors="0.15", linewidths=1.6))
     names = list(dict.fromkeys([*routes, *trajectories]))
     colours = {n: ROUTE_COLOURS.get(n, _FALLBACK[i % len(_FALLBACK)])
@@ -89,8 +80,27 @@ def plot_hospital_map(walls: np.ndarray, routes: Mapping[str, np.ndarray],
     ax.set_ylabel("y (m)")
     ax.set_title(title)
     ax.grid(True, lw=0.3, alpha=0.5)
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3,
-              fontsize=9, frameon=False)
+    if legend:
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3,
+                  fontsize=9, frameon=False)
+    return handles
+
+
+def plot_hospital_map(walls: np.ndarray, routes: Mapping[str, np.ndarray],
+                      trajectories: Mapping[str, np.ndarray | Sequence[np.ndarray]],
+                      path: str | Path, *, collisions: Mapping[str, np.ndarray] | None = None,
+                      title: str = "Simulated hospital: routes and teacher trajectories",
+                      dpi: int = 150) -> Path:
+    """Write the map as a PNG at `path` and return it.
+
+    `walls` `[S, 4]` (x0, y0, x1, y1) m; `routes` name -> waypoints `[K, 2]` (dashed, with
+    markers; the start is a circle); `trajectories` name -> `[T, >=2]` poses or several
+    such runs (thin solid lines, same colour as the route of that name); `collisions`
+    name -> `[N, 2]` places (crosses).
+    """
+    fig = Figure(figsize=(12, 6.2))
+    FigureCanvasAgg(fig)
+    draw_map(fig.add_subplot(), walls, routes, trajectories, collisions=collisions, title=title)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, bbox_inches="tight")  # keeps the legend below the axes

@@ -83,7 +83,7 @@ def resolve(args):
     out = out.resolve()
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
-    held = [f for f in (*results.RESULT_FILES, "checkpoints") if (out / f).exists()]
+    held = [f for f in (*result_files(experiment), "checkpoints") if (out / f).exists()]
     if args.resume:
         if not (out / "checkpoints").is_dir() or not (out / "config.json").is_file():
             raise UsageError(f"--resume: {out} holds no checkpointed run")
@@ -94,6 +94,11 @@ def resolve(args):
         raise UsageError(f"{out} already holds results ({', '.join(held)}); "
                          "use --resume to continue that run or --force to replace it")
     return experiment, cfg, out
+
+
+def result_files(experiment) -> tuple[str, ...]:
+    """Files a run of `experiment` writes (what `--force` replaces)."""
+    return (*results.RESULT_FILES, *getattr(experiment, "EXTRA_FILES", ()))
 
 
 def run(args, command: str) -> Path:
@@ -111,7 +116,7 @@ def run(args, command: str) -> Path:
     program = Program(experiment, plan, strategies)
 
     if args.force:
-        for name in (*results.RESULT_FILES, "checkpoints", "figures"):
+        for name in (*result_files(experiment), "checkpoints", "figures"):
             target = out / name
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -154,6 +159,8 @@ def run(args, command: str) -> Path:
     checkpoints.close()
     train_seconds = time.perf_counter() - train_started
 
+    if hasattr(experiment, "finish"):  # work on the final networks (e.g. control rollouts)
+        experiment.finish(cfg, plan, program.to_host(states), out)
     arrays = results.metrics_arrays(
         np.concatenate(metrics), plan.metric_names,
         plan.eval_every * np.arange(1, plan.n_evals + 1),

@@ -1,9 +1,10 @@
 """One module per experiment. Each provides `Config` (a frozen dataclass read from
 `sweeps/NAME.toml`), `validate(cfg)`, `make_plan(cfg)`, and the per-experiment pure
 functions `init(spec, row, data)` and `block(spec, state, row, data, eval_index)` that
-the program runner batches, shards and scans."""
+the program runner batches, shards and scans. Optional: `finish(cfg, plan, states, out)`,
+run once on the final (host) states, and `EXTRA_FILES`, the files it writes."""
 
-from jaxloc.experiments import alternating, grid_world, grid_world_rl
+from jaxloc.experiments import alternating, grid_world, grid_world_rl, sonar
 
 EXPERIMENTS = {"grid_world": grid_world, "alternating": alternating,
-               "grid_world_rl": grid_world_rl}
+               "grid_world_rl": grid_world_rl, "sonar": sonar}
