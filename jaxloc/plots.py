@@ -408,14 +408,15 @@ PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
     "grid_world": lambda arrays, folder: grid_world_figures(arrays),
     "alternating": lambda arrays, folder: alternating_figures(arrays),
     "grid_world_rl": grid_world_rl_figures,
-    "sonar": lambda arrays, folder: _sonar_figures(arrays, folder),
+    "sonar": lambda arrays, folder: _sonar("sonar_figures")(arrays, folder),
+    "sonar_rl": lambda arrays, folder: _sonar("sonar_rl_figures")(arrays, folder),
 }
 
 
-def _sonar_figures(arrays: dict, folder: Path) -> dict[str, Figure]:
-    from jaxloc.sonar_figures import sonar_figures  # it builds on this module's helpers
+def _sonar(name: str):
+    from jaxloc import sonar_figures  # it builds on this module's helpers
 
-    return sonar_figures(arrays, folder)
+    return getattr(sonar_figures, name)
 
 
 # --- entry points -------------------------------------------------------------------------

@@ -141,3 +141,51 @@ def sonar_figures(arrays: dict, folder: Path) -> dict[str, Figure]:
             "control.png": control_figure(control, summary),
         })
     return figures
+
+
+def rl_training_figure(arrays: dict) -> Figure:
+    episodes = arrays["passes"]
+    fig = plots.new_figure(10.0, 4.0)
+    left, right = fig.subplots(1, 2)
+    plots.draw_band(left, episodes, plots.seed_runs(arrays, 0, "steps"), color="black",
+                    linewidth=1.3)
+    plots.draw_band(right, episodes, 100 * plots.seed_runs(arrays, 0, "arrived"),
+                    limits=(0, 100), color="tab:blue", linewidth=1.3)
+    left.set_ylabel("episode length (steps)", fontsize=9)
+    right.set_ylabel("episodes reaching the destination (%)", fontsize=9)
+    for ax in (left, right):
+        ax.set_xlabel("episodes", fontsize=9)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=8)
+    fig.suptitle(f"Sonar: Q-learning from prediction error, per epoch (mean ± std over "
+                 f"{plots.seed_note(arrays).replace('seed', 'run')})", fontsize=11)
+    return fig
+
+
+def greedy_figure(greedy: dict, summary: dict) -> Figure:
+    """Greedy trajectories of the first agent from every perturbed start."""
+    fig = plots.new_figure(12.0, 6.6)
+    first = summary["per_agent"][0]
+    steps = greedy["steps"][0]
+    runs = [p[:n] for p, n in zip(greedy["positions"][0], steps)]
+    hits = np.concatenate([p[:n][c[:n]] for p, c, n in zip(greedy["positions"][0],
+                                                           greedy["collided"][0], steps)])
+    title = (f"greedy Q-learning policy (run 0): {first['not_ended_by_error']}/"
+             f"{summary['starts']} not ended by the error limit, {first['arrivals']} arrive, "
+             f"{first['runs_with_collisions']} collide, first corner missed "
+             f"{first['first_corner_missed']} times")
+    draw_map(fig.add_subplot(), greedy["walls"], {"training": greedy["route_training"]},
+             {"training": runs}, collisions={"training": hits.reshape(-1, 2)}, title=title)
+    return fig
+
+
+def sonar_rl_figures(arrays: dict, folder: Path) -> dict[str, Figure]:
+    figures = {"q_learning.png": rl_training_figure(arrays)}
+    folder = Path(folder)
+    if (folder / "greedy.npz").is_file():
+        with np.load(folder / "greedy.npz") as f:
+            greedy = {k: f[k] for k in f.files}
+        summary = json.loads((folder / "greedy.json").read_text())
+        figures["greedy.png"] = greedy_figure(greedy, summary)
+    return figures

@@ -92,13 +92,13 @@ def test_open_loop_replay_without_noise_retraces_the_teacher():
 def test_perturbed_starts_follow_the_spec(tiny):
     _, cfg, _ = tiny
     cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, starts=500))
-    starts = sonar_sweep.perturbed_starts(cfg)
+    starts = sonar_sweep.control_starts(cfg)
     nominal = hospital.start_pose(hospital.routes()["training"])  # facing east
     assert np.all(np.abs(starts[:, 2] - nominal[2]) <= np.deg2rad(4) + 1e-6)
     assert np.all((starts[:, 0] - nominal[0] >= -0.5 - 1e-5)
                   & (starts[:, 0] - nominal[0] <= 2.0 + 1e-5))
     assert np.all(np.abs(starts[:, 1] - nominal[1]) <= 0.1 + 1e-5)
-    np.testing.assert_array_equal(starts, sonar_sweep.perturbed_starts(cfg))  # always the same
+    np.testing.assert_array_equal(starts, sonar_sweep.control_starts(cfg))  # always the same
 
 
 def test_cli_writes_control_outcomes_and_figures(tiny, tmp_path):

@@ -4,14 +4,18 @@ the program runner, and the keys derived from (configuration, seed) only."""
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxloc import config as config_lib
 from jaxloc import elman
-from jaxloc.config import require
+from jaxloc.checkpoints import Checkpoints, NoCheckpointError
+from jaxloc.config import ConfigError, require
 
 # Pseudo configuration id for data drawn per seed and shared by every configuration.
 DATA_STREAM = 2**32 - 1
@@ -116,3 +120,38 @@ def table(records: list[dict]) -> dict[str, np.ndarray]:
         values = np.array([r[name] for r in records])
         columns[name] = values.astype(np.float32 if values.dtype.kind == "f" else np.int32)
     return columns
+
+
+def finished_run_config(folder: Path, sweep_name: str, cls):
+    """The configuration (an instance of `cls`) of the finished `sweep_name` run in
+    `folder`; a `ConfigError` naming the command that makes or finishes it otherwise."""
+    folder = Path(folder)
+    make = f"python -m jaxloc.sweep {sweep_name}" + (" --quick" if folder.name == "quick"
+                                                      else f" --out {folder}")
+    if not (folder / "config.json").is_file() or not (folder / "checkpoints").is_dir():
+        raise ConfigError(f"no {sweep_name} run in {folder} (its config.json and "
+                          f"checkpoints/ are missing); make it with: {make}")
+    if not (folder / "metrics.npz").is_file():
+        raise ConfigError(f"the {sweep_name} run in {folder} is unfinished; finish it with: "
+                          f"{make} --resume")
+    try:
+        return config_lib.from_dict(cls, json.loads((folder / "config.json").read_text()))
+    except (ValueError, ConfigError) as err:
+        raise ConfigError(f"{folder / 'config.json'} is not a {sweep_name} configuration: "
+                          f"{err}") from None
+
+
+def final_states(folder: Path, sweep: SweepSection) -> list:
+    """Per group, the training states (numpy) of a finished run's last checkpoint."""
+    store = Checkpoints(Path(folder).resolve() / "checkpoints", create=False)
+    try:
+        saved = store.restore_latest()
+    except NoCheckpointError as err:
+        raise ConfigError(str(err)) from None
+    finally:
+        store.close()
+    n_chunks = sweep.passes // sweep.chunk_passes
+    if int(saved["next_chunk"]) != n_chunks:
+        raise ConfigError(f"the newest checkpoint in {folder} is from chunk "
+                          f"{int(saved['next_chunk'])} of {n_chunks}, not the end of the run")
+    return saved["states"]

@@ -11,16 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import config as config_lib
 from jaxloc import control, elman, metrics
-from jaxloc.checkpoints import Checkpoints, NoCheckpointError
 from jaxloc.config import ConfigError, require
 from jaxloc.envs import grid_world
 from jaxloc.experiments import common
@@ -172,21 +169,9 @@ def make_plan(cfg: Config) -> common.Plan:
 
 
 def check_finished_run(folder: Path) -> Config:
-    """The configuration of the finished grid-world run in `folder`; `ConfigError` naming
-    the command that makes it when there is none."""
-    folder = Path(folder)
-    make = "python -m jaxloc.sweep grid_world" + (" --quick" if folder.name == "quick" else "")
-    if not (folder / "config.json").is_file() or not (folder / "checkpoints").is_dir():
-        raise ConfigError(f"no grid-world run in {folder} (its config.json and checkpoints/ "
-                          f"are missing); make it with: {make}")
-    if not (folder / "metrics.npz").is_file():
-        raise ConfigError(f"the grid-world run in {folder} is unfinished; finish it with: "
-                          f"{make} --resume")
-    try:
-        return config_lib.from_dict(Config, json.loads((folder / "config.json").read_text()))
-    except (ValueError, ConfigError) as err:
-        raise ConfigError(f"{folder / 'config.json'} is not a grid-world configuration: "
-                          f"{err}") from None
+    """The configuration of the finished grid-world run in `folder` (`ConfigError` naming
+    the command that makes it when there is none)."""
+    return common.finished_run_config(folder, "grid_world", Config)
 
 
 def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
@@ -196,19 +181,9 @@ def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
     "seed" [n], "params": {name: [n, ...]}}` in plan order.
     """
     cfg = check_finished_run(folder)
-    store = Checkpoints(Path(folder).resolve() / "checkpoints", create=False)
-    try:
-        saved = store.restore_latest()
-    except NoCheckpointError as err:
-        raise ConfigError(str(err)) from None
-    finally:
-        store.close()
-    n_chunks = cfg.sweep.passes // cfg.sweep.chunk_passes
-    if int(saved["next_chunk"]) != n_chunks:
-        raise ConfigError(f"the newest checkpoint in {folder} is from chunk "
-                          f"{int(saved['next_chunk'])} of {n_chunks}, not the end of the run")
+    states = common.final_states(folder, cfg.sweep)
     groups = []
-    for ((n, h), records), state in zip(group_records(cfg), saved["states"]):
+    for ((n, h), records), state in zip(group_records(cfg), states):
         params = {k: np.asarray(v) for k, v in state["params"].items()}
         if params["w_in"].shape != (len(records), grid_world.N_IN, h):
             raise ConfigError(f"checkpoint in {folder} does not match its config.json")

@@ -89,6 +89,14 @@ def validate(cfg: Config) -> None:
             f"must be a multiple of schedule.epoch ({s.epoch})")
     require(total % s.chunk_episodes == 0, f"schedule: training + greedy episodes ({total}) "
             f"must be a multiple of schedule.chunk_episodes ({s.chunk_episodes})")
+    check_agent(a)
+    source_cfg = source_sweep.check_finished_run(source_folder(cfg))
+    missing = sorted(set(cfg.source.horizons) - set(source_cfg.grid.horizons))
+    require(not missing, f"source.horizons {missing} are not in the grid-world run in "
+            f"{source_folder(cfg)} (it has {list(source_cfg.grid.horizons)})")
+
+
+def check_agent(a: AgentSection) -> None:
     require(a.q_hidden > 0, f"agent.q_hidden must be > 0, got {a.q_hidden}")
     require(a.lr > 0, f"agent.lr must be > 0, got {a.lr}")
     require(0 <= a.momentum < 1, f"agent.momentum must be in [0, 1), got {a.momentum}")
@@ -98,10 +106,6 @@ def validate(cfg: Config) -> None:
             f"{a.epsilon_max}")
     require(a.good_below <= a.end_above, f"agent.good_below ({a.good_below}) exceeds "
             f"agent.end_above ({a.end_above})")
-    source_cfg = source_sweep.check_finished_run(source_folder(cfg))
-    missing = sorted(set(cfg.source.horizons) - set(source_cfg.grid.horizons))
-    require(not missing, f"source.horizons {missing} are not in the grid-world run in "
-            f"{source_folder(cfg)} (it has {list(source_cfg.grid.horizons)})")
 
 
 def agent_params(a: AgentSection) -> rl.Agent:

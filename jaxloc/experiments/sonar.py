@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloc import autoencoder, control, elman, metrics, results
-from jaxloc.config import require
+from jaxloc.config import ConfigError, require
 from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import common
 
@@ -196,6 +196,23 @@ def make_plan(cfg: Config) -> common.Plan:
                        chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
 
 
+def check_finished_run(folder: Path) -> Config:
+    return common.finished_run_config(folder, "sonar", Config)
+
+
+def trained_networks(folder: Path, horizon: int, hidden: int) -> tuple[Config, dict]:
+    """`(config, params)` of a finished sonar run's final `horizon`-step, `hidden`-unit
+    networks, `params` stacked over its experiments (`{name: [seeds, ...]}`)."""
+    cfg = check_finished_run(folder)
+    confs = configurations(cfg)
+    wanted = {"horizon": horizon, "hidden": hidden}
+    if wanted not in confs:
+        raise ConfigError(f"the sonar run in {folder} has no {horizon}-step {hidden}-hidden "
+                          "networks")
+    state = common.final_states(folder, cfg.sweep)[confs.index(wanted)]
+    return cfg, {k: np.asarray(v) for k, v in state["params"].items()}
+
+
 def init(spec: GroupSpec, row, data):
     return common.init_network(spec.root_seed, row, spec.n_in, spec.hidden, spec.horizon)
 
@@ -224,21 +241,25 @@ def block(spec: GroupSpec, state, row, data, eval_index):
 
 # --- after training: online error and control -------------------------------------------
 
-def perturbed_starts(cfg: Config) -> np.ndarray:
-    """`[starts, 3]` poses around the training route's start (SPEC §4), the same for
-    every method: heading +-heading_deg, forward up to `forward` m or back up to `back`,
-    sideways up to `sideways` (uniform)."""
-    c = cfg.control
+def perturbed_starts(c: ControlSection, key, n: int) -> jax.Array:
+    """`[n, 3]` poses around the training route's start (SPEC §4): heading
+    +-`heading_deg`, forward up to `forward` m or back up to `back`, sideways up to
+    `sideways` (uniform)."""
     nominal = hospital.start_pose(hospital.routes()["training"])
-    key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), 200)
     k1, k2, k3 = jax.random.split(key, 3)
-    turn = np.deg2rad(c.heading_deg) * jax.random.uniform(k1, (c.starts,), minval=-1, maxval=1)
-    along = jax.random.uniform(k2, (c.starts,), minval=-c.back, maxval=c.forward)
-    side = jax.random.uniform(k3, (c.starts,), minval=-c.sideways, maxval=c.sideways)
+    turn = np.deg2rad(c.heading_deg) * jax.random.uniform(k1, (n,), minval=-1, maxval=1)
+    along = jax.random.uniform(k2, (n,), minval=-c.back, maxval=c.forward)
+    side = jax.random.uniform(k3, (n,), minval=-c.sideways, maxval=c.sideways)
     h = nominal[2]
     x = nominal[0] + along * np.cos(h) - side * np.sin(h)
     y = nominal[1] + along * np.sin(h) + side * np.cos(h)
-    return np.stack([x, y, nominal[2] + turn], axis=1).astype(np.float32)
+    return jnp.stack([x, y, nominal[2] + turn], axis=1).astype(jnp.float32)
+
+
+def control_starts(cfg: Config) -> np.ndarray:
+    """The `control.starts` perturbed starts every method is compared from."""
+    key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), 200)
+    return np.asarray(perturbed_starts(cfg.control, key, cfg.control.starts))
 
 
 def control_outcomes(cfg: Config, data, params) -> dict[str, np.ndarray]:
@@ -252,7 +273,7 @@ def control_outcomes(cfg: Config, data, params) -> dict[str, np.ndarray]:
     commands = jnp.argmax(data["training_x"][:, -sonar.N_COMMANDS:], axis=1)
     first = commands[0]
     key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), 300)
-    starts = jnp.asarray(perturbed_starts(cfg))
+    starts = jnp.asarray(control_starts(cfg))
 
     def encoder(readings):
         return autoencoder.encode(data["autoencoder"], readings)

@@ -1,0 +1,204 @@
+"""Q-learning from prediction error for the sonar robot (SPEC.md §4), on the trained
+networks of a finished sonar run (read from its checkpoints).
+
+One agent per longest-horizon, largest network of the run (10 runs at the paper scale)
+[ours: the runs differ in the network as well as in their own keys]. Every episode starts
+from a fresh draw of the perturbed-start distribution; the reward is 1 for online error
+below `good_below`, `middle` below `end_above`, and the episode ends above it. At the end
+(`finish`) every agent drives greedily from the sonar run's own perturbed starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxloc import autoencoder, results, rl
+from jaxloc.config import require
+from jaxloc.envs import hospital, sonar
+from jaxloc.experiments import common, grid_world_rl
+from jaxloc.experiments import sonar as source_sweep
+
+METRICS = ("steps", "arrived", "collisions", "ended_by_error")
+EXTRA_FILES = ("greedy.npz", "greedy.json")
+
+
+@dataclasses.dataclass(frozen=True)
+class SourceSection:
+    results: str = "results/sonar"  # a finished sonar run (relative to the repo)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduleSection:
+    episodes: int = 20_000
+    epoch: int = 100
+    chunk_episodes: int = 1_000
+    max_steps: int = 700
+    root_seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentSection(grid_world_rl.AgentSection):
+    """SPEC §4: discount 0.96, epsilon 0.01, reward 1 / 0.1 / end at 0.03 / 0.1875."""
+
+    discount: float = 0.96
+    epsilon_min: float = 0.01
+    epsilon_max: float = 0.01
+    good_below: float = 0.03
+    end_above: float = 0.1875
+    middle: float = 0.1
+    end_reward: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    source: SourceSection = SourceSection()
+    schedule: ScheduleSection = ScheduleSection()
+    agent: AgentSection = AgentSection()
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupSpec:
+    hidden: int
+    q_hidden: int
+    schedule: ScheduleSection
+    control: source_sweep.ControlSection
+    robot: source_sweep.RobotSection
+
+
+def source_folder(cfg: Config) -> Path:
+    folder = Path(cfg.source.results)
+    return folder if folder.is_absolute() else results.REPO / folder
+
+
+def validate(cfg: Config) -> None:
+    s = cfg.schedule
+    for name in ("episodes", "epoch", "chunk_episodes", "max_steps"):
+        require(getattr(s, name) > 0, f"schedule.{name} must be > 0, got {getattr(s, name)}")
+    require(s.root_seed >= 0, f"schedule.root_seed must be >= 0, got {s.root_seed}")
+    require(s.chunk_episodes % s.epoch == 0, f"schedule.chunk_episodes ({s.chunk_episodes}) "
+            f"must be a multiple of schedule.epoch ({s.epoch})")
+    require(s.episodes % s.chunk_episodes == 0, f"schedule.episodes ({s.episodes}) must be a "
+            f"multiple of schedule.chunk_episodes ({s.chunk_episodes})")
+    grid_world_rl.check_agent(cfg.agent)
+    source_sweep.check_finished_run(source_folder(cfg))
+
+
+def make_plan(cfg: Config) -> common.Plan:
+    validate(cfg)
+    source_cfg = source_sweep.check_finished_run(source_folder(cfg))
+    n, h = max(source_cfg.grid.horizons), max(source_cfg.grid.hidden)
+    _, params = source_sweep.trained_networks(source_folder(cfg), n, h)
+    seeds = params["w_in"].shape[0]
+    rows = {"config_id": np.zeros(seeds, np.int32), "seed": np.arange(seeds, dtype=np.int32),
+            **{f"net_{k}": v for k, v in params.items()}}
+    source_data = source_sweep.make_data(source_cfg)
+    data = {"autoencoder": source_data["autoencoder"], "walls": jnp.asarray(hospital.walls()),
+            "goal": jnp.asarray(hospital.routes()["training"][-1]),
+            "sonar": source_sweep.sonar_params(source_cfg.robot),
+            "agent": grid_world_rl.agent_params(cfg.agent),
+            "starts": jnp.asarray(source_sweep.control_starts(source_cfg))}
+    spec = GroupSpec(hidden=h, q_hidden=cfg.agent.q_hidden, schedule=cfg.schedule,
+                     control=source_cfg.control, robot=source_cfg.robot)
+    group = common.Group(name=f"n{n}_h{h}", static=spec, rows=rows)
+    s = cfg.schedule
+    return common.Plan(groups=(group,), data=data, metric_names=METRICS, passes=s.episodes,
+                       eval_every=s.epoch, chunk_passes=s.chunk_episodes,
+                       configurations=({"horizon": n, "hidden": h},), unit="episode")
+
+
+def init(spec: GroupSpec, row, data):
+    key = common.experiment_key(spec.schedule.root_seed, row["config_id"], row["seed"])
+    n_in = data["autoencoder"]["w_enc"].shape[1] + sonar.N_MOTOR + spec.hidden
+    q = rl.init_q(jax.random.fold_in(key, 0), n_in, spec.q_hidden, sonar.N_COMMANDS)
+    return {"q": q, "velocity": jax.tree.map(jnp.zeros_like, q)}
+
+
+def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, record: int = 0):
+    def encoder(readings):
+        return autoencoder.encode(data["autoencoder"], readings)
+
+    task = rl.sonar_task(data["walls"], data["sonar"], encoder, data["goal"],
+                         spec.control.arrive_radius, record_steps=record)
+    env, stats = rl.sonar_start(start, record_steps=record)
+    net = grid_world_rl.network(row)
+    return rl.q_episode(key, q, velocity, net, data["agent"], task, env, stats,
+                        lambda t: eps, learn, spec.schedule.max_steps)
+
+
+def block(spec: GroupSpec, state, row, data, eval_index):
+    """One epoch: `(state, means of steps, arrived, collisions, ended_by_error)`."""
+    s = spec.schedule
+    key = jax.random.fold_in(
+        common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
+
+    def one(carry, i):
+        q, velocity = carry
+        k = jax.random.fold_in(key, eval_index * s.epoch + i)
+        k_start, k_run = jax.random.split(k)
+        start = source_sweep.perturbed_starts(spec.control, k_start, 1)[0]
+        q, velocity, stats, steps = episode(spec, q, velocity, row, data, k_run, start,
+                                            data["agent"].epsilon_max, True)
+        values = jnp.stack([steps.astype(jnp.float32),
+                            (stats["arrived_at"] >= 0).astype(jnp.float32),
+                            stats["collisions"].astype(jnp.float32),
+                            (steps < s.max_steps).astype(jnp.float32)])
+        return (q, velocity), values
+
+    (q, velocity), values = jax.lax.scan(one, (state["q"], state["velocity"]),
+                                         jnp.arange(s.epoch))
+    return {"q": q, "velocity": velocity}, values.mean(axis=0)
+
+
+def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
+    """Every agent drives greedily (no exploration, no learning) from the sonar run's
+    perturbed starts; writes `greedy.npz` and `greedy.json`."""
+    group, data = plan.groups[0], plan.data
+    spec, s = group.static, cfg.schedule
+    route = hospital.routes()["training"]
+    second_leg = jnp.asarray(0.5 * (route[1] + route[2]))
+
+    @jax.jit
+    def drive_all(q, row):
+        keys = jax.random.split(jax.random.fold_in(
+            common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 2),
+            data["starts"].shape[0])
+
+        def one(start, key):
+            _, _, stats, steps = episode(spec, q, jax.tree.map(jnp.zeros_like, q), row, data,
+                                         key, start, 0.0, False, record=s.max_steps)
+            return stats, steps
+
+        return jax.vmap(one)(data["starts"], keys)
+
+    per_agent, arrays = [], {}
+    for i in range(group.size):
+        row = {k: jnp.asarray(v[i]) for k, v in group.rows.items()}
+        q = jax.tree.map(lambda a, i=i: jnp.asarray(a[i]), states[0]["q"])
+        stats, steps = jax.device_get(drive_all(q, row))
+        visited = np.arange(s.max_steps)[None, :] < steps[:, None]
+        near = np.linalg.norm(stats["positions"] - np.asarray(second_leg), axis=-1)
+        missed = np.where(visited, near, np.inf).min(axis=1) > spec.control.corner_radius
+        per_agent.append({
+            "seed": i, "not_ended_by_error": int((steps >= s.max_steps).sum()),
+            "arrivals": int((stats["arrived_at"] >= 0).sum()),
+            "runs_with_collisions": int((stats["collisions"] > 0).sum()),
+            "collisions": int(stats["collisions"].sum()),
+            "first_corner_missed": int(missed.sum()), "mean_steps": float(steps.mean())})
+        for k, v in (("positions", stats["positions"]), ("collided", stats["collided"]),
+                     ("steps", steps), ("collisions", stats["collisions"]),
+                     ("arrived_at", stats["arrived_at"])):
+            arrays.setdefault(k, []).append(v)
+    stacked = {k: np.stack(v) for k, v in arrays.items()}
+    stacked.update(starts=np.asarray(data["starts"]), walls=hospital.walls(),
+                   route_training=route)
+    totals = {k: sum(a[k] for a in per_agent) for k in per_agent[0]
+              if k not in ("seed", "mean_steps")}
+    results.atomic_write_npz(out / "greedy.npz", **stacked)
+    results.atomic_write_json(out / "greedy.json", {
+        "starts": int(data["starts"].shape[0]), "max_steps": s.max_steps, "per_agent": per_agent,
+        "totals": totals})
