@@ -40,7 +40,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxloc import config as config_lib  # noqa: E402
-from jaxloc import control, elman, metrics  # noqa: E402
+from jaxloc import control, elman  # noqa: E402
 from jaxloc.envs import grid_world as env  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world  # noqa: E402
@@ -104,12 +104,12 @@ class PaddedGridWorld:
         (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
                                                           length=base.eval_every)
 
-        def error(name: str, weight=None):
-            return padded_offline_error(params, seed_data[f"{name}_x"], seed_data[f"{name}_len"],
-                                        hidden, horizon, weight)
+        def error(name: str, count=None):
+            return grid_world.mean_offline_error(params, seed_data[f"{name}_x"],
+                                                 seed_data[f"{name}_len"], count,
+                                                 active_hidden=hidden, horizon=horizon)
 
-        in_training_set = (jnp.arange(seed_data["train_len"].shape[0]) < n_logs)
-        errors = [error("train", in_training_set.astype(jnp.float32))]
+        errors = [error("train", n_logs)]
         errors += [error(name) for name in grid_world.EVAL_SETS]
         # Padded hidden units have zero outgoing weights: the unmasked forward of the
         # controller predicts exactly what the true-shape model does.
@@ -122,19 +122,6 @@ class PaddedGridWorld:
         values = jnp.stack(errors + [distance.astype(jnp.float32),
                                      completion.astype(jnp.float32), losses.mean()])
         return {"params": params, "velocity": velocity, "passes": passes}, values
-
-
-def padded_offline_error(params, x, length, hidden, horizon, weight=None):
-    """`grid_world.mean_offline_error` of a padded model with true `hidden` and `horizon`."""
-    def one(x_log, n):
-        preds, _ = elman.predict_log(params, x_log, n, active_hidden=hidden)
-        return metrics.masked_mean(
-            metrics.offline_prediction_error(preds, x_log, n, horizon=horizon), n)
-
-    errors = jax.vmap(one)(x, length)
-    if weight is None:
-        return errors.mean()
-    return jnp.sum(errors * weight) / jnp.sum(weight)
 
 
 def padded_plan(plan: exp_common.Plan) -> exp_common.Plan:

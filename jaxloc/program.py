@@ -44,18 +44,23 @@ def parse_strategy(name: str) -> tuple[str, int]:
 CPU_CACHE_BUDGET = 512 * 1024
 
 
-def auto_strategies(experiment, plan: Plan, platform: str) -> list[str]:
+def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None = None
+                    ) -> list[str]:
     """One strategy per group: `vmap` on accelerators; on CPU, chunks sized so that the
-    chunk's training state fits `CPU_CACHE_BUDGET`."""
+    chunk's training state fits `CPU_CACHE_BUDGET`, and (the largest such size) dividing
+    each device's share of the group, since a remainder compiles the body a second time."""
     if platform != "cpu":
         return ["vmap"] * len(plan.groups)
+    n_devices = n_devices or len(jax.devices())
     strategies = []
     for group in plan.groups:
         row = jax.tree.map(lambda column: column[0], group.rows)
         state = jax.eval_shape(lambda r, g=group: experiment.init(g.static, r, plan.data), row)
         state_bytes = sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(state))
-        k = max(1, CPU_CACHE_BUDGET // state_bytes)
-        strategies.append("map" if k == 1 else "vmap" if k >= group.size else f"chunk{k}")
+        share = -(-group.size // n_devices)
+        fits = max(1, CPU_CACHE_BUDGET // state_bytes)
+        k = max(d for d in range(1, min(fits, share) + 1) if share % d == 0)
+        strategies.append("map" if k == 1 else "vmap" if k == share else f"chunk{k}")
     return strategies
 
 

@@ -73,3 +73,22 @@ def test_new_log_length_does_not_recompile():
     for n in (5, 25):
         predict(params, x, jnp.int32(n))
     assert len(predicts) == 1
+
+
+def test_training_set_error_over_the_first_logs_only():
+    from jaxloc.experiments import grid_world as sweep_module
+
+    key = jax.random.key(5)
+    params = elman.init_params(key, 7, 6, 3)
+    x = jax.random.uniform(jax.random.fold_in(key, 1), (5, 30, 7))
+    length = jnp.array([30, 25, 20, 28, 10])
+    each = [sweep_module.mean_offline_error(params, x[i:i + 1], length[i:i + 1])
+            for i in range(5)]
+    np.testing.assert_allclose(sweep_module.mean_offline_error(params, x, length, 3),
+                               np.mean(each[:3]), rtol=1e-6)
+    np.testing.assert_allclose(sweep_module.mean_offline_error(params, x, length),
+                               np.mean(each), rtol=1e-6)
+    padded = elman.pad_params(params, 9, 5)
+    np.testing.assert_allclose(
+        sweep_module.mean_offline_error(padded, x, length, 2, active_hidden=6, horizon=3),
+        np.mean(each[:2]), rtol=1e-5)

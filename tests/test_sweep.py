@@ -131,3 +131,18 @@ def test_a_checkpoint_moves_between_device_counts(tiny_cfg):
     _, expect_second = one.chunk(states, one.evals_per_chunk)
     for got, want in zip(first + second, expect_first + expect_second):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+
+
+def test_auto_chunks_divide_each_devices_share(tiny_cfg, monkeypatch):
+    from jaxloc import program
+
+    cfg = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=6))
+    plan = grid_world.make_plan(cfg)  # groups of 12 experiments: 6 per device on 2 devices
+    state = grid_world.init(plan.groups[-1].static,
+                            jax.tree.map(lambda c: c[0], plan.groups[-1].rows), plan.data)
+    state_bytes = sum(leaf.nbytes for leaf in jax.tree.leaves(state))
+    monkeypatch.setattr(program, "CPU_CACHE_BUDGET", 4 * state_bytes)  # room for 4
+    strategies = program.auto_strategies(grid_world, plan, "cpu", n_devices=2)
+    assert strategies[-1] == "chunk3"  # 4 would leave a remainder of 2
+    assert program.auto_strategies(grid_world, plan, "cpu", n_devices=1)[-1] == "chunk4"
+    assert program.auto_strategies(grid_world, plan, "gpu") == ["vmap"] * len(plan.groups)

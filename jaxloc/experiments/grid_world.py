@@ -198,16 +198,20 @@ def init(spec: GroupSpec, row, data):
     return common.init_network(spec.root_seed, row, grid_world.N_IN, spec.hidden, spec.horizon)
 
 
-def mean_offline_error(params, x, length, weight=None):
-    """Mean over logs `x [L, T, d]` of each log's mean offline error; `weight [L]` selects."""
+def mean_offline_error(params, x, length, count=None, active_hidden=None, horizon=None):
+    """Mean over logs `x [L, T, d]` of each log's mean offline error; with `count` (traced)
+    over the first `count` logs only, at a cost that grows with `count`, not `L`.
+    `active_hidden` / `horizon` give the true shape of a padded model."""
     def one(x_log, n):
-        preds, _ = elman.predict_log(params, x_log, n)
-        return metrics.masked_mean(metrics.offline_prediction_error(preds, x_log, n), n)
+        preds, _ = elman.predict_log(params, x_log, n, active_hidden=active_hidden)
+        errors = metrics.offline_prediction_error(preds, x_log, n, horizon=horizon)
+        return metrics.masked_mean(errors, n)
 
-    errors = jax.vmap(one)(x, length)
-    if weight is None:
-        return errors.mean()
-    return jnp.sum(errors * weight) / jnp.sum(weight)
+    if count is None:
+        return jax.vmap(one)(x, length).mean()
+    total = jax.lax.fori_loop(0, count, lambda i, acc: acc + one(x[i], length[i]),
+                              jnp.float32(0.0))
+    return total / count
 
 
 def block(spec: GroupSpec, state, row, data, eval_index):
@@ -230,9 +234,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
                                                       length=spec.eval_every)
 
-    in_training_set = (jnp.arange(seed_data["train_len"].shape[0]) < n_logs).astype(jnp.float32)
-    errors = [mean_offline_error(params, seed_data["train_x"], seed_data["train_len"],
-                                 in_training_set)]
+    errors = [mean_offline_error(params, seed_data["train_x"], seed_data["train_len"], n_logs)]
     errors += [mean_offline_error(params, seed_data[f"{s}_x"], seed_data[f"{s}_len"])
                for s in EVAL_SETS]
     key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
