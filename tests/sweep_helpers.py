@@ -27,3 +27,14 @@ control_max_steps = 40
 [quick.sweep]
 passes = 20
 """
+
+
+def run_tiny(name: str, text: str, folder):
+    """Run sweep `name` from the sweep file `text` into `folder/run` (no figures)."""
+    from jaxloc import sweep
+
+    (folder / "sweep.toml").write_text(text)
+    out = folder / "run"
+    assert sweep.main([name, "--config", str(folder / "sweep.toml"), "--out", str(out),
+                       "--no-figures"]) == 0
+    return out

@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from sweep_helpers import TINY_GRID_WORLD
+from sweep_helpers import TINY_GRID_WORLD, run_tiny
 
-from jaxloc import localization, sweep
+from jaxloc import localization
 from jaxloc.envs import grid_world as gw
 
 
@@ -72,12 +72,7 @@ def test_teacher_index_follows_the_robot():
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("grid")
-    (folder / "tiny.toml").write_text(TINY_GRID_WORLD)
-    out = folder / "run"
-    assert sweep.main(["grid_world", "--config", str(folder / "tiny.toml"), "--out", str(out),
-                       "--no-figures"]) == 0
-    return out
+    return run_tiny("grid_world", TINY_GRID_WORLD, tmp_path_factory.mktemp("grid"))
 
 
 def test_cli_writes_scores_traces_and_figures(tiny_run, tmp_path, capsys):

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from sweep_helpers import TINY_GRID_WORLD
+from sweep_helpers import TINY_GRID_WORLD, run_tiny
 
 from jaxloc import elman, metrics, rl, sweep
 from jaxloc.envs import grid_world as gw
@@ -141,12 +141,7 @@ max_steps = 30
 
 @pytest.fixture(scope="module")
 def source_run(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("grid")
-    (folder / "tiny.toml").write_text(TINY_GRID_WORLD)
-    out = folder / "run"
-    assert sweep.main(["grid_world", "--config", str(folder / "tiny.toml"), "--out", str(out),
-                       "--no-figures"]) == 0
-    return out
+    return run_tiny("grid_world", TINY_GRID_WORLD, tmp_path_factory.mktemp("grid"))
 
 
 def test_checkpoint_loading_round_trip(source_run):

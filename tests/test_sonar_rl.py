@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from sweep_helpers import run_tiny
 from test_sonar_sweep import TINY_SONAR
 
 from jaxloc import sweep
@@ -12,12 +13,7 @@ from jaxloc import sweep
 
 @pytest.fixture(scope="module")
 def source_run(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("sonar")
-    (folder / "tiny.toml").write_text(TINY_SONAR)
-    out = folder / "run"
-    assert sweep.main(["sonar", "--config", str(folder / "tiny.toml"), "--out", str(out),
-                       "--no-figures"]) == 0
-    return out
+    return run_tiny("sonar", TINY_SONAR, tmp_path_factory.mktemp("sonar"))
 
 
 def rl_file(tmp_path, source):
