@@ -61,7 +61,7 @@ class ControlSection:
     starts: int = 30
     lookahead: int = 80
     max_steps: int = 700  # [ours] about 1.5 x the training log
-    arrive_radius: float = 0.5  # [ours] metres from the route's last waypoint
+    arrive_radius: float = 1.0  # [ours] m from the last waypoint (the teacher stops ~0.4 m short)
     corner_radius: float = 1.0  # [ours] "first corner made": within this of the second leg's middle
     heading_deg: float = 4.0
     forward: float = 2.0
