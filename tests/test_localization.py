@@ -7,7 +7,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from sweep_helpers import TINY_GRID_WORLD, run_tiny
 
 from jaxloc import localization
 from jaxloc.envs import grid_world as gw
@@ -71,8 +70,8 @@ def test_teacher_index_follows_the_robot():
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    return run_tiny("grid_world", TINY_GRID_WORLD, tmp_path_factory.mktemp("grid"))
+def tiny_run(tiny_grid_run):
+    return tiny_grid_run
 
 
 def test_cli_writes_scores_traces_and_figures(tiny_run, tmp_path, capsys):

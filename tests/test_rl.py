@@ -7,7 +7,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from sweep_helpers import TINY_GRID_WORLD, run_tiny
 
 from jaxloc import elman, metrics, rl, sweep
 from jaxloc.envs import grid_world as gw
@@ -140,8 +139,8 @@ max_steps = 30
 
 
 @pytest.fixture(scope="module")
-def source_run(tmp_path_factory):
-    return run_tiny("grid_world", TINY_GRID_WORLD, tmp_path_factory.mktemp("grid"))
+def source_run(tiny_grid_run):
+    return tiny_grid_run
 
 
 def test_checkpoint_loading_round_trip(source_run):
