@@ -153,9 +153,10 @@ def rl_training_figure(arrays: dict) -> Figure:
                     limits=(0, 100), color="tab:blue", linewidth=1.3)
     left.set_ylabel("episode length (steps)", fontsize=9)
     right.set_ylabel("episodes reaching the destination (%)", fontsize=9)
+    left.set_ylim(bottom=0)
+    right.set_ylim(-3, 103)
     for ax in (left, right):
         ax.set_xlabel("episodes", fontsize=9)
-        ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=8)
     fig.suptitle(f"Sonar: Q-learning from prediction error, per epoch (mean ± std over "
