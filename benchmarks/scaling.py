@@ -1,0 +1,341 @@
+"""How the cost of faithful training grows with the number of experiments (seeds), the log
+length, the hidden size and the device count (1 or 2 CPU devices).
+
+    python benchmarks/scaling.py            # full run -> results/benchmarks/scaling.*
+    python benchmarks/scaling.py --quick    # seconds, into a temporary folder
+
+One timed program per point: `jax.jit` of a `lax.scan` over `--passes` passes of
+`jaxloc.elman.train_pass`, vmapped over a batch of B independent experiments (own
+`elman.init_params` key and own random log `x [T, 7]` uniform in [0, 1] each, `length = T`
+passed per experiment as in the real runner, horizon 10, lr 1e-3, momentum 0.5). With 2
+devices the batch is split over them with `jax.shard_map` (B/2 experiments vmapped on each
+device). Every program is compiled ahead of time (`.lower().compile()`, compile seconds
+reported separately), run once untimed, then timed `--repeats` times; the best run counts.
+Cost is reported as seconds per pass (of all B experiments) and microseconds per
+experiment-step = time / (B * passes * (T - 1)). The batch, length and hidden sweeps run in
+one process that has 2 CPU devices but place everything on the first; the device sweep runs
+1 and 2 devices each in a subprocess of this script (the device count must be set before
+JAX starts). "Ratio to linear" of a point x is t(x) / (x / x0 * t(x0)) with x0 the sweep's
+first point and t the time per pass: 1 = exactly linear, below 1 = better than linear
+(fixed costs amortised), above 1 = worse. The "bend" of a sweep is the first point whose
+ratio to linear is more than 20 % above the lowest ratio seen before it (for the batch and
+length sweeps that is the same as the cost per experiment-step rising 20 % above the best
+so far). Two-device efficiency = t(1 device) / (2 * t(2 devices)).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import common  # before jax: it forces the CPU device count
+
+N_IN, HORIZON, LR, MOMENTUM = 7, 10, 1e-3, 0.5
+BEND_THRESHOLD = 0.2
+SWEEPS = ("batch", "length", "hidden", "devices")
+
+DEFAULTS = {
+    "batches": (1, 2, 4, 8, 16, 32, 64), "lengths": (40, 80, 160, 320),
+    "hiddens": (10, 20, 40, 80, 160), "base_batch": 16, "base_length": 160,
+    "base_hidden": 40, "device_batch": 32, "passes": 20, "repeats": 3,
+}
+QUICK = {
+    "batches": (1, 4), "lengths": (20, 40), "hiddens": (10, 20), "base_batch": 4,
+    "base_length": 40, "base_hidden": 10, "device_batch": 4, "passes": 2, "repeats": 2,
+}
+
+
+def time_point(batch: int, length: int, hidden: int, passes: int, repeats: int,
+               devices) -> dict:
+    """Build, compile, warm up and time one program; returns its timings."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
+
+    from jaxloc import elman
+
+    if batch % len(devices):
+        raise ValueError(f"batch {batch} does not split over {len(devices)} devices")
+    key_params, key_logs = jax.random.split(jax.random.key(0))
+    keys = jax.random.split(key_params, batch)
+    params = jax.vmap(lambda k: elman.init_params(k, N_IN, hidden, HORIZON))(keys)
+    velocity = elman.zeros_like(params)
+    x = jax.random.uniform(key_logs, (batch, length, N_IN), jnp.float32)
+    lengths = jnp.full((batch,), length, jnp.int32)
+
+    def one_experiment(params, velocity, x, length):
+        def one_pass(carry, _):
+            params, velocity = carry
+            params, velocity, loss = elman.train_pass(params, velocity, x, length,
+                                                      lr=LR, momentum=MOMENTUM)
+            return (params, velocity), loss
+
+        (params, velocity), losses = jax.lax.scan(one_pass, (params, velocity), None,
+                                                  length=passes)
+        return params, velocity, losses
+
+    program = jax.vmap(one_experiment)
+    if len(devices) > 1:
+        mesh = Mesh(np.array(devices), ("batch",))
+        spec = PartitionSpec("batch")
+        program = jax.shard_map(program, mesh=mesh, in_specs=spec, out_specs=spec,
+                                 check_vma=False)
+        sharding = NamedSharding(mesh, spec)
+    else:
+        sharding = SingleDeviceSharding(devices[0])
+    args = jax.block_until_ready(jax.device_put((params, velocity, x, lengths), sharding))
+
+    start = time.perf_counter()
+    compiled = jax.jit(program).lower(*args).compile()
+    compile_seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    first_run = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - start)
+    losses = np.asarray(out[2])
+    if not np.all(np.isfinite(losses)):
+        raise FloatingPointError(f"non-finite loss at batch {batch} length {length} "
+                                 f"hidden {hidden} devices {len(devices)}")
+    best = min(times)
+    return {
+        "batch": batch, "length": length, "hidden": hidden, "devices": len(devices),
+        "passes": passes,
+        "compile_seconds": compile_seconds,
+        "first_run_seconds": first_run,
+        "run_seconds": times,
+        "seconds_per_pass": best / passes,
+        "us_per_experiment_step": 1e6 * best / (batch * passes * (length - 1)),
+        "final_pass_mean_loss": float(losses[:, -1].mean()),
+    }
+
+
+def scaling_analysis(points: list[dict], axis: str, size) -> dict:
+    """Ratio to linear scaling from the first point, and the computed bend.
+
+    `size(point)` is the quantity cost should be linear in (B, T - 1, or hidden).
+    """
+    x0, t0 = size(points[0]), points[0]["seconds_per_pass"]
+    lowest, bend = math.inf, None
+    for i, point in enumerate(points):
+        ratio = point["seconds_per_pass"] / (size(point) / x0 * t0)
+        point["ratio_to_linear"] = ratio
+        if i > 0:
+            prev = points[i - 1]
+            point["local_exponent"] = (math.log(point["seconds_per_pass"] /
+                                                prev["seconds_per_pass"]) /
+                                       math.log(size(point) / size(prev)))
+        if bend is None and ratio > (1 + BEND_THRESHOLD) * lowest:
+            bend = point
+        lowest = min(lowest, ratio)
+    best = min(points, key=lambda p: p["us_per_experiment_step"])
+    if bend is None:
+        note = (f"no bend: the ratio to linear never rises more than "
+                f"{BEND_THRESHOLD:.0%} above its lowest so far (last point "
+                f"{points[-1]['ratio_to_linear']:.2f} x linear)")
+    else:
+        prior = min(p["ratio_to_linear"] for p in points[:points.index(bend)])
+        note = (f"bends at {axis} = {bend[axis]}: {bend['ratio_to_linear']:.2f} x linear, "
+                f"{bend['ratio_to_linear'] / prior - 1:.0%} above the lowest ratio before it "
+                f"({prior:.2f}); {bend['us_per_experiment_step']:.3g} us per experiment-step")
+    note += (f"; cheapest per experiment-step at {axis} = {best[axis]} "
+             f"({best['us_per_experiment_step']:.3g} us)")
+    return {"axis": axis, "points": points, "bend_at": None if bend is None else bend[axis],
+            "bend_note": note}
+
+
+def device_points(args) -> list[dict]:
+    """Run `--only devices --devices N` in a subprocess for N = 1 and 2; collect the JSON."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(common.REPO), env.get("PYTHONPATH"))
+                                        if p)
+    points = []
+    for count in (1, 2):
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--only", "devices",
+               "--devices", str(count), "--device-batch", str(args.device_batch),
+               "--base-length", str(args.base_length), "--base-hidden", str(args.base_hidden),
+               "--passes", str(args.passes), "--repeats", str(args.repeats)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+        if proc.returncode != 0:
+            raise RuntimeError(f"device subprocess {count} failed:\n{proc.stdout}\n"
+                               f"{proc.stderr}")
+        point = json.loads(proc.stdout.strip().splitlines()[-1])
+        points.append(point)
+        report(point)
+    return points
+
+
+def report(point: dict) -> None:
+    print(f"B {point['batch']:>3} T {point['length']:>3} H {point['hidden']:>3} "
+          f"{point['devices']}d: {point['us_per_experiment_step']:8.3f} us/exp-step, "
+          f"{point['seconds_per_pass'] * 1e3:8.2f} ms/pass, compile "
+          f"{point['compile_seconds']:.2f} s", flush=True)
+
+
+def benchmark(args) -> dict:
+    import jax
+
+    device = jax.devices()[:1]
+
+    measured = {}
+
+    def run(batch, length, hidden):
+        """One point; a shape already measured in another sweep is reused (as a copy)."""
+        if (batch, length, hidden) not in measured:
+            measured[batch, length, hidden] = time_point(batch, length, hidden, args.passes,
+                                                         args.repeats, device)
+            report(measured[batch, length, hidden])
+        return dict(measured[batch, length, hidden])
+
+    sweeps = {
+        "batch": scaling_analysis([run(b, args.base_length, args.base_hidden)
+                                   for b in args.batches], "batch", lambda p: p["batch"]),
+        "length": scaling_analysis([run(args.base_batch, t, args.base_hidden)
+                                    for t in args.lengths], "length",
+                                   lambda p: p["length"] - 1),
+        "hidden": scaling_analysis([run(args.base_batch, args.base_length, h)
+                                    for h in args.hiddens], "hidden", lambda p: p["hidden"]),
+    }
+    one, two = device_points(args)
+    efficiency = one["seconds_per_pass"] / (2 * two["seconds_per_pass"])
+    sweeps["devices"] = {
+        "axis": "devices", "points": [one, two],
+        "two_device_efficiency": efficiency,
+        "two_device_speedup": one["seconds_per_pass"] / two["seconds_per_pass"],
+        "final_loss_abs_difference": abs(one["final_pass_mean_loss"] -
+                                         two["final_pass_mean_loss"]),
+        "bend_note": (f"2 devices run {one['seconds_per_pass'] / two['seconds_per_pass']:.2f}"
+                      f" x as fast as 1 (efficiency {efficiency:.2f}; "
+                      + ("scales" if efficiency >= 1 - BEND_THRESHOLD else
+                         f"bends: more than {BEND_THRESHOLD:.0%} below linear") + ")"),
+    }
+    return {
+        "benchmark": "scaling",
+        "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
+        "settings": {
+            "smoke": args.smoke, "quick": args.smoke,
+            "batches": list(args.batches), "lengths": list(args.lengths),
+            "hiddens": list(args.hiddens), "base_batch": args.base_batch,
+            "base_length": args.base_length, "base_hidden": args.base_hidden,
+            "device_batch": args.device_batch, "passes": args.passes,
+            "repeats": args.repeats, "n_in": N_IN, "horizon": HORIZON, "lr": LR,
+            "momentum": MOMENTUM, "bend_threshold": BEND_THRESHOLD,
+            "devices_used": "batch/length/hidden sweeps: 1 device (cpu:0) of 2 available; "
+                            "devices sweep: 1 and 2 devices, each in its own process",
+        },
+        "sweeps": sweeps,
+    }
+
+
+def to_markdown(result: dict, info: dict, command: str) -> str:
+    s, sweeps = result["settings"], result["sweeps"]
+
+    def sweep_table(name: str, axis_label: str) -> str:
+        rows = [[p[name], p["seconds_per_pass"] * 1e3, p["us_per_experiment_step"],
+                 p["ratio_to_linear"], p.get("local_exponent", "-"), p["compile_seconds"]]
+                for p in sweeps[name]["points"]]
+        return common.markdown_table([axis_label, "ms / pass", "us / exp-step",
+                                      "ratio to linear", "local exponent", "compile s"], rows)
+
+    dev = sweeps["devices"]
+    dev_rows = [[p["devices"], p["seconds_per_pass"] * 1e3, p["us_per_experiment_step"],
+                 p["compile_seconds"], p["final_pass_mean_loss"]] for p in dev["points"]]
+    return "\n".join([
+        "# Scaling of faithful training: experiments, log length, hidden size, devices\n",
+        common.machine_markdown(info, command),
+        f"Method: {result['method']}\n",
+        f"{s['passes']} passes per timed run, best of {s['repeats']} runs; horizon "
+        f"{s['horizon']}, {s['n_in']} inputs. {s['devices_used']}.\n",
+        f"## Batch B (experiments), T = {s['base_length']}, hidden {s['base_hidden']}, "
+        "1 device\n",
+        sweep_table("batch", "B"),
+        f"Bend: {sweeps['batch']['bend_note']}.\n",
+        f"## Log length T, B = {s['base_batch']}, hidden {s['base_hidden']}, 1 device "
+        "(linear in T - 1 steps)\n",
+        sweep_table("length", "T"),
+        f"Bend: {sweeps['length']['bend_note']}.\n",
+        f"## Hidden size, B = {s['base_batch']}, T = {s['base_length']}, 1 device "
+        "(ratio to linear in hidden)\n",
+        sweep_table("hidden", "hidden"),
+        f"Bend: {sweeps['hidden']['bend_note']}.\n",
+        f"## Devices, B = {s['device_batch']}, T = {s['base_length']}, hidden "
+        f"{s['base_hidden']} (one process per device count)\n",
+        common.markdown_table(["devices", "ms / pass", "us / exp-step", "compile s",
+                               "final-pass mean loss"], dev_rows),
+        f"Two-device efficiency t1 / (2 t2) = {dev['two_device_efficiency']:.3g} "
+        f"(speed-up {dev['two_device_speedup']:.3g}); |loss difference| "
+        f"{dev['final_loss_abs_difference']:.2g}. {dev['bend_note']}.\n",
+    ])
+
+
+def parse_ints(text: str) -> tuple[int, ...]:
+    return tuple(int(v) for v in text.split(","))
+
+
+def parse_args(argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", "--smoke", dest="smoke", action="store_true",
+                        help="seconds: two points per sweep, tiny shapes (writes to a "
+                             "temporary folder unless --out)")
+    parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
+    parser.add_argument("--batches", type=parse_ints)
+    parser.add_argument("--lengths", type=parse_ints)
+    parser.add_argument("--hiddens", type=parse_ints)
+    for name in ("base_batch", "base_length", "base_hidden", "device_batch", "passes",
+                 "repeats"):
+        parser.add_argument("--" + name.replace("_", "-"), type=int)
+    parser.add_argument("--only", choices=["devices"], help=argparse.SUPPRESS)
+    parser.add_argument("--devices", type=int, choices=[1, 2], help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    defaults = QUICK if args.smoke else DEFAULTS
+    for name, value in defaults.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    if min((*args.lengths, args.base_length)) < 2:
+        parser.error("log lengths must be at least 2")
+    if args.device_batch % 2:
+        parser.error("--device-batch must be even (it is split over 2 devices)")
+    if (args.only is None) != (args.devices is None):
+        parser.error("--only devices and --devices go together")
+    return args
+
+
+def device_main(args) -> int:
+    """Hidden mode: one device-sweep point on `--devices` devices, printed as JSON."""
+    common.force_cpu_devices(args.devices)
+    import jax
+
+    devices = jax.devices()
+    assert len(devices) == args.devices, devices
+    point = time_point(args.device_batch, args.base_length, args.base_hidden, args.passes,
+                       args.repeats, devices)
+    point["device_list"] = [str(d) for d in devices]
+    print(json.dumps(point))
+    return 0
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.only == "devices":
+        return device_main(args)
+    common.force_cpu_devices(2)
+    out = common.output_folder(args.out, args.smoke)
+    command, info = common.command_line(), common.machine_info()
+    result = {"command": command, "machine": info, **benchmark(args)}
+    paths = common.write_result(out, "scaling", result, to_markdown(result, info, command))
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
