@@ -165,17 +165,19 @@ def rl_training_figure(arrays: dict) -> Figure:
 
 
 def greedy_figure(greedy: dict, summary: dict) -> Figure:
-    """Greedy trajectories of the first agent from every perturbed start."""
+    """Greedy trajectories from every perturbed start, of the agent whose drives last
+    longest on average (the most informative one to look at)."""
     fig = plots.new_figure(12.0, 6.6)
-    first = summary["per_agent"][0]
-    steps = greedy["steps"][0]
-    runs = [p[:n] for p, n in zip(greedy["positions"][0], steps)]
-    hits = np.concatenate([p[:n][c[:n]] for p, c, n in zip(greedy["positions"][0],
-                                                           greedy["collided"][0], steps)])
-    title = (f"greedy Q-learning policy (run 0): {first['not_ended_by_error']}/"
+    agent = int(np.argmax([a["mean_steps"] for a in summary["per_agent"]]))
+    first = summary["per_agent"][agent]
+    steps = greedy["steps"][agent]
+    runs = [p[:n] for p, n in zip(greedy["positions"][agent], steps)]
+    hits = np.concatenate([p[:n][c[:n]] for p, c, n in zip(greedy["positions"][agent],
+                                                           greedy["collided"][agent], steps)])
+    title = (f"greedy policy of run {agent} (longest drives): {first['not_ended_by_error']}/"
              f"{summary['starts']} not ended by the error limit, {first['arrivals']} arrive, "
              f"{first['runs_with_collisions']} collide, first corner missed "
-             f"{first['first_corner_missed']} times")
+             f"{first['first_corner_missed']}x")
     draw_map(fig.add_subplot(), greedy["walls"], {"training": greedy["route_training"]},
              {"training": runs}, collisions={"training": hits.reshape(-1, 2)}, title=title)
     return fig
