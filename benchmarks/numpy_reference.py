@@ -319,16 +319,17 @@ def make_teacher_log(seed: int = 0, max_log_len: int = 200) -> tuple[np.ndarray,
 
 def time_train_step(
     n_hidden: int, horizon: int, dtype: DTypeLike = np.float32, passes: int = 3,
-    seed: int = 0,
+    seed: int = 0, log: tuple[np.ndarray, int] | None = None,
 ) -> float:
-    """Seconds per training step of the NumPy reference on a grid-world log (n_in 7).
+    """Seconds per training step of the NumPy reference on `log = (x [T, n_in], length)`
+    (default: a grid-world teacher log, n_in 7).
 
     Times `passes` full passes (velocity carried across them) after one untimed warm-up
     pass, and divides by the number of updating steps (`length - 1` per pass).
     """
-    x, length = make_teacher_log(seed)
-    x = x.astype(dtype)
-    params = init_params(np.random.default_rng(seed), N_IN, n_hidden, horizon, dtype)
+    x, length = make_teacher_log(seed) if log is None else log
+    x = np.asarray(x, dtype)
+    params = init_params(np.random.default_rng(seed), x.shape[1], n_hidden, horizon, dtype)
     velocity = {k: np.zeros_like(v) for k, v in params.items()}
     params, velocity, _ = train_pass(params, velocity, x, length, dtype=dtype)  # warm-up
     start = time.perf_counter()

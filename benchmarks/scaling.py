@@ -7,7 +7,8 @@ length, the hidden size and the device count (1 or 2 CPU devices).
 One timed program per point: `jax.jit` of a `lax.scan` over `--passes` passes of
 `jaxloc.elman.train_pass`, vmapped over a batch of B independent experiments (own
 `elman.init_params` key and own random log `x [T, 7]` uniform in [0, 1] each, `length = T`
-passed per experiment as in the real runner, horizon 10, lr 1e-3, momentum 0.5). With 2
+passed per experiment and one trip count `steps = T - 1` for the batch as in the grid-world
+sweep, horizon 10, lr 1e-3, momentum 0.5). With 2
 devices the batch is split over them with `jax.shard_map` (B/2 experiments vmapped on each
 device). Every program is compiled ahead of time (`.lower().compile()`, compile seconds
 reported separately), run once untimed, then timed `--repeats` times; the best run counts.
@@ -71,15 +72,9 @@ def time_point(batch: int, length: int, hidden: int, passes: int, repeats: int,
     lengths = jnp.full((batch,), length, jnp.int32)
 
     def one_experiment(params, velocity, x, length):
-        def one_pass(carry, _):
-            params, velocity = carry
-            params, velocity, loss = elman.train_pass(params, velocity, x, length,
-                                                      lr=LR, momentum=MOMENTUM)
-            return (params, velocity), loss
-
-        (params, velocity), losses = jax.lax.scan(one_pass, (params, velocity), None,
-                                                  length=passes)
-        return params, velocity, losses
+        # One trip count for the batch, as the grid-world sweep runs (`train_pass(steps=)`).
+        return elman.train_passes(params, velocity, x[None], length[None], passes, lr=LR,
+                                  momentum=MOMENTUM, steps=x.shape[0] - 1)
 
     program = jax.vmap(one_experiment)
     if len(devices) > 1:

@@ -91,18 +91,12 @@ class PaddedGridWorld:
         seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
         n_logs, hidden, horizon = row["train_logs"], row["hidden"], row["horizon"]
 
-        def one_pass(carry, _):
-            params, velocity, passes = carry
-            log = passes % n_logs
-            params, velocity, loss = elman.train_pass(
-                params, velocity, seed_data["train_x"][log], seed_data["train_len"][log],
-                lr=row["lr"], momentum=row["momentum"], active_hidden=hidden,
-                active_horizon=horizon)
-            return (params, velocity, passes + 1), loss
-
-        carry = (state["params"], state["velocity"], state["passes"])
-        (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
-                                                          length=base.eval_every)
+        params, velocity, losses = elman.train_passes(
+            state["params"], state["velocity"], seed_data["train_x"], seed_data["train_len"],
+            base.eval_every, first_pass=state["passes"], n_logs=n_logs, lr=row["lr"],
+            momentum=row["momentum"], active_hidden=hidden, active_horizon=horizon,
+            steps=grid_world.longest_log(data) - 1)
+        passes = state["passes"] + base.eval_every
 
         def error(name: str, count=None):
             return grid_world.mean_offline_error(params, seed_data[f"{name}_x"],

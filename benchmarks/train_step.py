@@ -1,21 +1,24 @@
 """Microseconds per experiment-step of faithful training, per shape, batch strategy and
 device count, against the plain-NumPy reference measured in the same run.
 
-    python benchmarks/train_step.py            # full run -> results/benchmarks/train_step.*
-    python benchmarks/train_step.py --smoke    # seconds, into a temporary folder
+    python benchmarks/train_step.py                # grid world -> results/benchmarks/train_step.*
+    python benchmarks/train_step.py --world sonar  # -> results/benchmarks/train_step_sonar.*
+    python benchmarks/train_step.py --smoke        # seconds, into a temporary folder
 
 What is timed is the real runner: a `jaxloc.program.Program` over one shape group of the
-grid-world plan (3 training-log counts x `--seeds` seeds = 30 experiments by default, real
-teacher logs), whose per-experiment block is the training half of
-`jaxloc.experiments.grid_world.block` (the same `lax.scan` of `elman.train_pass` over
-`eval_every` passes, cycling through the training logs) with the evaluation left out. So
-the timings include the batch strategy (`jaxloc.program._apply`), the `shard_map` over
-1 or 2 CPU devices, buffer donation and the host round trip of one chunk, but no
-evaluation. One chunk = `--passes` passes of every experiment; it is compiled ahead of
-time (compile time reported separately), run once untimed, then timed `--repeats` times.
-A time per experiment-step is the chunk's wall time divided by the number of updating
-steps it performs (sum over experiments and passes of `length - 1` of the log trained on),
-so with 2 devices it is the combined throughput of both.
+sweep's plan (grid world: 3 training-log counts x `--seeds` seeds = 30 experiments by
+default, real teacher logs; sonar: `--seeds` experiments on the teacher's training drive
+coded by the autoencoder), whose per-experiment block is the training half of the sweep's
+block (`elman.train_passes` over `eval_every` passes, cycling through the training logs)
+with the evaluation left out. So the timings include the batch strategy
+(`jaxloc.program._apply`), the `shard_map` over 1 or 2 CPU devices, buffer donation and
+the host round trip of one chunk, but no evaluation. One chunk = `--passes` passes of
+every experiment; it is compiled ahead of time (compile time reported separately), run
+once untimed, then timed `--repeats` times. A time per experiment-step is the chunk's
+wall time divided by the number of updating steps it performs (sum over experiments and
+passes of `length - 1` of the log trained on), so with 2 devices it is the combined
+throughput of both. The NumPy reference trains on the same kind of log (for the sonar,
+the first experiment's training drive).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import statistics
 import sys
 import time
 import types
+from collections.abc import Callable
 from pathlib import Path
 
 import common  # before jax: it forces the CPU device count
@@ -38,43 +42,39 @@ import numpy_reference  # noqa: E402
 
 from jaxloc import elman  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
-from jaxloc.experiments import grid_world  # noqa: E402
+from jaxloc.experiments import grid_world, sonar  # noqa: E402
 from jaxloc.program import Program, auto_strategies, parse_strategy  # noqa: E402
 
-SHAPES = tuple((h, n) for n in (1, 10) for h in (20, 40, 80))  # (hidden, horizon)
-STRATEGIES = ("vmap", "map", "chunk2", "chunk5", "chunk15")
 DEVICE_COUNTS = (1, 2)
 TRAIN_LOGS = (1, 10, 100)
 
 
-def train_block(spec: grid_world.GroupSpec, state, row, data, eval_index):
-    """The training half of `grid_world.block`: `eval_every` faithful passes, no evaluation.
-
-    Returns `(state, [mean training loss])` so the runner has one metric to hand back.
-    """
-    del eval_index
-    train_x, train_len = data["train_x"][row["seed"]], data["train_len"][row["seed"]]
-    n_logs = row["train_logs"]
-
-    def one_pass(carry, _):
-        params, velocity, passes = carry
-        log = passes % n_logs
-        params, velocity, loss = elman.train_pass(params, velocity, train_x[log],
-                                                  train_len[log], lr=row["lr"],
-                                                  momentum=row["momentum"])
-        return (params, velocity, passes + 1), loss
-
-    carry = (state["params"], state["velocity"], state["passes"])
-    (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
-                                                      length=spec.eval_every)
-    return {"params": params, "velocity": velocity, "passes": passes}, losses.mean()[None]
+def grid_logs(row, data):
+    return (data["train_x"][row["seed"]], data["train_len"][row["seed"]], row["train_logs"],
+            grid_world.longest_log(data) - 1)
 
 
-# The grid-world experiment with its evaluation removed (same `init`, same training).
-TRAIN_ONLY = types.SimpleNamespace(init=grid_world.init, block=train_block)
+def sonar_logs(row, data):
+    return data["training_x"][None], data["training_len"][None], 1, None
 
 
-def make_plan(seeds: int, passes: int) -> exp_common.Plan:
+def train_only(experiment, logs) -> types.SimpleNamespace:
+    """`experiment` with its evaluation removed: the same `init`, and a block of
+    `eval_every` faithful passes over `logs(row, data) = (x [L, T, d], len [L], n_logs,
+    steps)` (as the sweep trains) that returns `(state, [mean training loss])`."""
+    def block(spec, state, row, data, eval_index):
+        x, length, n_logs, steps = logs(row, data)
+        params, velocity, losses = elman.train_passes(
+            state["params"], state["velocity"], x, length, spec.eval_every,
+            first_pass=state["passes"], n_logs=n_logs, lr=row["lr"], momentum=row["momentum"],
+            steps=steps)
+        passes = state["passes"] + spec.eval_every
+        return {"params": params, "velocity": velocity, "passes": passes}, losses.mean()[None]
+
+    return types.SimpleNamespace(init=experiment.init, block=block)
+
+
+def grid_plan(seeds: int, passes: int) -> exp_common.Plan:
     """The grid-world plan (six shape groups of 3 x `seeds` experiments, real teacher logs)
     with one block of `passes` passes per chunk."""
     sweep = exp_common.SweepSection(seeds=seeds, passes=passes, eval_every=passes,
@@ -83,22 +83,66 @@ def make_plan(seeds: int, passes: int) -> exp_common.Plan:
     return grid_world.make_plan(grid_world.Config(sweep=sweep, grid=grid))
 
 
-def steps_per_chunk(group: exp_common.Group, data, passes: int, chunk: int) -> int:
+def sonar_plan(seeds: int, passes: int) -> exp_common.Plan:
+    """The sonar plan (six shape groups of `seeds` experiments) with one block of `passes`
+    passes per chunk. The autoencoder trains 1,000 passes instead of 10,000: the codes'
+    values do not change the cost of a step."""
+    sweep = exp_common.SweepSection(seeds=seeds, passes=passes, eval_every=passes,
+                                    chunk_passes=passes)
+    abstraction = sonar.AbstractionSection(passes=1000, eval_every=1000)
+    return sonar.make_plan(sonar.Config(sweep=sweep, abstraction=abstraction))
+
+
+@dataclasses.dataclass(frozen=True)
+class World:
+    """One world's shapes (hidden, horizon), strategies, plan and training logs."""
+
+    shapes: tuple[tuple[int, int], ...]
+    strategies: tuple[str, ...]
+    make_plan: Callable[[int, int], exp_common.Plan]
+    experiment: types.SimpleNamespace
+    logs: Callable
+    train_len: str  # the data entry with the training logs' lengths
+    seeds: int
+    passes: int
+    result_name: str
+    experiments: str  # how a group is made up, for the report
+
+
+WORLDS = {
+    "grid_world": World(
+        shapes=tuple((h, n) for n in (1, 10) for h in (20, 40, 80)),
+        strategies=("vmap", "map", "chunk2", "chunk5", "chunk15"),
+        make_plan=grid_plan, experiment=train_only(grid_world, grid_logs), logs=grid_logs,
+        train_len="train_len", seeds=10, passes=20, result_name="train_step",
+        experiments=f"train logs {list(TRAIN_LOGS)} x {{seeds}} seeds"),
+    "sonar": World(
+        shapes=tuple((h, n) for n in (1, 80) for h in (20, 40, 80)),
+        strategies=("vmap", "map", "chunk5"),
+        make_plan=sonar_plan, experiment=train_only(sonar, sonar_logs), logs=sonar_logs,
+        train_len="training_len", seeds=10, passes=2, result_name="train_step_sonar",
+        experiments="{seeds} seeds on the training drive"),
+}
+
+
+def steps_per_chunk(world: World, group: exp_common.Group, data, passes: int,
+                    chunk: int) -> int:
     """Updating steps of every experiment of `group` during chunk number `chunk`."""
-    train_len = np.asarray(data["train_len"])
     total = 0
-    for seed, n_logs in zip(group.rows["seed"], group.rows["train_logs"], strict=True):
+    for i in range(group.size):
+        row = {name: column[i] for name, column in group.rows.items()}
+        _, length, n_logs, _ = world.logs(row, data)
         logs = np.arange(chunk * passes, (chunk + 1) * passes) % n_logs
-        total += int(np.maximum(train_len[seed][logs] - 1, 0).sum())
+        total += int(np.maximum(np.asarray(length)[logs] - 1, 0).sum())
     return total
 
 
-def time_program(plan: exp_common.Plan, group: exp_common.Group, strategy: str, devices,
-                 repeats: int) -> dict:
+def time_program(world: World, plan: exp_common.Plan, group: exp_common.Group, strategy: str,
+                 devices, repeats: int) -> dict:
     """Compile, warm up and time one chunk of training of `group` under `strategy`."""
     start = time.perf_counter()
     sub_plan = dataclasses.replace(plan, groups=(group,))
-    program = Program(TRAIN_ONLY, sub_plan, [strategy], devices=devices)
+    program = Program(world.experiment, sub_plan, [strategy], devices=devices)
     states = jax.block_until_ready(program.init())
     setup = time.perf_counter() - start
     compile_seconds = program.compile(states)
@@ -110,7 +154,7 @@ def time_program(plan: exp_common.Plan, group: exp_common.Group, strategy: str, 
         start = time.perf_counter()
         states, values = program.chunk(states, 0)
         times.append(time.perf_counter() - start)
-        steps.append(steps_per_chunk(group, plan.data, plan.passes, chunk))
+        steps.append(steps_per_chunk(world, group, plan.data, plan.passes, chunk))
     if not np.all(np.isfinite(values[0])):
         raise FloatingPointError(f"non-finite training loss in {group.name} / {strategy}")
     per_step = [t / s for t, s in zip(times, steps, strict=True)]
@@ -125,13 +169,14 @@ def time_program(plan: exp_common.Plan, group: exp_common.Group, strategy: str, 
     }
 
 
-def time_numpy(shapes, passes: int) -> list[dict]:
-    """`numpy_reference.time_train_step` in float32 and float64 for every shape."""
+def time_numpy(shapes, passes: int, log) -> list[dict]:
+    """`numpy_reference.time_train_step` on `log = (x, length)` in float32 and float64 for
+    every shape."""
     rows = []
     for hidden, horizon in shapes:
         row = {"hidden": hidden, "horizon": horizon}
         for dtype in (np.float32, np.float64):
-            seconds = numpy_reference.time_train_step(hidden, horizon, dtype, passes)
+            seconds = numpy_reference.time_train_step(hidden, horizon, dtype, passes, log=log)
             row[f"{np.dtype(dtype).name}_us_per_step"] = 1e6 * seconds
         rows.append(row)
     return rows
@@ -139,7 +184,8 @@ def time_numpy(shapes, passes: int) -> list[dict]:
 
 def benchmark(args) -> dict:
     """Every (shape, strategy, device count), then the NumPy reference."""
-    plan = make_plan(args.seeds, args.passes)
+    world = WORLDS[args.world]
+    plan = world.make_plan(args.seeds, args.passes)
     groups = {(g.static.hidden, g.static.horizon): g for g in plan.groups}
     rows = []
     for hidden, horizon in args.shapes:
@@ -147,31 +193,33 @@ def benchmark(args) -> dict:
         for strategy in args.strategies:
             row = {"hidden": hidden, "horizon": horizon, "strategy": strategy, "devices": {}}
             for count in DEVICE_COUNTS:
-                row["devices"][str(count)] = time_program(plan, group, strategy,
+                row["devices"][str(count)] = time_program(world, plan, group, strategy,
                                                           jax.devices()[:count], args.repeats)
                 print(f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7} {count} device(s):"
                       f" {row['devices'][str(count)]['us_per_step']:8.3f} us/step", flush=True)
             t1, t2 = (row["devices"][str(c)]["us_per_step"] for c in DEVICE_COUNTS)
             row["two_device_efficiency"] = t1 / (2 * t2)
             rows.append(row)
-    numpy_rows = time_numpy(args.shapes, args.numpy_passes)
+    first = {name: column[0] for name, column in plan.groups[0].rows.items()}
+    x, length, _, _ = world.logs(first, plan.data)
+    numpy_rows = time_numpy(args.shapes, args.numpy_passes, (np.asarray(x[0]), int(length[0])))
     auto = {}
     for hidden, horizon in args.shapes:
         one_group = dataclasses.replace(plan, groups=(groups[(hidden, horizon)],))
-        auto[f"{hidden}x{horizon}"] = auto_strategies(TRAIN_ONLY, one_group, "cpu")[0]
-    lengths = np.asarray(plan.data["train_len"])
+        auto[f"{hidden}x{horizon}"] = auto_strategies(world.experiment, one_group, "cpu")[0]
     return {
         "benchmark": "train_step",
         "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
         "settings": {
             "smoke": args.smoke,
+            "world": args.world,
             "seeds": args.seeds,
-            "train_logs": list(TRAIN_LOGS),
+            "experiments": world.experiments.format(seeds=args.seeds),
             "experiments_per_shape": groups[args.shapes[0]].size,
             "passes_per_run": args.passes,
             "repeats": args.repeats,
             "numpy_passes": args.numpy_passes,
-            "mean_log_length": float(lengths.mean()),
+            "mean_log_length": float(np.mean(plan.data[world.train_len])),
             "strategies": list(args.strategies),
             "device_counts": list(DEVICE_COUNTS),
             "auto_strategy": auto,
@@ -231,8 +279,8 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
         "# Training step: microseconds per experiment-step\n",
         common.machine_markdown(info, command),
         f"Method: {result['method']}\n",
-        f"{s['experiments_per_shape']} experiments per shape (train logs "
-        f"{s['train_logs']} x {s['seeds']} seeds), {s['passes_per_run']} passes per timed run,"
+        f"{s['experiments_per_shape']} experiments per shape ({s['experiments']}), "
+        f"{s['passes_per_run']} passes per timed run,"
         f" best of {s['repeats']} runs; NumPy: {s['numpy_passes']} passes, one log; mean log "
         f"length {s['mean_log_length']:.1f} steps.\n",
         "## Microseconds per experiment-step (best of runs; `Nd` = N CPU devices)\n",
@@ -256,33 +304,40 @@ def parse_shape(text: str) -> tuple[int, int]:
 
 def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--world", choices=sorted(WORLDS), default="grid_world",
+                        help="whose shapes and logs (default grid_world)")
     parser.add_argument("--smoke", action="store_true",
-                        help="seconds: one shape, vmap/map/chunk2, 2 seeds, 2 passes "
+                        help="seconds: one shape, two or three strategies, 2 seeds, 2 passes "
                              "(writes to a temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
     parser.add_argument("--shapes", type=lambda t: [parse_shape(s) for s in t.split(",")],
-                        help="comma-separated HIDDENxHORIZON (default: all six)")
+                        help="comma-separated HIDDENxHORIZON (default: all six of the world)")
     parser.add_argument("--strategies", type=lambda t: t.split(","),
-                        help=f"comma-separated batch strategies (default: {','.join(STRATEGIES)})")
-    parser.add_argument("--seeds", type=int, default=10, help="seeds per training-log count")
-    parser.add_argument("--passes", type=int, default=20, help="passes per timed run")
+                        help="comma-separated batch strategies (default: the world's list)")
+    parser.add_argument("--seeds", type=int,
+                        help="seeds (grid world: per training-log count; default 10)")
+    parser.add_argument("--passes", type=int,
+                        help="passes per timed run (default: grid world 20, sonar 2)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs")
     parser.add_argument("--numpy-passes", type=int, default=5)
     args = parser.parse_args(argv)
+    world = WORLDS[args.world]
     if args.smoke:
-        args.shapes = args.shapes or [(20, 1)]
-        args.strategies = args.strategies or ["vmap", "map", "chunk2"]
+        args.shapes = args.shapes or [world.shapes[0]]
+        args.strategies = args.strategies or list(world.strategies[:3])
         args.seeds, args.passes, args.repeats, args.numpy_passes = 2, 2, 2, 1
-    args.shapes = args.shapes or list(SHAPES)
-    args.strategies = args.strategies or list(STRATEGIES)
+    args.seeds = args.seeds or world.seeds
+    args.passes = args.passes or world.passes
+    args.shapes = args.shapes or list(world.shapes)
+    args.strategies = args.strategies or list(world.strategies)
     for strategy in args.strategies:
         try:
             parse_strategy(strategy)
         except ValueError as err:
             parser.error(str(err))
-    unknown = [s for s in args.shapes if s not in SHAPES]
+    unknown = [s for s in args.shapes if s not in world.shapes]
     if unknown:
-        parser.error(f"unknown shape {unknown[0]} (grid-world shapes: {SHAPES})")
+        parser.error(f"unknown shape {unknown[0]} ({args.world} shapes: {world.shapes})")
     return args
 
 
@@ -291,7 +346,8 @@ def main(argv=None) -> int:
     out = common.output_folder(args.out, args.smoke)
     command, info = common.command_line(), common.machine_info()
     result = {"command": command, "machine": info, **benchmark(args)}
-    paths = common.write_result(out, "train_step", result, to_markdown(result, info, command))
+    paths = common.write_result(out, WORLDS[args.world].result_name, result,
+                                to_markdown(result, info, command))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 

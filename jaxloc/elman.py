@@ -136,6 +136,7 @@ def train_pass(
     momentum=0.5,
     active_hidden=None,
     active_horizon=None,
+    steps=None,
 ):
     """One TRAINANTICIPATION pass over a log (SPEC §1).
 
@@ -143,6 +144,14 @@ def train_pass(
     multi-step loss, and update at once, `v = -lr * g + momentum * v; w = w + v`. Steps
     with no target (the last step, padding) change nothing. Returns
     `(params, velocity, loss)`, `loss` the mean per-step loss over the steps that trained.
+
+    The loop runs `length - 1` steps, or `steps` (at least `length - 1`) when given. Give
+    `steps` when this pass is vmapped over logs of different lengths: pass one bound for
+    the whole batch (the data's longest log - 1, not batched). A batched trip count makes
+    the vmapped loop select between old and new values of every weight at every step, and
+    XLA then copies all weights and velocities each step (about 1.5x the traffic of the
+    update itself; `benchmarks/profile.py`). Past `length - 1` the step is switched off
+    arithmetically (momentum 1, update 0), which leaves every value bit for bit unchanged.
     """
     _, _, horizon = shapes(params)
     targets, mask = targets_and_mask(x, length, horizon, active_horizon)
@@ -152,14 +161,51 @@ def train_pass(
     def body(t, carry):
         params, velocity, h_prev, loss_sum = carry
         grads, hidden, loss = step_gradient(params, x[t], h_prev, targets[t], mask[t], hidden_mask)
-        velocity = jax.tree.map(lambda v, g: momentum * v - lr * g, velocity, grads)
-        params = jax.tree.map(jnp.add, params, velocity)
+        # Past the log (no target) the gradient is exactly 0: keep v, add nothing to w.
+        on = (t < n_updates).astype(jnp.float32)
+        step_momentum = momentum * on + (1.0 - on)
+        velocity = jax.tree.map(lambda v, g: step_momentum * v - lr * g, velocity, grads)
+        params = jax.tree.map(lambda w, v: w + on * v, params, velocity)
         return params, velocity, hidden, loss_sum + loss
 
-    # A dynamic trip count: padding past `length - 1` costs nothing and cannot train.
     init = (params, velocity, jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0))
-    params, velocity, _, loss_sum = jax.lax.fori_loop(0, n_updates, body, init)
+    trips = n_updates if steps is None else steps
+    params, velocity, _, loss_sum = jax.lax.fori_loop(0, trips, body, init)
     return params, velocity, loss_sum / jnp.maximum(n_updates, 1)
+
+
+def train_passes(
+    params: Params,
+    velocity: Params,
+    logs_x: jax.Array,
+    logs_len,
+    passes: int,
+    first_pass=0,
+    n_logs=None,
+    lr=1e-3,
+    momentum=0.5,
+    active_hidden=None,
+    active_horizon=None,
+    steps=None,
+):
+    """`passes` calls of `train_pass`, cycling through the logs `logs_x [L, T, d]`:
+    pass number `p` (counted on from `first_pass`) trains on log `p mod n_logs`
+    (`n_logs` defaults to `L`; it may be traced), each with `steps` (see `train_pass`).
+    Returns `(params, velocity, losses [passes])`."""
+    n_logs = logs_x.shape[0] if n_logs is None else n_logs
+
+    def one_pass(carry, p):
+        params, velocity = carry
+        log = p % n_logs
+        params, velocity, loss = train_pass(params, velocity, logs_x[log], logs_len[log],
+                                            lr=lr, momentum=momentum,
+                                            active_hidden=active_hidden,
+                                            active_horizon=active_horizon, steps=steps)
+        return (params, velocity), loss
+
+    (params, velocity), losses = jax.lax.scan(one_pass, (params, velocity),
+                                              first_pass + jnp.arange(passes))
+    return params, velocity, losses
 
 
 def zeros_like(params: Params) -> Params:

@@ -1,8 +1,9 @@
-"""benchmarks/train_step.py and benchmarks/sweep.py: their smoke modes run and write JSON of
-the expected structure with positive finite numbers (no timing thresholds).
+"""benchmarks/train_step.py (both worlds), benchmarks/sweep.py and benchmarks/profile.py:
+their smoke modes run and write JSON of the expected structure with positive finite numbers
+(no timing thresholds).
 
-Both scripts run as subprocesses (they set their own device count before JAX starts),
-side by side so the test takes about as long as the slower one.
+The scripts run as subprocesses (they set their own device count before JAX starts),
+side by side so the test takes about as long as the slowest one.
 """
 
 from __future__ import annotations
@@ -30,12 +31,14 @@ def _load_common():
 
 @pytest.fixture(scope="module")
 def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
-    """Run both smoke modes at once; `{name: (out folder, parsed JSON)}`."""
+    """Run the smoke modes at once; `{result name: (out folder, parsed JSON)}`."""
     runs = {}
-    for name in ("train_step", "sweep"):
+    for name, script, extra in (("train_step", "train_step", []),
+                                ("train_step_sonar", "train_step", ["--world", "sonar"]),
+                                ("sweep", "sweep", []), ("profile", "profile", [])):
         out = tmp_path_factory.mktemp(name)
-        proc = subprocess.Popen([sys.executable, str(BENCHMARKS / f"{name}.py"), "--smoke",
-                                 "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
+        proc = subprocess.Popen([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke",
+                                 "--out", str(out), *extra], cwd=REPO, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
         runs[name] = (out, proc)
     results = {}
@@ -60,9 +63,12 @@ def check_header(result: dict, script: str) -> None:
     assert result["settings"]["smoke"] is True
 
 
-def test_train_step_smoke(smoke_results):
-    _, result = smoke_results["train_step"]
+@pytest.mark.parametrize("name", ["train_step", "train_step_sonar"])
+def test_train_step_smoke(smoke_results, name):
+    _, result = smoke_results[name]
     check_header(result, "train_step")
+    assert result["settings"]["world"] == {"train_step": "grid_world",
+                                           "train_step_sonar": "sonar"}[name]
     strategies = result["settings"]["strategies"]
     assert len(result["results"]) == len(strategies) * len(result["numpy"])
     for row in result["results"]:
@@ -107,3 +113,27 @@ def test_smoke_never_writes_into_results(tmp_path):
     with pytest.raises(SystemExit):
         common.output_folder(REPO / "results" / "benchmarks", smoke=True)
     assert common.output_folder(tmp_path / "bench", smoke=True) == (tmp_path / "bench").resolve()
+
+
+def test_profile_smoke(smoke_results):
+    _, result = smoke_results["profile"]
+    assert "benchmarks/profile.py" in result["command"] and "--smoke" in result["command"]
+    assert result["settings"]["smoke"] is True
+    rates = result["machine_rates"]
+    assert positive(rates["per_kernel_us"]) and positive(rates["matmul_gflops"])
+    rows = result["results"]
+    assert {r["batch"] for r in rows} == {1, rows[0]["auto_batch"], 4}  # the group has 4
+    assert {r["trip_count"] for r in rows} == {"per-experiment", "shared"}
+    for row in rows:
+        n_in, hidden, horizon = row["n_in"], row["hidden"], row["horizon"]
+        # Known answer: every weight and bias of an Elman network, read and written with
+        # its velocity (16 bytes each).
+        params = n_in * hidden + hidden * hidden + hidden + (hidden + 1) * horizon * n_in
+        assert row["parameters"] == params and row["traffic_bytes_per_step"] == 16 * params
+        assert row["kernels_per_step"] >= 3  # at least the forward, backward and update
+        # The step's dots alone: three forward, one backward (2 flops per multiply-add).
+        out = horizon * n_in
+        assert row["flops_per_step"] >= 2 * (n_in * hidden + hidden**2 + 2 * hidden * out)
+        for key in ("us_per_step", "flops_per_step", "achieved_gb_s", "stream_gb_s",
+                    "traffic_share", "kernel_share"):
+            assert positive(row[key]), key

@@ -27,6 +27,27 @@ def test_padded_log_trains_exactly_like_the_unpadded_one():
     assert np.all(np.asarray(preds_long[17:]) == 0) and np.all(np.asarray(hidden_long[17:]) == 0)
 
 
+def test_a_shared_trip_count_trains_bit_for_bit_like_each_logs_own():
+    """`train_pass(steps=)` runs past a log's end with the update switched off: vmapped
+    over logs of different lengths it gives exactly what each log's own loop gives."""
+    lengths = jnp.array([17, 25, 9, 1])
+    keys = jax.random.split(jax.random.key(6), 4)
+    params = jax.vmap(lambda k: elman.init_params(k, 4, 6, 3))(keys)
+    velocity = jax.tree.map(lambda p: 0.01 * p, params)  # momentum must be kept, not decayed
+    x = jax.vmap(lambda k, n: random_log(k, 40, n))(keys, lengths)
+    own = jax.vmap(lambda p, v, x, n: elman.train_pass(p, v, x, n, lr=0.05))(
+        params, velocity, x, lengths)
+    shared = jax.vmap(lambda p, v, x, n: elman.train_pass(p, v, x, n, lr=0.05, steps=39))(
+        params, velocity, x, lengths)
+    for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(shared)):
+        np.testing.assert_array_equal(a, b)
+    one = elman.train_pass(jax.tree.map(lambda a: a[0], params),
+                           jax.tree.map(lambda a: a[0], velocity), x[0], 17, lr=0.05)
+    for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(shared)):
+        np.testing.assert_array_equal(a, b[0])
+    assert not np.array_equal(shared[0]["w_out"][0], params["w_out"][0])  # it did train
+
+
 def test_padded_units_change_nothing():
     n_in, hidden, horizon = 4, 5, 2
     params = elman.init_params(jax.random.key(2), n_in, hidden, horizon)

@@ -98,14 +98,9 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     x = data["x"]
     length = x.shape[0]
 
-    def one_pass(carry, _):
-        params, velocity = carry
-        params, velocity, loss = elman.train_pass(params, velocity, x, length, lr=row["lr"],
-                                                  momentum=row["momentum"])
-        return (params, velocity), loss
-
-    (params, velocity), losses = jax.lax.scan(one_pass, (state["params"], state["velocity"]),
-                                              None, length=spec.eval_every)
+    params, velocity, losses = elman.train_passes(
+        state["params"], state["velocity"], x[None], jnp.array([length]), spec.eval_every,
+        lr=row["lr"], momentum=row["momentum"])
     preds, _ = elman.predict_log(params, x, length)
     error = metrics.masked_mean(metrics.offline_prediction_error(preds, x, length), length)
     correct = (preds[:-1, 0, 0] > 0.5) == (x[1:, 0] > 0.5)

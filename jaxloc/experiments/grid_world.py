@@ -214,6 +214,12 @@ def mean_offline_error(params, x, length, count=None, active_hidden=None, horizo
     return total / count
 
 
+def longest_log(data):
+    """The longest training log of every seed: one trip count for a whole batch of
+    experiments (`elman.train_pass(steps=)`)."""
+    return jnp.max(data["train_len"])
+
+
 def block(spec: GroupSpec, state, row, data, eval_index):
     """Train `eval_every` passes (cycling through the training logs), then evaluate.
 
@@ -222,17 +228,11 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
     n_logs = row["train_logs"]
 
-    def one_pass(carry, _):
-        params, velocity, passes = carry
-        log = passes % n_logs
-        params, velocity, loss = elman.train_pass(
-            params, velocity, seed_data["train_x"][log], seed_data["train_len"][log],
-            lr=row["lr"], momentum=row["momentum"])
-        return (params, velocity, passes + 1), loss
-
-    carry = (state["params"], state["velocity"], state["passes"])
-    (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
-                                                      length=spec.eval_every)
+    params, velocity, losses = elman.train_passes(
+        state["params"], state["velocity"], seed_data["train_x"], seed_data["train_len"],
+        spec.eval_every, first_pass=state["passes"], n_logs=n_logs, lr=row["lr"],
+        momentum=row["momentum"], steps=longest_log(data) - 1)
+    passes = state["passes"] + spec.eval_every
 
     errors = [mean_offline_error(params, seed_data["train_x"], seed_data["train_len"], n_logs)]
     errors += [mean_offline_error(params, seed_data[f"{s}_x"], seed_data[f"{s}_len"])

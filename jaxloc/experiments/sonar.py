@@ -224,16 +224,10 @@ def offline_error(params, x, length):
 
 def block(spec: GroupSpec, state, row, data, eval_index):
     """Train `eval_every` passes over the training log, then the offline errors."""
-    def one_pass(carry, _):
-        params, velocity, passes = carry
-        params, velocity, loss = elman.train_pass(params, velocity, data["training_x"],
-                                                  data["training_len"], lr=row["lr"],
-                                                  momentum=row["momentum"])
-        return (params, velocity, passes + 1), loss
-
-    carry = (state["params"], state["velocity"], state["passes"])
-    (params, velocity, passes), losses = jax.lax.scan(one_pass, carry, None,
-                                                      length=spec.eval_every)
+    params, velocity, losses = elman.train_passes(
+        state["params"], state["velocity"], data["training_x"][None],
+        data["training_len"][None], spec.eval_every, lr=row["lr"], momentum=row["momentum"])
+    passes = state["passes"] + spec.eval_every
     values = jnp.stack([offline_error(params, data[f"{r}_x"], data[f"{r}_len"])
                         for r in ROUTES] + [losses.mean()])
     return {"params": params, "velocity": velocity, "passes": passes}, values
