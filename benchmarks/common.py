@@ -16,7 +16,7 @@ import re
 import shlex
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from jaxloc.results import cpu_model, git_commit  # no JAX import: safe before force_cpu_devices
@@ -118,3 +118,14 @@ def write_result(out: Path, name: str, result: dict, markdown: str) -> tuple[Pat
     json_path.write_text(json.dumps(result, indent=2) + "\n")
     md_path.write_text(markdown)
     return json_path, md_path
+
+
+def run_and_write(name: str, out: Path, benchmark: Callable[[], dict],
+                  markdown: Callable[[dict, dict, str], str]) -> int:
+    """Note the command and the machine (before the run, so the load is the load at the
+    start), run `benchmark()`, write `out/NAME.json` and `.md`. Returns exit code 0."""
+    command, info = command_line(), machine_info()
+    result = {"command": command, "machine": info, **benchmark()}
+    paths = write_result(out, name, result, markdown(result, info, command))
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0

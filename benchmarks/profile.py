@@ -245,12 +245,8 @@ def parse_args(argv) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = common.output_folder(args.out, args.smoke)
-    command, info = common.command_line(), common.machine_info()
-    result = {"command": command, "machine": info, **benchmark(args)}
-    paths = common.write_result(out, "profile", result, to_markdown(result, info, command))
-    print("wrote " + ", ".join(str(p) for p in paths))
-    return 0
+    return common.run_and_write("profile", common.output_folder(args.out, args.smoke),
+                                lambda: benchmark(args), to_markdown)
 
 
 if __name__ == "__main__":

@@ -324,12 +324,8 @@ def main(argv=None) -> int:
     if args.only == "devices":
         return device_main(args)
     common.force_cpu_devices(2)
-    out = common.output_folder(args.out, args.smoke)
-    command, info = common.command_line(), common.machine_info()
-    result = {"command": command, "machine": info, **benchmark(args)}
-    paths = common.write_result(out, "scaling", result, to_markdown(result, info, command))
-    print("wrote " + ", ".join(str(p) for p in paths))
-    return 0
+    return common.run_and_write("scaling", common.output_folder(args.out, args.smoke),
+                                lambda: benchmark(args), to_markdown)
 
 
 if __name__ == "__main__":

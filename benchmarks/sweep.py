@@ -343,12 +343,8 @@ def main(argv=None) -> int:
     except config_lib.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    out = common.output_folder(args.out, args.smoke)
-    command, info = common.command_line(), common.machine_info()
-    result = {"command": command, "machine": info, **benchmark(args, cfg)}
-    paths = common.write_result(out, args.name, result, to_markdown(result, info, command))
-    print("wrote " + ", ".join(str(p) for p in paths))
-    return 0
+    return common.run_and_write(args.name, common.output_folder(args.out, args.smoke),
+                                lambda: benchmark(args, cfg), to_markdown)
 
 
 if __name__ == "__main__":
