@@ -215,7 +215,7 @@ def mean_offline_error(params, x, length, count=None, active_hidden=None, horizo
 
 
 def longest_log(data):
-    """The longest training log of every seed: one trip count for a whole batch of
+    """The longest of all seeds' training logs: one trip count for a whole batch of
     experiments (`elman.train_pass(steps=)`)."""
     return jnp.max(data["train_len"])
 
