@@ -16,6 +16,7 @@ import re
 import shlex
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -118,6 +119,31 @@ def write_result(out: Path, name: str, result: dict, markdown: str) -> tuple[Pat
     json_path.write_text(json.dumps(result, indent=2) + "\n")
     md_path.write_text(markdown)
     return json_path, md_path
+
+
+def compile_ahead(fn, args) -> tuple:
+    """`jax.jit(fn)` compiled ahead of time for `args`: `(compiled, seconds taken)`."""
+    import jax
+
+    start = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    return compiled, time.perf_counter() - start
+
+
+def time_runs(fn, args, repeats: int) -> tuple[float, list[float], object]:
+    """Run `fn(*args)` once untimed, then `repeats` timed runs, each waited for.
+    Returns `(first run seconds, [run seconds], last output)`."""
+    import jax
+
+    start = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return first, times, out
 
 
 def run_and_write(name: str, out: Path, benchmark: Callable[[], dict],

@@ -184,17 +184,8 @@ def sonar_program(walls, params):
 
 def time_jax(run, args, repeats: int) -> dict:
     """Compile `run` ahead of time for `args`, run once, then time `repeats` runs."""
-    start = time.perf_counter()
-    compiled = jax.jit(run).lower(*args).compile()
-    compile_seconds = time.perf_counter() - start
-    start = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    first = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - start)
+    compiled, compile_seconds = common.compile_ahead(run, args)
+    first, times, out = common.time_runs(compiled, args, repeats)
     if not np.isfinite(float(out[1])):
         raise FloatingPointError("non-finite checksum")
     return {"compile_seconds": compile_seconds, "first_run_seconds": first,

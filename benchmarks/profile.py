@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import re
 import sys
-import time
 from pathlib import Path
 
 import common  # before jax: it forces the CPU device count
@@ -66,13 +65,7 @@ DTYPE_BYTES = {"f32": 4, "s32": 4, "pred": 1}
 
 
 def best_seconds(fn, args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return min(times)
+    return min(common.time_runs(fn, args, repeats)[1])
 
 
 def step_flops(n_in: int, hidden: int, horizon: int) -> float:
@@ -125,7 +118,7 @@ def train_program(n_in, hidden, horizon, length, batch, passes, trip_count):
                 params, velocity, x, lengths)
 
     args = (params, elman.zeros_like(params), x, lengths)
-    return jax.jit(run).lower(*args).compile(), args
+    return common.compile_ahead(run, args)[0], args
 
 
 def stream_rate(n_floats: int, repeats: int) -> float:

@@ -32,7 +32,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import common  # before jax: it forces the CPU device count
@@ -87,17 +86,8 @@ def time_point(batch: int, length: int, hidden: int, passes: int, repeats: int,
         sharding = SingleDeviceSharding(devices[0])
     args = jax.block_until_ready(jax.device_put((params, velocity, x, lengths), sharding))
 
-    start = time.perf_counter()
-    compiled = jax.jit(program).lower(*args).compile()
-    compile_seconds = time.perf_counter() - start
-    start = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    first_run = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - start)
+    compiled, compile_seconds = common.compile_ahead(program, args)
+    first_run, times, out = common.time_runs(compiled, args, repeats)
     losses = np.asarray(out[2])
     if not np.all(np.isfinite(losses)):
         raise FloatingPointError(f"non-finite loss at batch {batch} length {length} "
