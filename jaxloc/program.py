@@ -8,9 +8,12 @@ experiments is executed is the *batch strategy*:
 * `map`: one experiment at a time, its weights resident in cache (CPU);
 * `chunkK`: `K` experiments at a time (`lax.map` with `batch_size=K`).
 
-The experiment axis is sharded over the devices with `jax.shard_map`; each group's batch
-is padded to a multiple of the device count by repeating its last experiment, and the
-repeats are dropped from the results.
+The experiment axis is sharded over the devices with `jax.shard_map`. Each group's batch
+is padded to a multiple of the device count by repeating its last experiment (the repeats
+are dropped from the results) and dealt out in strides: device `d` of `D` runs
+experiments `d, d + D, d + 2D, ...`, so that a group whose rows come in runs of equal
+cost gives every device the same mix. Host-side order (results, checkpoints) is always
+the plan's.
 """
 
 from __future__ import annotations
@@ -44,11 +47,34 @@ def parse_strategy(name: str) -> tuple[str, int]:
 CPU_CACHE_BUDGET = 512 * 1024
 
 
+def device_order(n: int, n_devices: int) -> np.ndarray:
+    """Which experiment sits at each position of the sharded batch axis: device `d` holds
+    positions `[d * share, (d + 1) * share)`, filled with experiments `d, d + D, ...`;
+    past the last experiment it is repeated (padding)."""
+    share = -(-n // n_devices)
+    padded = np.minimum(np.arange(share * n_devices), n - 1)
+    return padded.reshape(share, n_devices).T.reshape(-1)
+
+
+def uniform_span(group, n_devices: int) -> int:
+    """The largest batch size that never mixes values of `group.cost_column` on a device
+    and divides each device's share: the gcd of the share and every position where the
+    column changes value along a device's experiments."""
+    share = -(-group.size // n_devices)
+    if group.cost_column is None:
+        return share
+    cost = group.rows[group.cost_column][device_order(group.size, n_devices)]
+    cost = cost.reshape(n_devices, share)
+    changes = np.nonzero((cost[:, 1:] != cost[:, :-1]).any(axis=0))[0] + 1
+    return int(np.gcd.reduce(np.append(changes, share)))
+
+
 def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None = None
                     ) -> list[str]:
     """One strategy per group: `vmap` on accelerators; on CPU, chunks sized so that the
     chunk's training state fits `CPU_CACHE_BUDGET`, and (the largest such size) dividing
-    each device's share of the group, since a remainder compiles the body a second time."""
+    `uniform_span`: each device's share, since a remainder compiles the body a second
+    time, and the runs of equal cost, since a mixed batch runs every loop to its longest."""
     if platform != "cpu":
         return ["vmap"] * len(plan.groups)
     n_devices = n_devices or len(jax.devices())
@@ -58,8 +84,9 @@ def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None
         state = jax.eval_shape(lambda r, g=group: experiment.init(g.static, r, plan.data), row)
         state_bytes = sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(state))
         share = -(-group.size // n_devices)
+        span = uniform_span(group, n_devices)
         fits = max(1, CPU_CACHE_BUDGET // state_bytes)
-        k = max(d for d in range(1, min(fits, share) + 1) if share % d == 0)
+        k = max(d for d in range(1, min(fits, span) + 1) if span % d == 0)
         strategies.append("map" if k == 1 else "vmap" if k == share else f"chunk{k}")
     return strategies
 
@@ -69,12 +96,6 @@ def _apply(strategy: str, fn, *batched):
     if kind == "vmap":
         return jax.vmap(fn)(*batched)
     return jax.lax.map(lambda args: fn(*args), batched, batch_size=k or None)
-
-
-def _pad_axis0(array: np.ndarray, multiple: int) -> np.ndarray:
-    """Repeat the last row until the leading axis is a multiple of `multiple`."""
-    extra = -array.shape[0] % multiple
-    return np.concatenate([array, np.repeat(array[-1:], extra, axis=0)])
 
 
 class Program:
@@ -91,10 +112,13 @@ class Program:
         self.batched = NamedSharding(self.mesh, P(AXIS))
         self.replicated = NamedSharding(self.mesh, P())
         self.sizes = [g.size for g in plan.groups]
+        # Per group: plan row at each sharded position, and the position of each plan row.
+        self.orders = [device_order(n, len(self.devices)) for n in self.sizes]
+        self.positions = [np.argsort(order, kind="stable")[:n]
+                          for order, n in zip(self.orders, self.sizes)]
         self.rows = tuple(
-            jax.device_put({k: _pad_axis0(v, len(self.devices)) for k, v in g.rows.items()},
-                           self.batched)
-            for g in plan.groups
+            jax.device_put({k: v[order] for k, v in g.rows.items()}, self.batched)
+            for g, order in zip(plan.groups, self.orders)
         )
         self.data = jax.device_put(plan.data, self.replicated)
         self.evals_per_chunk = plan.chunk_passes // plan.eval_every
@@ -146,19 +170,18 @@ class Program:
         if self._compiled is None:
             self.compile(states)
         states, values = self._compiled(states, self.rows, self.data, jnp.int32(first_eval))
-        values = [np.asarray(v)[:n] for v, n in zip(jax.device_get(values), self.sizes)]
+        values = [np.asarray(v)[p] for v, p in zip(jax.device_get(values), self.positions)]
         return states, values
 
     def to_host(self, states):
-        """Host copy of the states without the padding rows (a checkpoint therefore does
-        not depend on the device count)."""
+        """Host copy of the states in plan order, without the padding rows (a checkpoint
+        therefore does not depend on the device count)."""
         host = jax.device_get(states)
-        return tuple(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], group)
-                     for group, n in zip(host, self.sizes))
+        return tuple(jax.tree.map(lambda a, p=p: np.asarray(a)[p], group)
+                     for group, p in zip(host, self.positions))
 
     def to_device(self, host_states):
-        """Inverse of `to_host`: pad for this program's devices and shard."""
-        multiple = len(self.devices)
-        padded = tuple(jax.tree.map(lambda a: _pad_axis0(np.asarray(a), multiple), group)
-                       for group in host_states)
-        return jax.device_put(padded, self.batched)
+        """Inverse of `to_host`: deal out (and pad) for this program's devices and shard."""
+        dealt = tuple(jax.tree.map(lambda a, o=o: np.asarray(a)[o], group)
+                      for group, o in zip(host_states, self.orders))
+        return jax.device_put(dealt, self.batched)

@@ -144,5 +144,22 @@ def test_auto_chunks_divide_each_devices_share(tiny_cfg, monkeypatch):
     monkeypatch.setattr(program, "CPU_CACHE_BUDGET", 4 * state_bytes)  # room for 4
     strategies = program.auto_strategies(grid_world, plan, "cpu", n_devices=2)
     assert strategies[-1] == "chunk3"  # 4 would leave a remainder of 2
-    assert program.auto_strategies(grid_world, plan, "cpu", n_devices=1)[-1] == "chunk4"
+    # One device: 6 experiments with 1 training log, then 6 with 2; a chunk of 4 would mix them.
+    assert program.auto_strategies(grid_world, plan, "cpu", n_devices=1)[-1] == "chunk3"
+    unsorted = dataclasses.replace(plan, groups=tuple(
+        dataclasses.replace(g, cost_column=None) for g in plan.groups))
+    assert program.auto_strategies(grid_world, unsorted, "cpu", n_devices=1)[-1] == "chunk4"
     assert program.auto_strategies(grid_world, plan, "gpu") == ["vmap"] * len(plan.groups)
+
+
+def test_devices_get_strided_shares_of_equal_cost():
+    from jaxloc import program
+    from jaxloc.experiments.common import Group
+
+    # 5 experiments on 2 devices: 0, 2, 4 | 1, 3 and the repeated last one.
+    assert program.device_order(5, 2).tolist() == [0, 2, 4, 1, 3, 4]
+    logs = np.repeat(np.array([1, 10, 100], np.int32), 4)  # runs of 4, as a plan orders them
+    group = Group(name="g", static=None, rows={"train_logs": logs}, cost_column="train_logs")
+    dealt = logs[program.device_order(12, 2)].reshape(2, 6)
+    assert dealt.tolist() == [[1, 1, 10, 10, 100, 100]] * 2  # the same mix on each device
+    assert program.uniform_span(group, 2) == 2 and program.uniform_span(group, 1) == 4

@@ -72,11 +72,17 @@ def check_sweep(s: SweepSection) -> None:
 @dataclasses.dataclass(frozen=True)
 class Group:
     """Experiments that share array shapes. `static` fixes the shapes (hashable);
-    `rows` holds one entry per experiment (int32/float32 columns of equal length)."""
+    `rows` holds one entry per experiment (int32/float32 columns of equal length).
+
+    `cost_column` names a column whose value sets the trip count of a loop in `block`
+    (the grid world's training-log count). Experiments batched together with `vmap` run
+    such a loop to the largest count among them, so the runner keeps equal values
+    together in a batch; rows should then come in runs of equal value."""
 
     name: str
     static: Any
     rows: dict[str, np.ndarray]
+    cost_column: str | None = None
 
     @property
     def size(self) -> int:

@@ -161,7 +161,8 @@ def make_plan(cfg: Config) -> common.Plan:
     for (n, h), records in group_records(cfg):
         spec = GroupSpec(hidden=h, horizon=n, world=gp, eval=cfg.eval,
                          root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
-        groups.append(common.Group(name=f"n{n}_h{h}", static=spec, rows=common.table(records)))
+        groups.append(common.Group(name=f"n{n}_h{h}", static=spec, rows=common.table(records),
+                                   cost_column="train_logs"))
     return common.Plan(groups=tuple(groups), data=make_data(cfg), metric_names=METRICS,
                        passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
                        chunk_passes=cfg.sweep.chunk_passes,
