@@ -166,7 +166,13 @@ def train_pass(
         on = (t < n_updates).astype(jnp.float32)
         step_momentum = momentum * on + (1.0 - on)
         velocity = jax.tree.map(lambda v, g: step_momentum * v - lr * g, velocity, grads)
-        params = jax.tree.map(lambda w, v: w + on * v, params, velocity)
+        # The backward pass reads w_out (`w_out @ delta_out`) but nothing orders that read
+        # before w_out's update, so XLA would copy w_out every step to keep the old value
+        # (358 KiB for 80 hidden x 80 sonar steps). Making the update depend on the read's
+        # result lets it run in place; 0 * (a finite number) adds exactly nothing.
+        on_out = on + 0.0 * grads["b_hidden"][0]
+        params = {name: w + (on_out if name == "w_out" else on) * velocity[name]
+                  for name, w in params.items()}
         return params, velocity, hidden, loss_sum + loss
 
     init = (params, velocity, jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0))

@@ -1,5 +1,7 @@
 """elman: the faithful online rule against an independent per-step jax.grad formulation."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,3 +47,23 @@ def test_train_pass_matches_per_step_grad(n_hidden, horizon):
         np.testing.assert_allclose(got_p[k], ref_p[k], rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(got_v[k], ref_v[k], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(got_loss, ref_loss, rtol=1e-5)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_the_step_loop_copies_no_weight_matrix(batch):
+    """The update runs in place: the compiled training loop (alone and vmapped) holds no
+    copy of a weight or velocity matrix (XLA inserts one when a read of a weight is not
+    ordered before its update)."""
+    n_in, n_hidden, horizon = 4, 6, 5
+    params = jax.vmap(lambda k: elman.init_params(k, n_in, n_hidden, horizon))(
+        jax.random.split(jax.random.key(0), batch))
+    x = jax.random.uniform(jax.random.key(1), (batch, 30, n_in))
+    lengths = jnp.full((batch,), 30)
+    train = jax.vmap(lambda p, v, x, n: elman.train_pass(p, v, x, n, steps=29))
+    hlo = jax.jit(train).lower(params, elman.zeros_like(params), x, lengths).compile().as_text()
+    (body_name,) = re.findall(r"while\(.*?body=%([\w.\-]+)", hlo)
+    body = re.search(rf"\n%{re.escape(body_name)} .*?\n\}}", hlo, re.S).group(0)
+    copied = re.findall(r"=\s*f32\[([\d,]*)\]\S*\s+copy\(", body)
+    matrices = {f"{n_in},{n_hidden}", f"{n_hidden},{n_hidden}", f"{n_hidden},{horizon * n_in}"}
+    matrices |= {f"{batch},{m}" for m in matrices}
+    assert not matrices & set(copied), f"weight-sized copies in the step loop: {copied}"
