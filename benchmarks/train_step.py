@@ -80,7 +80,11 @@ def grid_plan(seeds: int, passes: int) -> exp_common.Plan:
     sweep = exp_common.SweepSection(seeds=seeds, passes=passes, eval_every=passes,
                                     chunk_passes=passes)
     grid = grid_world.GridSection(horizons=(1, 10), hidden=(20, 40, 80), train_logs=TRAIN_LOGS)
-    return grid_world.make_plan(grid_world.Config(sweep=sweep, grid=grid))
+    plan = grid_world.make_plan(grid_world.Config(sweep=sweep, grid=grid))
+    # Training alone costs the same for every training-log count (one trip count per
+    # batch), so `auto` need not keep the counts apart as it does for the sweep's block.
+    return dataclasses.replace(plan, groups=tuple(
+        dataclasses.replace(group, cost_column=None) for group in plan.groups))
 
 
 def sonar_plan(seeds: int, passes: int) -> exp_common.Plan:

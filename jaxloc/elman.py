@@ -149,7 +149,7 @@ def train_pass(
     `steps` when this pass is vmapped over logs of different lengths: pass one bound for
     the whole batch (the data's longest log - 1, not batched). A batched trip count makes
     the vmapped loop select between old and new values of every weight at every step, and
-    XLA then copies weights and velocities each step (for 80 hidden x 10-step, 144 KiB on
+    XLA then copies weights and velocities each step (for 80 hidden x 10-step, 100 KiB on
     top of the 199 KiB the update itself moves; `benchmarks/profile.py`). Past
     `length - 1` the step is switched off arithmetically (momentum 1, update 0), which
     leaves every value bit for bit unchanged.
