@@ -76,8 +76,8 @@ class Group:
 
     `cost_column` names a column whose value sets the trip count of a loop in `block`
     (the grid world's training-log count). Experiments batched together with `vmap` run
-    such a loop to the largest count among them, so the runner keeps equal values
-    together in a batch; rows should then come in runs of equal value."""
+    such a loop to the largest count among them, so `program.auto_strategies` picks
+    batches of equal values; rows should then come in runs of equal value."""
 
     name: str
     static: Any
