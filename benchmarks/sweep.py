@@ -3,6 +3,7 @@ experiment-passes per second (training and evaluation), and compile time.
 
     python benchmarks/sweep.py                 # full run -> results/benchmarks/sweep.*
     python benchmarks/sweep.py --smoke         # seconds, into a temporary folder
+    python benchmarks/sweep.py --fused-only --eval-every 200   # the fused program alone
 
 Variants, all on the same plan (sweeps/grid_world.toml with `--seeds`, `--passes`,
 `--eval-every`, `--chunk-passes` replaced) and all CPU devices:
@@ -236,20 +237,18 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
     """The variants on one plan; the fused one is the reference for the differences."""
     plan = grid_world.make_plan(cfg)
     platform = jax.devices()[0].platform
-    variants = [run_variant("fused", grid_world, [plan], "auto", platform),
-                run_variant("per_configuration", grid_world, per_configuration_plans(plan),
-                            "auto", platform)]
+    variants = [run_variant("fused", grid_world, [plan], "auto", platform)]
     padded = padded_plan(plan)
-    for strategy in args.padded_strategies:
-        variants.append(run_variant(f"padded_{strategy}", PaddedGridWorld, [padded], strategy,
-                                    platform))
+    if not args.fused_only:
+        variants.append(run_variant("per_configuration", grid_world,
+                                    per_configuration_plans(plan), "auto", platform))
+        for strategy in args.padded_strategies:
+            variants.append(run_variant(f"padded_{strategy}", PaddedGridWorld, [padded],
+                                        strategy, platform))
     fused = variants[0]
     for variant in variants:
         variant["max_abs_difference_vs_fused"] = max_differences(variant, fused,
                                                                  plan.metric_names)
-    alternatives = variants[1:]
-    best = max(alternatives, key=lambda v: v["experiment_passes_per_second"])
-    best_e2e = max(alternatives, key=lambda v: v["end_to_end_experiment_passes_per_second"])
     return {
         "benchmark": "sweep",
         "method": __doc__.split("\n\n", 2)[2].strip(),
@@ -265,14 +264,24 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
         },
         "variants": [{k: v for k, v in variant.items() if not k.startswith("_")}
                      for variant in variants],
-        "fused_over_best_alternative": {
-            "run_throughput": fused["experiment_passes_per_second"]
-            / best["experiment_passes_per_second"],
-            "best_alternative": best["name"],
-            "end_to_end_throughput": fused["end_to_end_experiment_passes_per_second"]
-            / best_e2e["end_to_end_experiment_passes_per_second"],
-            "best_alternative_end_to_end": best_e2e["name"],
-        },
+        "fused_over_best_alternative": fused_ratios(fused, variants[1:]),
+    }
+
+
+def fused_ratios(fused: dict, alternatives: list[dict]) -> dict | None:
+    """Fused throughput over the best alternative's, run alone and end to end (None
+    without alternatives)."""
+    if not alternatives:
+        return None
+    best = max(alternatives, key=lambda v: v["experiment_passes_per_second"])
+    best_e2e = max(alternatives, key=lambda v: v["end_to_end_experiment_passes_per_second"])
+    return {
+        "run_throughput": fused["experiment_passes_per_second"]
+        / best["experiment_passes_per_second"],
+        "best_alternative": best["name"],
+        "end_to_end_throughput": fused["end_to_end_experiment_passes_per_second"]
+        / best_e2e["end_to_end_experiment_passes_per_second"],
+        "best_alternative_end_to_end": best_e2e["name"],
     }
 
 
@@ -306,6 +315,7 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
                                "exp-passes/s (run)", "exp-passes/s (end to end)",
                                "max diff errors", "max diff control"], rows),
         f"Strategies: {strategies}.\n",
+        "Fused only (`--fused-only`).\n" if ratio is None else
         f"Fused / best alternative: **{ratio['run_throughput']:.2f}x** run throughput "
         f"(vs {ratio['best_alternative']}), {ratio['end_to_end_throughput']:.2f}x end to end "
         f"(vs {ratio['best_alternative_end_to_end']}).\n",
@@ -324,6 +334,8 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--chunk-passes", type=int, default=200)
     parser.add_argument("--name", default="sweep",
                         help="base name of the output files (default sweep: sweep.json, .md)")
+    parser.add_argument("--fused-only", action="store_true",
+                        help="time the fused program alone (e.g. to compare --eval-every)")
     parser.add_argument("--padded-strategies", type=lambda t: t.split(","),
                         help="strategies of the padded variant, comma-separated (default "
                              "vmap,auto; smoke: vmap)")

@@ -35,7 +35,10 @@ def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
     runs = {}
     for name, script, extra in (("train_step", "train_step", []),
                                 ("train_step_sonar", "train_step", ["--world", "sonar"]),
-                                ("sweep", "sweep", []), ("profile", "profile", [])):
+                                ("sweep", "sweep", []),
+                                ("sweep_fused", "sweep", ["--fused-only", "--name",
+                                                          "sweep_fused"]),
+                                ("profile", "profile", [])):
         out = tmp_path_factory.mktemp(name)
         proc = subprocess.Popen([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke",
                                  "--out", str(out), *extra], cwd=REPO, stdout=subprocess.PIPE,
@@ -106,6 +109,13 @@ def test_sweep_smoke(smoke_results):
         assert variant["max_abs_difference_vs_fused"]["errors"] < 1e-4
     ratio = result["fused_over_best_alternative"]
     assert positive(ratio["run_throughput"]) and positive(ratio["end_to_end_throughput"])
+
+
+def test_sweep_fused_only_smoke(smoke_results):
+    _, result = smoke_results["sweep_fused"]
+    assert [v["name"] for v in result["variants"]] == ["fused"]
+    assert positive(result["variants"][0]["experiment_passes_per_second"])
+    assert result["fused_over_best_alternative"] is None
 
 
 def test_smoke_never_writes_into_results(tmp_path):
