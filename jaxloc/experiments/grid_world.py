@@ -221,28 +221,41 @@ def longest_log(data):
     return jnp.max(data["train_len"])
 
 
-def block(spec: GroupSpec, state, row, data, eval_index):
-    """Train `eval_every` passes (cycling through the training logs), then evaluate.
-
-    Returns `(state, metrics [len(METRICS)])`.
-    """
-    seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
-    n_logs = row["train_logs"]
-
+def train(spec: GroupSpec, state, row, seed_data, data):
+    """`eval_every` passes of faithful training (cycling through the experiment's
+    training logs). Returns `(state, losses [eval_every])`."""
     params, velocity, losses = elman.train_passes(
         state["params"], state["velocity"], seed_data["train_x"], seed_data["train_len"],
-        spec.eval_every, first_pass=state["passes"], n_logs=n_logs, lr=row["lr"],
+        spec.eval_every, first_pass=state["passes"], n_logs=row["train_logs"], lr=row["lr"],
         momentum=row["momentum"], steps=longest_log(data) - 1)
-    passes = state["passes"] + spec.eval_every
+    return {"params": params, "velocity": velocity,
+            "passes": state["passes"] + spec.eval_every}, losses
 
-    errors = [mean_offline_error(params, seed_data["train_x"], seed_data["train_len"], n_logs)]
-    errors += [mean_offline_error(params, seed_data[f"{s}_x"], seed_data[f"{s}_len"])
-               for s in EVAL_SETS]
+
+def offline_errors(params, row, seed_data) -> list:
+    """Mean offline error on the experiment's training logs and on each of `EVAL_SETS`."""
+    errors = [mean_offline_error(params, seed_data["train_x"], seed_data["train_len"],
+                                 row["train_logs"])]
+    return errors + [mean_offline_error(params, seed_data[f"{s}_x"], seed_data[f"{s}_len"])
+                     for s in EVAL_SETS]
+
+
+def control_scores(spec: GroupSpec, params, row, seed_data, eval_index):
+    """Predictive control along the original path: `(mean distance, completion)`, with
+    noise of its own for every evaluation."""
     key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
     path = grid_world.make_paths(spec.world)["original"]
-    distance, completion = control.grid_control(
+    return control.grid_control(
         jax.random.fold_in(key, 1 + eval_index), params, seed_data["world"], path, spec.world,
         spec.eval.control_attempts, spec.eval.control_lookahead, spec.eval.control_max_steps)
+
+
+def block(spec: GroupSpec, state, row, data, eval_index):
+    """Train `eval_every` passes, then evaluate. Returns `(state, metrics [len(METRICS)])`."""
+    seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
+    state, losses = train(spec, state, row, seed_data, data)
+    errors = offline_errors(state["params"], row, seed_data)
+    distance, completion = control_scores(spec, state["params"], row, seed_data, eval_index)
     values = jnp.stack(errors + [distance.astype(jnp.float32), completion.astype(jnp.float32),
                                  losses.mean()])
-    return {"params": params, "velocity": velocity, "passes": passes}, values
+    return state, values
