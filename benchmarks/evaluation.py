@@ -1,8 +1,8 @@
 """What an evaluation of the paper-scale grid-world sweep costs, part by part, against
 the training between two evaluations.
 
-    python benchmarks/evaluation.py            # networks of results/grid_world -> results/benchmarks/
-    python benchmarks/evaluation.py --smoke    # seconds, untrained toy networks, temporary folder
+    python benchmarks/evaluation.py          # results/grid_world networks -> results/benchmarks/
+    python benchmarks/evaluation.py --smoke  # seconds, untrained toy networks, temporary folder
 
 Each part is run as the sweep runs its blocks: one `Program` over the whole plan with
 `auto_strategies`, on all CPU devices, one evaluation per chunk. The networks are the
@@ -102,7 +102,7 @@ def time_part(part: Part, plan: exp_common.Plan, host_states, repeats: int) -> d
     states = (program.init() if host_states is None else program.to_device(host_states))
     compile_seconds = program.compile(states)
     times = []
-    for i in range(repeats + 1):
+    for _ in range(repeats + 1):
         start = time.perf_counter()
         states, _ = program.chunk(states, 0)  # chunk() returns host arrays: it waits
         times.append(time.perf_counter() - start)

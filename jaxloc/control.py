@@ -22,6 +22,33 @@ def shift_and_add(pending: jax.Array, newest: jax.Array) -> jax.Array:
     return shifted + newest
 
 
+def path_tables(path: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
+    """Per cell of a `size x size` grid: the largest index of `path [N, 2]` at that cell
+    (-1 off the path), and whether it is within one cell (Chebyshev) of the path. One
+    lookup per step instead of a search of the path."""
+    index_at = jnp.full((size, size), -1, jnp.int32).at[path[:, 0], path[:, 1]].max(
+        jnp.arange(path.shape[0], dtype=jnp.int32))
+    near_path = jnp.zeros((size + 2, size + 2), bool)  # one cell of margin all round
+    for dr in range(3):
+        for dc in range(3):
+            near_path = near_path.at[path[:, 0] + dr, path[:, 1] + dc].set(True)
+    near_path = near_path[1:-1, 1:-1]
+    return index_at, near_path
+
+
+def attempt_draws(key: jax.Array, steps: int) -> tuple[jax.Array, jax.Array]:
+    """The draws of `steps` steps of an attempt: step `i` splits the key of step `i - 1`
+    into `(key, sense key, move key)`. Returns `(sense draws [steps, 3], move draws
+    [steps])`."""
+    def split(key, _):
+        key, key_sense, key_move = jax.random.split(key, 3)
+        return key, (key_sense, key_move)
+
+    _, (sense_keys, move_keys) = jax.lax.scan(split, key, length=steps)
+    return (jax.vmap(grid_world.sense_draw)(sense_keys),
+            jax.vmap(jax.random.uniform)(move_keys))
+
+
 def grid_attempt(key, params, world, path, gp: grid_world.GridWorldParams, lookahead: int,
                  max_steps: int):
     """One predictive-control attempt along `path [N, 2]` from its first cell.
@@ -38,27 +65,32 @@ def grid_attempt(key, params, world, path, gp: grid_world.GridWorldParams, looka
     last = path.shape[0] - 1
     first_action = grid_world.direction(path[0], path[1])
 
+    index_at, near_path = path_tables(path, gp.size)
+    # The loop's random draws, made ahead in bulk (cheaper than step by step): step `i`
+    # splits its key in three as it always has, so the draws are the same.
+    sense_draws, move_draws = attempt_draws(key, max_steps + 1)
+
     def cond(carry):
         step, *_, alive = carry
         return alive & (step <= max_steps)
 
     def body(carry):
-        step, key, pos, h_prev, pending, action, best, alive = carry
-        key, key_sense, key_move = jax.random.split(key, 3)
-        on_path = jnp.all(path == pos[None, :], axis=-1)
-        best = jnp.maximum(best, jnp.max(jnp.where(on_path, jnp.arange(last + 1), -1)))
-        near = jnp.any(jnp.max(jnp.abs(path - pos[None, :]), axis=-1) <= 1)
-        alive = near & (best < last) & (step < max_steps)
-        r = grid_world.sense(key_sense, world, pos, gp)
+        step, pos, h_prev, pending, action, best, alive = carry
+        best = jnp.maximum(best, index_at[pos[0], pos[1]])
+        alive = near_path[pos[0], pos[1]] & (best < last) & (step < max_steps)
+        r = grid_world.sense_given(sense_draws[step], world, pos, gp)
         x = jnp.concatenate([r, jax.nn.one_hot(action, grid_world.N_ACTIONS)])
-        hidden, out = elman.forward(params, x, h_prev)
-        pending = shift_and_add(pending, out[:lookahead, grid_world.N_SENSORS:])
+        hidden = elman.hidden_step(params, x, h_prev)
+        commands = elman.some_predictions(params, hidden, lookahead,
+                                          slice(grid_world.N_SENSORS, None))
+        pending = shift_and_add(pending, commands)
         next_action = jnp.argmax(pending[0])
-        pos = jnp.where(alive, grid_world.move(key_move, pos, action, gp), pos)
-        return step + 1, key, pos, hidden, pending, next_action, best, alive
+        moved = grid_world.move_given(move_draws[step], pos, action, gp)
+        pos = jnp.where(alive, moved, pos)
+        return step + 1, pos, hidden, pending, next_action, best, alive
 
     pending = jnp.zeros((lookahead, n_in - grid_world.N_SENSORS), jnp.float32)
-    init = (jnp.int32(0), key, path[0], jnp.zeros_like(params["b_hidden"]), pending,
+    init = (jnp.int32(0), path[0], jnp.zeros_like(params["b_hidden"]), pending,
             first_action, jnp.int32(0), jnp.bool_(True))
     *_, best, _ = jax.lax.while_loop(cond, body, init)
     return best, best == last

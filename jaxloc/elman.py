@@ -66,14 +66,27 @@ def _hidden_mask(params: Params, active_hidden) -> jax.Array:
     return (jnp.arange(n_hidden) < active_hidden).astype(jnp.float32)
 
 
+def hidden_step(params: Params, x_t: jax.Array, h_prev: jax.Array, hidden_mask=None):
+    """The hidden layer of one step: `x_t [n_in]`, `h_prev [H]` -> `hidden [H]`."""
+    hidden = jax.nn.sigmoid(x_t @ params["w_in"] + h_prev @ params["w_ctx"] + params["b_hidden"])
+    return hidden if hidden_mask is None else hidden * hidden_mask
+
+
 def forward(params: Params, x_t: jax.Array, h_prev: jax.Array, hidden_mask=None):
     """One step: `x_t [n_in]`, `h_prev [H]` -> `(hidden [H], out [horizon, n_in])`."""
     n_in, _, horizon = shapes(params)
-    hidden = jax.nn.sigmoid(x_t @ params["w_in"] + h_prev @ params["w_ctx"] + params["b_hidden"])
-    if hidden_mask is not None:
-        hidden = hidden * hidden_mask
+    hidden = hidden_step(params, x_t, h_prev, hidden_mask)
     out = jax.nn.sigmoid(hidden @ params["w_out"] + params["b_out"])
     return hidden, out.reshape(horizon, n_in)
+
+
+def some_predictions(params: Params, hidden: jax.Array, horizons: int, features: slice):
+    """`out[:horizons, features]` of `forward` from its `hidden`, computing only those
+    outputs (a controller needs a few of the `horizon * n_in`)."""
+    n_in, n_hidden, horizon = shapes(params)
+    w_out = params["w_out"].reshape(n_hidden, horizon, n_in)[:, :horizons, features]
+    b_out = params["b_out"].reshape(horizon, n_in)[:horizons, features]
+    return jax.nn.sigmoid(jnp.einsum("h,hjk->jk", hidden, w_out) + b_out)
 
 
 def predict_log(params: Params, x: jax.Array, length, active_hidden=None):

@@ -1,5 +1,7 @@
 """Padding never changes results, and a new log length does not recompile."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -113,3 +115,30 @@ def test_training_set_error_over_the_first_logs_only():
     np.testing.assert_allclose(
         sweep_module.mean_offline_error(padded, x, length, 2, active_hidden=6, horizon=3),
         np.mean(each[:2]), rtol=1e-5)
+    # In blocks of 2 of the 5 logs: the last block runs past the end, and counts none of it.
+    for count in (1, 3, 5):
+        np.testing.assert_allclose(
+            sweep_module.mean_offline_error(params, x, length, count, block=2),
+            np.mean(each[:count]), rtol=1e-6)
+
+
+def test_logs_cut_after_the_longest_give_the_same_errors():
+    from jaxloc.experiments import grid_world as sweep_module
+
+    cfg = sweep_module.Config()
+    cfg = dataclasses.replace(cfg, sweep=dataclasses.replace(cfg.sweep, seeds=2),
+                              eval=dataclasses.replace(cfg.eval, test_logs=3,
+                                                       overlapping_logs=3, different_logs=3))
+    data = sweep_module.make_data(cfg)
+    trimmed = sweep_module.trim_logs(data)
+    params = elman.init_params(jax.random.key(2), 7, 6, 3)
+    for name in ("train", *sweep_module.EVAL_SETS):
+        x, length = data[f"{name}_x"], data[f"{name}_len"]
+        longest = int(length.max())
+        assert trimmed[f"{name}_x"].shape == x.shape[:2] + (longest, 7)
+        assert np.all(np.asarray(x[:, :, longest:]) == 0)  # only zero rows were cut
+        for seed in range(2):
+            np.testing.assert_allclose(
+                sweep_module.mean_offline_error(params, trimmed[f"{name}_x"][seed],
+                                                trimmed[f"{name}_len"][seed]),
+                sweep_module.mean_offline_error(params, x[seed], length[seed]), rtol=1e-6)

@@ -106,17 +106,29 @@ def make_paths(params: GridWorldParams) -> dict[str, np.ndarray]:
 
 def sense(key: jax.Array, world: jax.Array, pos: jax.Array, params: GridWorldParams):
     """Noisy colour `[3]` of the cell at `pos`, clipped to [0, 1]."""
-    clean = world[pos[0], pos[1]]
-    noisy = clean + params.sensor_noise * jax.random.normal(key, (N_SENSORS,))
-    return jnp.clip(noisy, 0.0, 1.0)
+    return sense_given(sense_draw(key), world, pos, params)
+
+
+def sense_draw(key: jax.Array) -> jax.Array:
+    """The standard normal draws `[3]` that `sense(key, ...)` uses."""
+    return jax.random.normal(key, (N_SENSORS,))
+
+
+def sense_given(draw: jax.Array, world: jax.Array, pos: jax.Array, params: GridWorldParams):
+    """`sense` with its random draws given (drawn ahead, in bulk)."""
+    return jnp.clip(world[pos[0], pos[1]] + params.sensor_noise * draw, 0.0, 1.0)
 
 
 def move(key: jax.Array, pos: jax.Array, action: jax.Array, params: GridWorldParams):
     """Attempt `action`; succeeds with `move_prob`, refused if it would leave the grid."""
+    return move_given(jax.random.uniform(key), pos, action, params)
+
+
+def move_given(draw: jax.Array, pos: jax.Array, action: jax.Array, params: GridWorldParams):
+    """`move` with its uniform draw given (`move(key, ...)` draws `uniform(key)`)."""
     target = pos + jnp.asarray(MOVES)[action]
     inside = jnp.all((target >= 0) & (target < params.size))
-    succeeds = jax.random.uniform(key) < params.move_prob
-    return jnp.where(inside & succeeds, target, pos)
+    return jnp.where(inside & (draw < params.move_prob), target, pos)
 
 
 def reset(key: jax.Array, world: jax.Array, params: GridWorldParams, start=START):

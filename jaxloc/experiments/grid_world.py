@@ -142,6 +142,18 @@ def make_data(cfg: Config):
     return jax.jit(jax.vmap(one_seed))(jnp.arange(cfg.sweep.seeds))
 
 
+def trim_logs(data):
+    """`data` with each log set cut after its longest log. The rows past it are zero and
+    change no result, but the evaluation would run the networks over them (the
+    overlapping and different paths are about 90 cells, half of `max_log_len`)."""
+    trimmed = dict(data)
+    for name in ("train", *EVAL_SETS):
+        longest = int(np.max(data[f"{name}_len"]))
+        for field in ("x", "index"):
+            trimmed[f"{name}_{field}"] = data[f"{name}_{field}"][:, :, :longest]
+    return trimmed
+
+
 def group_records(cfg: Config) -> list[tuple[tuple[int, int], list[dict]]]:
     """Shape groups in plan order: `((horizon, hidden), one record per experiment)`."""
     confs = configurations(cfg)
@@ -163,7 +175,7 @@ def make_plan(cfg: Config) -> common.Plan:
                          root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
         groups.append(common.Group(name=f"n{n}_h{h}", static=spec, rows=common.table(records),
                                    cost_column="train_logs"))
-    return common.Plan(groups=tuple(groups), data=make_data(cfg), metric_names=METRICS,
+    return common.Plan(groups=tuple(groups), data=trim_logs(make_data(cfg)), metric_names=METRICS,
                        passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
                        chunk_passes=cfg.sweep.chunk_passes,
                        configurations=tuple(configurations(cfg)))
@@ -199,10 +211,11 @@ def init(spec: GroupSpec, row, data):
     return common.init_network(spec.root_seed, row, grid_world.N_IN, spec.hidden, spec.horizon)
 
 
-def mean_offline_error(params, x, length, count=None, active_hidden=None, horizon=None):
+def mean_offline_error(params, x, length, count=None, active_hidden=None, horizon=None,
+                       block=10):
     """Mean over logs `x [L, T, d]` of each log's mean offline error; with `count` (traced)
-    over the first `count` logs only, at a cost that grows with `count`, not `L`.
-    `active_hidden` / `horizon` give the true shape of a padded model."""
+    over the first `count` logs only, `block` logs at a time, at a cost that grows with
+    `count`, not `L`. `active_hidden` / `horizon` give the true shape of a padded model."""
     def one(x_log, n):
         preds, _ = elman.predict_log(params, x_log, n, active_hidden=active_hidden)
         errors = metrics.offline_prediction_error(preds, x_log, n, horizon=horizon)
@@ -210,8 +223,19 @@ def mean_offline_error(params, x, length, count=None, active_hidden=None, horizo
 
     if count is None:
         return jax.vmap(one)(x, length).mean()
-    total = jax.lax.fori_loop(0, count, lambda i, acc: acc + one(x[i], length[i]),
-                              jnp.float32(0.0))
+    block = min(block, x.shape[0])
+    extra = -x.shape[0] % block  # whole blocks: a dynamic slice never runs off the end
+    x = jnp.pad(x, ((0, extra), (0, 0), (0, 0)))
+    length = jnp.pad(length, (0, extra))
+
+    def add_block(b, total):
+        first = b * block
+        errors = jax.vmap(one)(jax.lax.dynamic_slice_in_dim(x, first, block),
+                               jax.lax.dynamic_slice_in_dim(length, first, block))
+        counted = first + jnp.arange(block) < count
+        return total + jnp.sum(jnp.where(counted, errors, 0.0))
+
+    total = jax.lax.fori_loop(0, (count + block - 1) // block, add_block, jnp.float32(0.0))
     return total / count
 
 

@@ -1,0 +1,77 @@
+"""Grid-world predictive control against a plain step-by-step reference (SPEC §1, §3)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxloc import control, elman
+from jaxloc.envs import grid_world as gw
+
+GP = gw.GridWorldParams()
+
+
+def searched_tables(path, size):
+    """`control.path_tables` by searching the whole path from every cell."""
+    index_at = np.full((size, size), -1)
+    near = np.zeros((size, size), bool)
+    for r in range(size):
+        for c in range(size):
+            on = np.flatnonzero(np.all(path == (r, c), axis=1))
+            index_at[r, c] = on.max() if on.size else -1
+            near[r, c] = np.any(np.max(np.abs(path - (r, c)), axis=1) <= 1)
+    return index_at, near
+
+
+@pytest.mark.parametrize("name", ["original", "overlapping", "edges"])
+def test_path_tables_match_a_search_of_the_path(name):
+    # "edges" runs along the border and comes back on itself (a cell visited twice).
+    path = (gw.path_from_runs(((gw.UP, 1), (gw.RIGHT, 31), (gw.DOWN, 31), (gw.UP, 2)))
+            if name == "edges" else gw.make_paths(GP)[name])
+    index_at, near = control.path_tables(jnp.asarray(path), GP.size)
+    want_index, want_near = searched_tables(path, GP.size)
+    np.testing.assert_array_equal(index_at, want_index)
+    np.testing.assert_array_equal(near, want_near)
+
+
+def reference_attempt(key, params, world, path, lookahead, max_steps):
+    """The attempt as its docstring says, one step at a time: split the key in three,
+    sense, predict, sum the commands predicted for the next step, move while alive."""
+    last = len(path) - 1
+    pos, h = path[0], jnp.zeros_like(params["b_hidden"])
+    pending = jnp.zeros((lookahead, gw.N_ACTIONS))
+    action, best = int(gw.direction(path[0], path[1])), 0
+    for step in range(max_steps + 1):
+        key, key_sense, key_move = jax.random.split(key, 3)
+        on = np.flatnonzero(np.all(path == np.asarray(pos), axis=1))
+        best = max(best, int(on.max()) if on.size else -1)
+        near = np.any(np.max(np.abs(path - np.asarray(pos)), axis=1) <= 1)
+        r = gw.sense(key_sense, world, pos, GP)
+        h, out = elman.forward(params, jnp.concatenate([r, jax.nn.one_hot(action, 4)]), h)
+        pending = control.shift_and_add(pending, out[:lookahead, gw.N_SENSORS:])
+        next_action = int(jnp.argmax(pending[0]))
+        if not (near and best < last and step < max_steps):
+            break
+        pos = gw.move(key_move, pos, action, GP)
+        action = next_action
+    return best
+
+
+def test_grid_attempt_matches_the_step_by_step_reference():
+    path = gw.make_paths(GP)["original"]
+    world = gw.make_world(jax.random.key(0), GP)
+    x, length = gw.teacher_log(jax.random.key(4), world, path, GP)
+    # A network trained briefly on one log: its attempts follow the path for a while and
+    # stray at different places, so every way an attempt ends is exercised.
+    params = elman.init_params(jax.random.key(1), gw.N_IN, 10, 2)
+    params, _, _ = jax.jit(lambda p: elman.train_passes(
+        p, elman.zeros_like(p), x[None], length[None], 200, lr=0.2, momentum=0.5))(params)
+    attempt = jax.jit(lambda k: control.grid_attempt(k, params, world, path, GP, 2, 80))
+    distances = []
+    for i in range(6):
+        key = jax.random.key(10 + i)
+        best, completed = attempt(key)
+        assert int(best) == reference_attempt(key, params, world, path, 2, 80)
+        assert bool(completed) == (int(best) == len(path) - 1)
+        distances.append(int(best))
+    assert len(set(distances)) >= 3, distances  # attempts that ended in different ways
