@@ -1,4 +1,4 @@
-"""benchmarks/train_step.py (both worlds), benchmarks/sweep.py and benchmarks/profile.py:
+"""benchmarks/train_step.py (both worlds), sweep.py, profile.py and evaluation.py:
 their smoke modes run and write JSON of the expected structure with positive finite numbers
 (no timing thresholds).
 
@@ -38,7 +38,8 @@ def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
                                 ("sweep", "sweep", []),
                                 ("sweep_fused", "sweep", ["--fused-only", "--name",
                                                           "sweep_fused"]),
-                                ("profile", "profile", [])):
+                                ("profile", "profile", []),
+                                ("evaluation", "evaluation", [])):
         out = tmp_path_factory.mktemp(name)
         proc = subprocess.Popen([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke",
                                  "--out", str(out), *extra], cwd=REPO, stdout=subprocess.PIPE,
@@ -116,6 +117,25 @@ def test_sweep_fused_only_smoke(smoke_results):
     assert [v["name"] for v in result["variants"]] == ["fused"]
     assert positive(result["variants"][0]["experiment_passes_per_second"])
     assert result["fused_over_best_alternative"] is None
+
+
+def test_evaluation_smoke(smoke_results):
+    _, result = smoke_results["evaluation"]
+    check_header(result, "evaluation")
+    parts = {p["part"]: p for p in result["parts"]}
+    assert list(parts) == ["training", "train_error", "eval_set_errors", "control", "block"]
+    for part in parts.values():
+        assert positive(part["compile_seconds"]) and positive(part["seconds"])
+        assert len(part["strategies"]) == len(result["settings"]["groups"])
+    assert parts["block"]["fraction_of_block"] == 1.0
+
+
+def test_evaluation_needs_a_finished_run(tmp_path):
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / "evaluation.py"), "--run",
+                           str(tmp_path / "none"), "--out", str(tmp_path / "out")], cwd=REPO,
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert proc.returncode == 2 and "error:" in proc.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_smoke_never_writes_into_results(tmp_path):
