@@ -2,6 +2,7 @@
 the training between two evaluations.
 
     python benchmarks/evaluation.py          # results/grid_world networks -> results/benchmarks/
+    python benchmarks/evaluation.py --run DIR   # any finished run (checkpoints are not in git)
     python benchmarks/evaluation.py --smoke  # seconds, untrained toy networks, temporary folder
 
 Each part is run as the sweep runs its blocks: one `Program` over the whole plan with
