@@ -43,24 +43,20 @@ from jaxloc.program import Program, auto_strategies  # noqa: E402
 DEFAULT_RUN = common.REPO / "results" / "grid_world"
 
 
-def _seed_data(row, data):
-    return jax.tree.map(lambda a: a[row["seed"]], data)
-
-
 def _training(spec, state, row, data, eval_index):
-    state, losses = grid_world.train(spec, state, row, _seed_data(row, data), data)
+    state, losses = grid_world.train(spec, state, row, grid_world.seed_data_of(row, data), data)
     return state, losses.mean()[None]
 
 
 def _train_error(spec, state, row, data, eval_index):
-    seed_data = _seed_data(row, data)
+    seed_data = grid_world.seed_data_of(row, data)
     error = grid_world.mean_offline_error(state["params"], seed_data["train_x"],
                                           seed_data["train_len"], row["train_logs"])
     return state, error[None]
 
 
 def _eval_set_errors(spec, state, row, data, eval_index):
-    seed_data = _seed_data(row, data)
+    seed_data = grid_world.seed_data_of(row, data)
     return state, jnp.stack([
         grid_world.mean_offline_error(state["params"], seed_data[f"{s}_x"],
                                       seed_data[f"{s}_len"]) for s in grid_world.EVAL_SETS])
@@ -68,7 +64,7 @@ def _eval_set_errors(spec, state, row, data, eval_index):
 
 def _control(spec, state, row, data, eval_index):
     distance, completion = grid_world.control_scores(spec, state["params"], row,
-                                                     _seed_data(row, data), eval_index)
+                                                     grid_world.seed_data_of(row, data), eval_index)
     return state, jnp.stack([distance.astype(jnp.float32), completion.astype(jnp.float32)])
 
 
@@ -114,12 +110,8 @@ def time_part(part: Part, plan: exp_common.Plan, host_states, repeats: int) -> d
             "run_seconds": times[1:], "strategies": program.strategies}
 
 
-def benchmark(args) -> dict:
-    if args.smoke:
-        cfg, host_states = smoke_config(), None
-    else:
-        cfg = grid_world.check_finished_run(args.run)
-        host_states = exp_common.final_states(args.run, cfg.sweep)
+def benchmark(args, cfg: grid_world.Config) -> dict:
+    host_states = None if args.smoke else exp_common.final_states(args.run, cfg.sweep)
     # One evaluation per chunk.
     cfg = dataclasses.replace(cfg, sweep=dataclasses.replace(
         cfg.sweep, chunk_passes=cfg.sweep.eval_every))
@@ -182,14 +174,13 @@ def parse_args(argv) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if not args.smoke:
-        try:
-            grid_world.check_finished_run(args.run)
-        except config_lib.ConfigError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+    try:
+        cfg = smoke_config() if args.smoke else grid_world.check_finished_run(args.run)
+    except config_lib.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     return common.run_and_write(args.name, common.output_folder(args.out, args.smoke),
-                                lambda: benchmark(args), to_markdown)
+                                lambda: benchmark(args, cfg), to_markdown)
 
 
 if __name__ == "__main__":

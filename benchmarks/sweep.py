@@ -89,7 +89,7 @@ class PaddedGridWorld:
     def block(spec: PaddedSpec, state, row, data, eval_index):
         """`grid_world.block` with `active_hidden` / `active_horizon` = the true shape."""
         base = spec.base
-        seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
+        seed_data = grid_world.seed_data_of(row, data)
         n_logs, hidden, horizon = row["train_logs"], row["hidden"], row["horizon"]
 
         params, velocity, losses = elman.train_passes(

@@ -225,8 +225,9 @@ def mean_offline_error(params, x, length, count=None, active_hidden=None, horizo
         return jax.vmap(one)(x, length).mean()
     block = min(block, x.shape[0])
     extra = -x.shape[0] % block  # whole blocks: a dynamic slice never runs off the end
-    x = jnp.pad(x, ((0, extra), (0, 0), (0, 0)))
-    length = jnp.pad(length, (0, extra))
+    if extra:
+        x = jnp.pad(x, ((0, extra), (0, 0), (0, 0)))
+        length = jnp.pad(length, (0, extra))
 
     def add_block(b, total):
         first = b * block
@@ -274,9 +275,14 @@ def control_scores(spec: GroupSpec, params, row, seed_data, eval_index):
         spec.eval.control_attempts, spec.eval.control_lookahead, spec.eval.control_max_steps)
 
 
+def seed_data_of(row, data):
+    """The experiment's own seed's world and logs, from the plan's data stacked over seeds."""
+    return jax.tree.map(lambda a: a[row["seed"]], data)
+
+
 def block(spec: GroupSpec, state, row, data, eval_index):
     """Train `eval_every` passes, then evaluate. Returns `(state, metrics [len(METRICS)])`."""
-    seed_data = jax.tree.map(lambda a: a[row["seed"]], data)
+    seed_data = seed_data_of(row, data)
     state, losses = train(spec, state, row, seed_data, data)
     errors = offline_errors(state["params"], row, seed_data)
     distance, completion = control_scores(spec, state["params"], row, seed_data, eval_index)
