@@ -119,10 +119,13 @@ def targets_and_mask(x: jax.Array, length, horizon: int, active_horizon=None):
     return targets, mask.astype(x.dtype)
 
 
-def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
+def step_factors(params: Params, x_t, h_prev, target, mask, hidden_mask):
     """Hand-written backprop of one step's loss `0.5 * sum mask * (out - target)^2`.
 
-    Returns `(grads, hidden, loss)`; the context `h_prev` is a constant input.
+    Every gradient of this network is an outer product of two vectors (or a vector), so
+    the step's gradient is returned as its factors: `(factors, hidden, loss)` with
+    `factors` the input, the context, the hidden layer and the deltas of both layers
+    (`gradients` builds the gradient from them). The context `h_prev` is a constant input.
     """
     n_in, _, horizon = shapes(params)
     hidden, out = forward(params, x_t, h_prev, hidden_mask)
@@ -130,14 +133,36 @@ def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
     loss = 0.5 * jnp.sum(err * err)
     delta_out = (err * out * (1.0 - out)).reshape(horizon * n_in)
     delta_hidden = (params["w_out"] @ delta_out) * hidden * (1.0 - hidden) * hidden_mask
-    grads = {
-        "w_in": jnp.outer(x_t, delta_hidden),
-        "w_ctx": jnp.outer(h_prev, delta_hidden),
-        "b_hidden": delta_hidden,
-        "w_out": jnp.outer(hidden, delta_out),
-        "b_out": delta_out,
+    factors = {"x": x_t, "context": h_prev, "hidden": hidden,
+               "delta_hidden": delta_hidden, "delta_out": delta_out}
+    return factors, hidden, loss
+
+
+def gradients(factors: dict[str, jax.Array]) -> Params:
+    """The gradient of every parameter from a step's `factors` (`step_factors`)."""
+    return {
+        "w_in": jnp.outer(factors["x"], factors["delta_hidden"]),
+        "w_ctx": jnp.outer(factors["context"], factors["delta_hidden"]),
+        "b_hidden": factors["delta_hidden"],
+        "w_out": jnp.outer(factors["hidden"], factors["delta_out"]),
+        "b_out": factors["delta_out"],
     }
-    return grads, hidden, loss
+
+
+def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
+    """`(grads, hidden, loss)` of one step: `step_factors` with the gradient built."""
+    factors, hidden, loss = step_factors(params, x_t, h_prev, target, mask, hidden_mask)
+    return gradients(factors), hidden, loss
+
+
+def momentum_update(params: Params, velocity: Params, factors, on, lr, momentum):
+    """The faithful update from a step's gradient factors: `v = -lr * g + momentum * v;
+    w = w + v`. With `on = 0` it changes nothing (momentum 1, update 0: the gradient of
+    a step without targets is exactly 0). Returns `(params, velocity)`."""
+    step_momentum = momentum * on + (1.0 - on)
+    velocity = jax.tree.map(lambda v, g: step_momentum * v - lr * g, velocity,
+                            gradients(factors))
+    return jax.tree.map(lambda w, v: w + on * v, params, velocity), velocity
 
 
 def train_pass(
@@ -166,6 +191,14 @@ def train_pass(
     top of the 199 KiB the update itself moves; `benchmarks/profile.py`). Past
     `length - 1` the step is switched off arithmetically (momentum 1, update 0), which
     leaves every value bit for bit unchanged.
+
+    Each step's update runs at the start of the next loop iteration (and the last one
+    after the loop), from the gradient factors the loop carries: the same arithmetic in
+    the same order. Done in the step itself, XLA fuses the making of `delta_out` (the
+    targets' dynamic slice included) into the `H x horizon * n_in` outer product and
+    redoes it for every weight, and it copies `w_out` every step to keep the value the
+    backward pass reads; for 80 hidden x 80 sonar steps a step took 47 us, against 31 us
+    this way (`benchmarks/profile.py`).
     """
     _, _, horizon = shapes(params)
     targets, mask = targets_and_mask(x, length, horizon, active_horizon)
@@ -173,24 +206,21 @@ def train_pass(
     n_updates = jnp.maximum(jnp.asarray(length) - 1, 0)
 
     def body(t, carry):
-        params, velocity, h_prev, loss_sum = carry
-        grads, hidden, loss = step_gradient(params, x[t], h_prev, targets[t], mask[t], hidden_mask)
+        params, velocity, h_prev, loss_sum, pending, pending_on = carry
+        params, velocity = momentum_update(params, velocity, pending, pending_on, lr, momentum)
+        factors, hidden, loss = step_factors(params, x[t], h_prev, targets[t], mask[t],
+                                             hidden_mask)
         # Past the log (no target) the gradient is exactly 0: keep v, add nothing to w.
         on = (t < n_updates).astype(jnp.float32)
-        step_momentum = momentum * on + (1.0 - on)
-        velocity = jax.tree.map(lambda v, g: step_momentum * v - lr * g, velocity, grads)
-        # The backward pass reads w_out (`w_out @ delta_out`) but nothing orders that read
-        # before w_out's update, so XLA would copy w_out every step to keep the old value
-        # (358 KiB for 80 hidden x 80 sonar steps). Making the update depend on the read's
-        # result lets it run in place; 0 * (a finite number) adds exactly nothing.
-        on_out = on + 0.0 * grads["b_hidden"][0]
-        params = {name: w + (on_out if name == "w_out" else on) * velocity[name]
-                  for name, w in params.items()}
-        return params, velocity, hidden, loss_sum + loss
+        return params, velocity, hidden, loss_sum + loss, factors, on
 
-    init = (params, velocity, jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0))
+    h0 = jnp.zeros_like(params["b_hidden"])
+    no_step = {"x": jnp.zeros_like(x[0]), "context": h0, "hidden": h0, "delta_hidden": h0,
+               "delta_out": jnp.zeros_like(params["b_out"])}
+    init = (params, velocity, h0, jnp.float32(0.0), no_step, jnp.float32(0.0))
     trips = n_updates if steps is None else steps
-    params, velocity, _, loss_sum = jax.lax.fori_loop(0, trips, body, init)
+    params, velocity, _, loss_sum, pending, pending_on = jax.lax.fori_loop(0, trips, body, init)
+    params, velocity = momentum_update(params, velocity, pending, pending_on, lr, momentum)
     return params, velocity, loss_sum / jnp.maximum(n_updates, 1)
 
 
