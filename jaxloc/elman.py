@@ -119,13 +119,10 @@ def targets_and_mask(x: jax.Array, length, horizon: int, active_horizon=None):
     return targets, mask.astype(x.dtype)
 
 
-def step_factors(params: Params, x_t, h_prev, target, mask, hidden_mask):
+def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
     """Hand-written backprop of one step's loss `0.5 * sum mask * (out - target)^2`.
 
-    Every gradient of this network is an outer product of two vectors (or a vector), so
-    the step's gradient is returned as its factors: `(factors, hidden, loss)` with
-    `factors` the input, the context, the hidden layer and the deltas of both layers
-    (`gradients` builds the gradient from them). The context `h_prev` is a constant input.
+    Returns `(grads, hidden, loss)`; the context `h_prev` is a constant input.
     """
     n_in, _, horizon = shapes(params)
     hidden, out = forward(params, x_t, h_prev, hidden_mask)
@@ -133,36 +130,29 @@ def step_factors(params: Params, x_t, h_prev, target, mask, hidden_mask):
     loss = 0.5 * jnp.sum(err * err)
     delta_out = (err * out * (1.0 - out)).reshape(horizon * n_in)
     delta_hidden = (params["w_out"] @ delta_out) * hidden * (1.0 - hidden) * hidden_mask
-    factors = {"x": x_t, "context": h_prev, "hidden": hidden,
-               "delta_hidden": delta_hidden, "delta_out": delta_out}
-    return factors, hidden, loss
-
-
-def gradients(factors: dict[str, jax.Array]) -> Params:
-    """The gradient of every parameter from a step's `factors` (`step_factors`)."""
-    return {
-        "w_in": jnp.outer(factors["x"], factors["delta_hidden"]),
-        "w_ctx": jnp.outer(factors["context"], factors["delta_hidden"]),
-        "b_hidden": factors["delta_hidden"],
-        "w_out": jnp.outer(factors["hidden"], factors["delta_out"]),
-        "b_out": factors["delta_out"],
+    grads = {
+        "w_in": jnp.outer(x_t, delta_hidden),
+        "w_ctx": jnp.outer(h_prev, delta_hidden),
+        "b_hidden": delta_hidden,
+        "w_out": jnp.outer(hidden, delta_out),
+        "b_out": delta_out,
     }
+    return grads, hidden, loss
 
 
-def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
-    """`(grads, hidden, loss)` of one step: `step_factors` with the gradient built."""
-    factors, hidden, loss = step_factors(params, x_t, h_prev, target, mask, hidden_mask)
-    return gradients(factors), hidden, loss
+HIDDEN_LAYER = ("w_in", "w_ctx", "b_hidden")
 
 
-def momentum_update(params: Params, velocity: Params, factors, on, lr, momentum):
-    """The faithful update from a step's gradient factors: `v = -lr * g + momentum * v;
-    w = w + v`. With `on = 0` it changes nothing (momentum 1, update 0: the gradient of
-    a step without targets is exactly 0). Returns `(params, velocity)`."""
+def momentum_update(params: Params, velocity: Params, grads: Params, on, lr, momentum):
+    """The faithful update `v = -lr * g + momentum * v; w = w + v` of the parameters named
+    in `grads` (all or some of them). With `on = 0` it changes nothing (momentum 1, update
+    0: the gradient of a step without targets is exactly 0). Returns `(params, velocity)`."""
     step_momentum = momentum * on + (1.0 - on)
-    velocity = jax.tree.map(lambda v, g: step_momentum * v - lr * g, velocity,
-                            gradients(factors))
-    return jax.tree.map(lambda w, v: w + on * v, params, velocity), velocity
+    params, velocity = dict(params), dict(velocity)
+    for name, grad in grads.items():
+        velocity[name] = step_momentum * velocity[name] - lr * grad
+        params[name] = params[name] + on * velocity[name]
+    return params, velocity
 
 
 def train_pass(
@@ -179,48 +169,50 @@ def train_pass(
     """One TRAINANTICIPATION pass over a log (SPEC §1).
 
     At every step with at least one target: forward from the context, backprop the masked
-    multi-step loss, and update at once, `v = -lr * g + momentum * v; w = w + v`. Steps
-    with no target (the last step, padding) change nothing. Returns
+    multi-step loss, and update, `v = -lr * g + momentum * v; w = w + v`, before the next
+    step. Steps with no target (the last step, padding) change nothing. Returns
     `(params, velocity, loss)`, `loss` the mean per-step loss over the steps that trained.
 
     The loop runs `length - 1` steps, or `steps` (at least `length - 1`) when given. Give
     `steps` when this pass is vmapped over logs of different lengths: pass one bound for
     the whole batch (the data's longest log - 1, not batched). A batched trip count makes
     the vmapped loop select between old and new values of every weight at every step, and
-    XLA then copies weights and velocities each step (for 80 hidden x 10-step, 100 KiB on
-    top of the 199 KiB the update itself moves; `benchmarks/profile.py`). Past
+    XLA then copies weights and velocities each step (`benchmarks/profile.py`). Past
     `length - 1` the step is switched off arithmetically (momentum 1, update 0), which
     leaves every value bit for bit unchanged.
 
-    Each step's update runs at the start of the next loop iteration (and the last one
-    after the loop), from the gradient factors the loop carries: the same arithmetic in
-    the same order. Done in the step itself, XLA fuses the making of `delta_out` (the
-    targets' dynamic slice included) into the `H x horizon * n_in` outer product and
-    redoes it for every weight, and it copies `w_out` every step to keep the value the
-    backward pass reads; for 80 hidden x 80 sonar steps a step took 47 us, against 31 us
-    this way (`benchmarks/profile.py`).
+    The output layer's update of a step runs at the start of the next loop iteration (the
+    last one after the loop), from the `delta_out` the loop carries; the step's hidden
+    layer is the next one's context. It is the same arithmetic, so the result is bit for
+    bit the same. Done within the step, XLA fused the making of `delta_out` (the targets'
+    dynamic slice included) into the `H x horizon * n_in` outer product, redoing it for
+    every weight, and had to order the update after the backward pass's read of `w_out`.
     """
     _, _, horizon = shapes(params)
     targets, mask = targets_and_mask(x, length, horizon, active_horizon)
     hidden_mask = _hidden_mask(params, active_hidden)
     n_updates = jnp.maximum(jnp.asarray(length) - 1, 0)
 
+    def output_update(params, velocity, hidden, delta_out, on):
+        grads = {"w_out": jnp.outer(hidden, delta_out), "b_out": delta_out}
+        return momentum_update(params, velocity, grads, on, lr, momentum)
+
     def body(t, carry):
-        params, velocity, h_prev, loss_sum, pending, pending_on = carry
-        params, velocity = momentum_update(params, velocity, pending, pending_on, lr, momentum)
-        factors, hidden, loss = step_factors(params, x[t], h_prev, targets[t], mask[t],
-                                             hidden_mask)
+        params, velocity, h_prev, loss_sum, delta_out, on_prev = carry
+        params, velocity = output_update(params, velocity, h_prev, delta_out, on_prev)
+        grads, hidden, loss = step_gradient(params, x[t], h_prev, targets[t], mask[t], hidden_mask)
         # Past the log (no target) the gradient is exactly 0: keep v, add nothing to w.
         on = (t < n_updates).astype(jnp.float32)
-        return params, velocity, hidden, loss_sum + loss, factors, on
+        params, velocity = momentum_update(params, velocity,
+                                           {name: grads[name] for name in HIDDEN_LAYER},
+                                           on, lr, momentum)
+        return params, velocity, hidden, loss_sum + loss, grads["b_out"], on
 
-    h0 = jnp.zeros_like(params["b_hidden"])
-    no_step = {"x": jnp.zeros_like(x[0]), "context": h0, "hidden": h0, "delta_hidden": h0,
-               "delta_out": jnp.zeros_like(params["b_out"])}
-    init = (params, velocity, h0, jnp.float32(0.0), no_step, jnp.float32(0.0))
+    init = (params, velocity, jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0),
+            jnp.zeros_like(params["b_out"]), jnp.float32(0.0))
     trips = n_updates if steps is None else steps
-    params, velocity, _, loss_sum, pending, pending_on = jax.lax.fori_loop(0, trips, body, init)
-    params, velocity = momentum_update(params, velocity, pending, pending_on, lr, momentum)
+    params, velocity, hidden, loss_sum, delta_out, on = jax.lax.fori_loop(0, trips, body, init)
+    params, velocity = output_update(params, velocity, hidden, delta_out, on)
     return params, velocity, loss_sum / jnp.maximum(n_updates, 1)
 
 
