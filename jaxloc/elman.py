@@ -183,10 +183,12 @@ def train_pass(
 
     The output layer's update of a step runs at the start of the next loop iteration (the
     last one after the loop), from the `delta_out` the loop carries; the step's hidden
-    layer is the next one's context. It is the same arithmetic, so the result is bit for
-    bit the same. Done within the step, XLA fused the making of `delta_out` (the targets'
-    dynamic slice included) into the `H x horizon * n_in` outer product, redoing it for
-    every weight, and had to order the update after the backward pass's read of `w_out`.
+    layer is the next one's context. It is the same arithmetic (bit for bit the same
+    result with a shared trip count). Done within the step, XLA fused the making of
+    `delta_out` (the targets' dynamic slice included) into the `H x horizon * n_in` outer
+    product, redoing it for every weight, and the update had to wait for the backward
+    pass's read of `w_out` (for 80 hidden x 80 sonar steps, 10 vmapped on one device,
+    38-39 against 21-23 us per step; `benchmarks/profile.py`).
     """
     _, _, horizon = shapes(params)
     targets, mask = targets_and_mask(x, length, horizon, active_horizon)
