@@ -208,6 +208,8 @@ def train_pass(
         params, velocity = momentum_update(params, velocity,
                                            {name: grads[name] for name in HIDDEN_LAYER},
                                            on, lr, momentum)
+        # grads["w_out"] goes unused (XLA drops it): the next iteration rebuilds it from
+        # delta_out, which is grads["b_out"].
         return params, velocity, hidden, loss_sum + loss, grads["b_out"], on
 
     init = (params, velocity, jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0),
