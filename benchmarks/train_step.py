@@ -13,8 +13,11 @@ block (`elman.train_passes` over `eval_every` passes, cycling through the traini
 with the evaluation left out. So the timings include the batch strategy
 (`jaxloc.program._apply`), the `shard_map` over 1 or 2 CPU devices, buffer donation and
 the host round trip of one chunk, but no evaluation. One chunk = `--passes` passes of
-every experiment; it is compiled ahead of time (compile time reported separately), run
-once untimed, then timed `--repeats` times. A time per experiment-step is the chunk's
+every experiment. The programs of one shape (every strategy on 1 and on 2 devices) are
+all compiled ahead of time (compile time reported separately) and run once untimed; then
+`--repeats` rounds run each of them once, in turns that start one program further along
+each round, so that a slow spell of the machine falls on all of them alike. The best
+round of each program counts. A time per experiment-step is the chunk's
 wall time divided by the number of updating steps it performs (sum over experiments and
 passes of `length - 1` of the log trained on), so with 2 devices it is the combined
 throughput of both. The NumPy reference trains on the same kind of log (for the sonar,
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import statistics
 import sys
 import time
@@ -141,9 +145,10 @@ def steps_per_chunk(world: World, group: exp_common.Group, data, passes: int,
     return total
 
 
-def time_program(world: World, plan: exp_common.Plan, group: exp_common.Group, strategy: str,
-                 devices, repeats: int) -> dict:
-    """Compile, warm up and time one chunk of training of `group` under `strategy`."""
+def prepare(world: World, plan: exp_common.Plan, group: exp_common.Group, strategy: str,
+            devices) -> dict:
+    """Build, compile (ahead of time) and run once untimed one chunk program of training of
+    `group` under `strategy` on `devices`."""
     start = time.perf_counter()
     sub_plan = dataclasses.replace(plan, groups=(group,))
     program = Program(world.experiment, sub_plan, [strategy], devices=devices)
@@ -153,24 +158,58 @@ def time_program(world: World, plan: exp_common.Plan, group: exp_common.Group, s
     start = time.perf_counter()
     states, values = program.chunk(states, 0)
     first_run = time.perf_counter() - start
-    times, steps = [], []
-    for chunk in range(1, repeats + 1):
-        start = time.perf_counter()
-        states, values = program.chunk(states, 0)
-        times.append(time.perf_counter() - start)
-        steps.append(steps_per_chunk(world, group, plan.data, plan.passes, chunk))
-    if not np.all(np.isfinite(values[0])):
-        raise FloatingPointError(f"non-finite training loss in {group.name} / {strategy}")
-    per_step = [t / s for t, s in zip(times, steps, strict=True)]
-    return {
-        "setup_seconds": setup,
-        "compile_seconds": compile_seconds,
-        "first_run_seconds": first_run,
-        "run_seconds": times,
-        "experiment_steps_per_run": steps,
-        "us_per_step": 1e6 * min(per_step),
-        "us_per_step_median": 1e6 * statistics.median(per_step),
-    }
+    return {"program": program, "states": states, "values": values, "times": [], "steps": [],
+            "fingerprint": program_fingerprint(program.compiled_text()),
+            "setup_seconds": setup, "compile_seconds": compile_seconds,
+            "first_run_seconds": first_run}
+
+
+def program_fingerprint(hlo: str) -> list[str]:
+    """The instructions of an optimized HLO module, sorted, without metadata and without
+    the numbers XLA appends to names: two programs with the same fingerprint differ only in
+    names and in the order of independent instructions."""
+    lines = [line for line in hlo.splitlines() if re.match(r"\s*(ROOT )?%|ENTRY ", line)]
+    lines = [re.sub(r", metadata=\{[^}]*\}", "", line) for line in lines]
+
+    def unnumbered(name: re.Match) -> str:
+        return re.sub(r"\.\d+|(?<=region)_\d+", "", name[0])
+
+    return sorted(re.sub(r"\b[A-Za-z_][\w.\-]*", unnumbered, line) for line in lines)
+
+
+def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
+               strategies, repeats: int) -> dict[tuple[str, int], dict]:
+    """Every (strategy, device count) program of one shape, timed in turns: all are
+    prepared first, then each of `repeats` rounds runs every program once, starting one
+    further along the list each round, so that a slow spell of the machine falls on all of
+    them alike instead of on whichever was being timed then."""
+    keys = [(strategy, count) for strategy in strategies for count in DEVICE_COUNTS]
+    runs = {key: prepare(world, plan, group, key[0], jax.devices()[:key[1]]) for key in keys}
+    for round_ in range(repeats):
+        for i in range(len(keys)):
+            run = runs[keys[(i + round_) % len(keys)]]
+            start = time.perf_counter()
+            run["states"], run["values"] = run["program"].chunk(run["states"], 0)
+            run["times"].append(time.perf_counter() - start)
+            run["steps"].append(steps_per_chunk(world, group, plan.data, plan.passes,
+                                                round_ + 1))
+    timings = {}
+    for key, run in runs.items():
+        if not np.all(np.isfinite(run["values"][0])):
+            raise FloatingPointError(f"non-finite training loss in {group.name} / {key[0]}")
+        per_step = [t / s for t, s in zip(run["times"], run["steps"], strict=True)]
+        timings[key] = {
+            "setup_seconds": run["setup_seconds"],
+            "compile_seconds": run["compile_seconds"],
+            "first_run_seconds": run["first_run_seconds"],
+            "run_seconds": run["times"],
+            "experiment_steps_per_run": run["steps"],
+            "us_per_step": 1e6 * min(per_step),
+            "us_per_step_median": 1e6 * statistics.median(per_step),
+            "same_program_as_vmap": run["fingerprint"] == runs[("vmap", key[1])]["fingerprint"]
+            if ("vmap", key[1]) in runs else None,
+        }
+    return timings
 
 
 def time_numpy(shapes, passes: int, log) -> list[dict]:
@@ -193,16 +232,15 @@ def benchmark(args) -> dict:
     groups = {(g.static.hidden, g.static.horizon): g for g in plan.groups}
     rows = []
     for hidden, horizon in args.shapes:
-        group = groups[(hidden, horizon)]
+        timings = time_shape(world, plan, groups[(hidden, horizon)], args.strategies,
+                             args.repeats)
         for strategy in args.strategies:
-            row = {"hidden": hidden, "horizon": horizon, "strategy": strategy, "devices": {}}
-            for count in DEVICE_COUNTS:
-                row["devices"][str(count)] = time_program(world, plan, group, strategy,
-                                                          jax.devices()[:count], args.repeats)
-                print(f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7} {count} device(s):"
-                      f" {row['devices'][str(count)]['us_per_step']:8.3f} us/step", flush=True)
+            row = {"hidden": hidden, "horizon": horizon, "strategy": strategy,
+                   "devices": {str(c): timings[(strategy, c)] for c in DEVICE_COUNTS}}
             t1, t2 = (row["devices"][str(c)]["us_per_step"] for c in DEVICE_COUNTS)
             row["two_device_efficiency"] = t1 / (2 * t2)
+            print(f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7}: {t1:8.3f} us/step "
+                  f"on 1 device, {t2:8.3f} on 2", flush=True)
             rows.append(row)
     first = {name: column[0] for name, column in plan.groups[0].rows.items()}
     x, length, _, _ = world.logs(first, plan.data)
@@ -230,12 +268,14 @@ def benchmark(args) -> dict:
         },
         "results": rows,
         "numpy": numpy_rows,
-        "summary": summarize(rows, numpy_rows),
+        "summary": summarize(rows, numpy_rows, auto),
     }
 
 
-def summarize(rows: list[dict], numpy_rows: list[dict]) -> list[dict]:
-    """Per shape: the best strategy on 1 and on 2 devices, and the speed-up over NumPy."""
+def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str]) -> list[dict]:
+    """Per shape: the best strategy on 1 and on 2 devices, the speed-up over NumPy, the
+    whole machine's two-device efficiency (best on 1 device against best on 2), and how
+    the strategy `auto` picks compares with the best on 2 devices."""
     out = []
     for ref in numpy_rows:
         shape_rows = [r for r in rows if (r["hidden"], r["horizon"]) ==
@@ -247,9 +287,18 @@ def summarize(rows: list[dict], numpy_rows: list[dict]) -> list[dict]:
             entry[f"best_{count}_device"] = {
                 "strategy": best["strategy"],
                 "us_per_step": us,
+                "same_program_as_vmap": best["devices"][str(count)]["same_program_as_vmap"],
                 "speedup_vs_numpy_float32": ref["float32_us_per_step"] / us,
                 "speedup_vs_numpy_float64": ref["float64_us_per_step"] / us,
             }
+        best_1, best_2 = (entry[f"best_{c}_device"]["us_per_step"] for c in DEVICE_COUNTS)
+        entry["best_two_device_efficiency"] = best_1 / (2 * best_2)
+        picked = auto[f"{ref['hidden']}x{ref['horizon']}"]
+        timed = [r for r in shape_rows if r["strategy"] == picked]
+        entry["auto"] = {"strategy": picked, "us_per_step_2_device": None, "over_best": None}
+        if timed:
+            us = timed[0]["devices"][str(DEVICE_COUNTS[-1])]["us_per_step"]
+            entry["auto"].update(us_per_step_2_device=us, over_best=us / best_2)
         out.append(entry)
     return out
 
@@ -271,13 +320,25 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
                for row in grid("us_per_step")]
     eff_rows = [[h, n] + [by_key[(h, n, s)]["two_device_efficiency"] for s in strategies]
                 for h, n in shapes]
+    def label(best: dict) -> str:
+        same = best["strategy"] != "vmap" and best["same_program_as_vmap"]
+        return f"{best['strategy']} (= vmap)" if same else best["strategy"]
+
     summary_rows = [[e["hidden"], e["horizon"],
-                     e["best_1_device"]["strategy"], e["best_1_device"]["us_per_step"],
-                     e["best_2_device"]["strategy"], e["best_2_device"]["us_per_step"],
+                     label(e["best_1_device"]), e["best_1_device"]["us_per_step"],
+                     label(e["best_2_device"]), e["best_2_device"]["us_per_step"],
+                     e["best_two_device_efficiency"],
                      e["best_2_device"]["speedup_vs_numpy_float32"],
                      e["best_2_device"]["speedup_vs_numpy_float64"],
-                     result["settings"]["auto_strategy"][f"{e['hidden']}x{e['horizon']}"]]
+                     e["auto"]["strategy"],
+                     "not timed" if e["auto"]["over_best"] is None else e["auto"]["over_best"]]
                     for e in result["summary"]]
+    same = sorted({f"{s} {c}d" for (h, n, s), row in by_key.items() if s != "vmap"
+                   for c in DEVICE_COUNTS if row["devices"][str(c)]["same_program_as_vmap"]})
+    same_line = (f"Compiled to the same program as `vmap` on as many devices (the optimized "
+                 f"HLO differs only in names and in the order of independent instructions), "
+                 f"for at least one shape: {', '.join(same)}. Their timings differ only by "
+                 f"the machine's noise.\n" if same else "")
     s = result["settings"]
     return "\n".join([
         "# Training step: microseconds per experiment-step\n",
@@ -294,9 +355,13 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
         "## Compile seconds (chunk program, ahead of time)\n",
         common.markdown_table(["hidden", "horizon", *cols], grid("compile_seconds")),
         "## Best strategy per shape\n",
+        "Efficiency here is the whole machine's: the best on 1 device against the best on 2. "
+        "`auto / best` is the time of the strategy `auto` picks for 2 devices over the best "
+        "one's.\n",
+        *([same_line] if same_line else []),
         common.markdown_table(["hidden", "horizon", "best 1d", "us 1d", "best 2d", "us 2d",
-                               "x numpy f32 (2d)", "x numpy f64 (2d)", "auto picks"],
-                              summary_rows),
+                               "efficiency", "x numpy f32 (2d)", "x numpy f64 (2d)",
+                               "auto picks", "auto / best"], summary_rows),
     ])
 
 

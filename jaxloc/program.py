@@ -164,6 +164,12 @@ class Program:
         self._compiled = self._chunk.lower(states, self.rows, self.data, jnp.int32(0)).compile()
         return time.perf_counter() - start
 
+    def compiled_text(self) -> str:
+        """The optimized HLO of the compiled chunk program (after `compile`)."""
+        if self._compiled is None:
+            raise RuntimeError("compile the program first")
+        return self._compiled.as_text()
+
     def chunk(self, states, first_eval: int):
         """Advance every experiment one chunk. Returns `(states, metrics)`, metrics a tuple of
         host arrays `[group size, evals_per_chunk, n_metrics]` (padding dropped)."""

@@ -85,6 +85,12 @@ def test_train_step_smoke(smoke_results, name):
             assert timing["run_seconds"] and all(positive(t) for t in timing["run_seconds"])
             assert all(positive(s) for s in timing["experiment_steps_per_run"])
         assert positive(row["two_device_efficiency"])
+        # The fingerprint tells programs apart: `map` loops where `vmap` batches.
+        same = {c: t["same_program_as_vmap"] for c, t in row["devices"].items()}
+        if row["strategy"] == "vmap":
+            assert same == {"1": True, "2": True}
+        if row["strategy"] == "map":
+            assert same["1"] is False
     for ref in result["numpy"]:
         assert positive(ref["float32_us_per_step"]) and positive(ref["float64_us_per_step"])
     for entry in result["summary"]:
@@ -92,6 +98,14 @@ def test_train_step_smoke(smoke_results, name):
             best = entry[f"best_{count}_device"]
             assert best["strategy"] in strategies
             assert positive(best["us_per_step"]) and positive(best["speedup_vs_numpy_float64"])
+        assert math.isclose(entry["best_two_device_efficiency"],
+                            entry["best_1_device"]["us_per_step"]
+                            / (2 * entry["best_2_device"]["us_per_step"]))
+        auto = entry["auto"]
+        assert auto["strategy"] == result["settings"]["auto_strategy"][
+            f"{entry['hidden']}x{entry['horizon']}"]
+        if auto["strategy"] in strategies:
+            assert auto["over_best"] >= 1.0  # the best is the fastest timed strategy
 
 
 def test_sweep_smoke(smoke_results):
