@@ -20,8 +20,9 @@ each round, so that a slow spell of the machine falls on all of them alike. The 
 round of each program counts. A time per experiment-step is the chunk's
 wall time divided by the number of updating steps it performs (sum over experiments and
 passes of `length - 1` of the log trained on), so with 2 devices it is the combined
-throughput of both. The NumPy reference trains on the same kind of log (for the sonar,
-the first experiment's training drive).
+throughput of both. Cores busy is the process's CPU time over the wall time of a run:
+how many cores a program kept working. The NumPy reference trains on the same kind of log
+(for the sonar, the first experiment's training drive).
 """
 
 from __future__ import annotations
@@ -158,7 +159,8 @@ def prepare(world: World, plan: exp_common.Plan, group: exp_common.Group, strate
     start = time.perf_counter()
     states, values = program.chunk(states, 0)
     first_run = time.perf_counter() - start
-    return {"program": program, "states": states, "values": values, "times": [], "steps": [],
+    return {"program": program, "states": states, "values": values, "times": [],
+            "cpu_times": [], "steps": [],
             "fingerprint": program_fingerprint(program.compiled_text()),
             "setup_seconds": setup, "compile_seconds": compile_seconds,
             "first_run_seconds": first_run}
@@ -188,9 +190,10 @@ def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
     for round_ in range(repeats):
         for i in range(len(keys)):
             run = runs[keys[(i + round_) % len(keys)]]
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             run["states"], run["values"] = run["program"].chunk(run["states"], 0)
             run["times"].append(time.perf_counter() - start)
+            run["cpu_times"].append(time.process_time() - cpu_start)
             run["steps"].append(steps_per_chunk(world, group, plan.data, plan.passes,
                                                 round_ + 1))
     timings = {}
@@ -206,6 +209,9 @@ def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
             "experiment_steps_per_run": run["steps"],
             "us_per_step": 1e6 * min(per_step),
             "us_per_step_median": 1e6 * statistics.median(per_step),
+            # CPU seconds of the whole process per wall second: how many cores it kept busy.
+            "cores_busy": statistics.median(
+                c / t for c, t in zip(run["cpu_times"], run["times"], strict=True)),
             "same_program_as_vmap": run["fingerprint"] == runs[("vmap", key[1])]["fingerprint"]
             if ("vmap", key[1]) in runs else None,
         }
@@ -352,6 +358,8 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
         common.markdown_table(["hidden", "horizon", *cols, "numpy f32", "numpy f64"], us_rows),
         "## Two-device efficiency t1 / (2 t2)\n",
         common.markdown_table(["hidden", "horizon", *strategies], eff_rows),
+        "## Cores busy (CPU seconds per wall second of the process, median of runs)\n",
+        common.markdown_table(["hidden", "horizon", *cols], grid("cores_busy")),
         "## Compile seconds (chunk program, ahead of time)\n",
         common.markdown_table(["hidden", "horizon", *cols], grid("compile_seconds")),
         "## Best strategy per shape\n",

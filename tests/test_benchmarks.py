@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -84,6 +85,7 @@ def test_train_step_smoke(smoke_results, name):
                 assert positive(timing[key]), key
             assert timing["run_seconds"] and all(positive(t) for t in timing["run_seconds"])
             assert all(positive(s) for s in timing["experiment_steps_per_run"])
+            assert 0 < timing["cores_busy"] <= os.cpu_count() + 0.5  # slack: clock steps
         assert positive(row["two_device_efficiency"])
         # The fingerprint tells programs apart: `map` loops where `vmap` batches.
         same = {c: t["same_program_as_vmap"] for c, t in row["devices"].items()}
