@@ -326,6 +326,7 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
                for row in grid("us_per_step")]
     eff_rows = [[h, n] + [by_key[(h, n, s)]["two_device_efficiency"] for s in strategies]
                 for h, n in shapes]
+
     def label(best: dict) -> str:
         same = best["strategy"] != "vmap" and best["same_program_as_vmap"]
         return f"{best['strategy']} (= vmap)" if same else best["strategy"]
