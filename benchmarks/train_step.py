@@ -160,7 +160,7 @@ def prepare(world: World, plan: exp_common.Plan, group: exp_common.Group, strate
     states, values = program.chunk(states, 0)
     first_run = time.perf_counter() - start
     return {"program": program, "states": states, "values": values, "times": [],
-            "cpu_times": [], "steps": [],
+            "cpu_times": [],
             "fingerprint": program_fingerprint(program.compiled_text()),
             "setup_seconds": setup, "compile_seconds": compile_seconds,
             "first_run_seconds": first_run}
@@ -187,6 +187,9 @@ def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
     them alike instead of on whichever was being timed then."""
     keys = [(strategy, count) for strategy in strategies for count in DEVICE_COUNTS]
     runs = {key: prepare(world, plan, group, key[0], jax.devices()[:key[1]]) for key in keys}
+    # Every program is at the same chunk in a round, so they all perform the same steps.
+    steps = [steps_per_chunk(world, group, plan.data, plan.passes, round_ + 1)
+             for round_ in range(repeats)]
     for round_ in range(repeats):
         for i in range(len(keys)):
             run = runs[keys[(i + round_) % len(keys)]]
@@ -194,19 +197,17 @@ def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
             run["states"], run["values"] = run["program"].chunk(run["states"], 0)
             run["times"].append(time.perf_counter() - start)
             run["cpu_times"].append(time.process_time() - cpu_start)
-            run["steps"].append(steps_per_chunk(world, group, plan.data, plan.passes,
-                                                round_ + 1))
     timings = {}
     for key, run in runs.items():
         if not np.all(np.isfinite(run["values"][0])):
             raise FloatingPointError(f"non-finite training loss in {group.name} / {key[0]}")
-        per_step = [t / s for t, s in zip(run["times"], run["steps"], strict=True)]
+        per_step = [t / n for t, n in zip(run["times"], steps, strict=True)]
         timings[key] = {
             "setup_seconds": run["setup_seconds"],
             "compile_seconds": run["compile_seconds"],
             "first_run_seconds": run["first_run_seconds"],
             "run_seconds": run["times"],
-            "experiment_steps_per_run": run["steps"],
+            "experiment_steps_per_run": steps,
             "us_per_step": 1e6 * min(per_step),
             "us_per_step_median": 1e6 * statistics.median(per_step),
             # CPU seconds of the whole process per wall second: how many cores it kept busy.
@@ -340,7 +341,8 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
                      e["auto"]["strategy"],
                      "not timed" if e["auto"]["over_best"] is None else e["auto"]["over_best"]]
                     for e in result["summary"]]
-    same = sorted({f"{s} {c}d" for (h, n, s), row in by_key.items() if s != "vmap"
+    same = sorted({f"{strategy} {c}d" for (_, _, strategy), row in by_key.items()
+                   if strategy != "vmap"
                    for c in DEVICE_COUNTS if row["devices"][str(c)]["same_program_as_vmap"]})
     same_line = (f"Compiled to the same program as `vmap` on as many devices (the optimized "
                  f"HLO differs only in names and in the order of independent instructions), "
