@@ -3,7 +3,7 @@ their smoke modes run and write JSON of the expected structure with positive fin
 (no timing thresholds).
 
 The scripts run as subprocesses (they set their own device count before JAX starts),
-side by side so the test takes about as long as the slowest one.
+one per core at a time: more at once only made them slower on two cores.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import math
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -30,26 +31,32 @@ def _load_common():
     return module
 
 
+# Longest first (about 30, 25, 20, 15, 10 and 10 s alone), so two at a time end together.
+SMOKE_RUNS = (("sweep", "sweep", []),
+              ("evaluation", "evaluation", []),
+              ("train_step", "train_step", []),
+              ("train_step_sonar", "train_step", ["--world", "sonar"]),
+              ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
+              ("profile", "profile", []))
+
+
+def run_smoke(script: str, out: Path, extra: list[str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke",
+                           "--out", str(out), *extra], cwd=REPO, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True, timeout=TIMEOUT_S)
+
+
 @pytest.fixture(scope="module")
 def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
-    """Run the smoke modes at once; `{result name: (out folder, parsed JSON)}`."""
-    runs = {}
-    for name, script, extra in (("train_step", "train_step", []),
-                                ("train_step_sonar", "train_step", ["--world", "sonar"]),
-                                ("sweep", "sweep", []),
-                                ("sweep_fused", "sweep", ["--fused-only", "--name",
-                                                          "sweep_fused"]),
-                                ("profile", "profile", []),
-                                ("evaluation", "evaluation", [])):
-        out = tmp_path_factory.mktemp(name)
-        proc = subprocess.Popen([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke",
-                                 "--out", str(out), *extra], cwd=REPO, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
-        runs[name] = (out, proc)
+    """Run the smoke modes, one per core at a time; `{result name: (out folder, JSON)}`."""
+    outs = {name: tmp_path_factory.mktemp(name) for name, _, _ in SMOKE_RUNS}
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        done = {name: pool.submit(run_smoke, script, outs[name], extra)
+                for name, script, extra in SMOKE_RUNS}
     results = {}
-    for name, (out, proc) in runs.items():
-        log, _ = proc.communicate(timeout=TIMEOUT_S)
-        assert proc.returncode == 0, f"{name} --smoke failed:\n{log}"
+    for name, future in done.items():
+        proc, out = future.result(), outs[name]
+        assert proc.returncode == 0, f"{name} --smoke failed:\n{proc.stdout}"
         assert (out / f"{name}.md").read_text().count("|") > 10
         results[name] = (out, json.loads((out / f"{name}.json").read_text()))
     return results
