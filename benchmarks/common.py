@@ -29,13 +29,17 @@ RESULTS = REPO / "results" / "benchmarks"
 def force_cpu_devices(count: int = 2) -> None:
     """Ask XLA for `count` host CPU devices, replacing any count already in `XLA_FLAGS`.
 
-    Must run before JAX is imported (raises `RuntimeError` otherwise).
+    Must run before JAX is imported, unless the count is already set (raises
+    `RuntimeError` otherwise): a script may import another that forced the same count.
     """
+    flag = f"--xla_force_host_platform_device_count={count}"
     if "jax" in sys.modules:
+        if flag in os.environ.get("XLA_FLAGS", "").split():
+            return
         raise RuntimeError("force_cpu_devices must run before jax is imported")
     flags = re.sub(r"--xla_force_host_platform_device_count=\S*", "",
                    os.environ.get("XLA_FLAGS", ""))
-    os.environ["XLA_FLAGS"] = f"{flags.strip()} --xla_force_host_platform_device_count={count}"
+    os.environ["XLA_FLAGS"] = f"{flags.strip()} {flag}"
 
 
 def machine_info() -> dict:

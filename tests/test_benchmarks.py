@@ -1,4 +1,5 @@
-"""benchmarks/train_step.py (both worlds), sweep.py, profile.py and evaluation.py:
+"""benchmarks/train_step.py (both worlds), two_devices.py, sweep.py, profile.py and
+evaluation.py:
 their smoke modes run and write JSON of the expected structure with positive finite numbers
 (no timing thresholds).
 
@@ -31,10 +32,12 @@ def _load_common():
     return module
 
 
-# Longest first (about 30, 25, 20, 15, 10 and 10 s alone), so two at a time end together.
+# Longest first (about 30, 25, 20, 15, 15, 10 and 10 s alone), so two at a time end
+# together.
 SMOKE_RUNS = (("sweep", "sweep", []),
               ("evaluation", "evaluation", []),
               ("train_step", "train_step", []),
+              ("two_devices", "two_devices", []),
               ("train_step_sonar", "train_step", ["--world", "sonar"]),
               ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
               ("profile", "profile", []))
@@ -115,6 +118,25 @@ def test_train_step_smoke(smoke_results, name):
             f"{entry['hidden']}x{entry['horizon']}"]
         if auto["strategy"] in strategies:
             assert auto["over_best"] >= 1.0  # the best is the fastest timed strategy
+
+
+def test_two_devices_smoke(smoke_results):
+    _, result = smoke_results["two_devices"]
+    check_header(result, "two_devices")
+    repeats = result["settings"]["repeats"]
+    for row in result["results"]:
+        runs, best = row["run_seconds"], row["best_seconds"]
+        assert set(runs) == {"whole", "sharded", "half0_alone", "half1_alone",
+                             "half0_at_once", "half1_at_once"}
+        assert all(len(times) == repeats and all(positive(t) for t in times)
+                   for times in runs.values())
+        assert best["whole"] == min(runs["whole"]) and best["sharded"] == min(runs["sharded"])
+        assert best["halves_in_turn"] == min(runs["half0_alone"]) + min(runs["half1_alone"])
+        # The halves at once take as long as the later of the two in their best round.
+        assert best["halves_at_once"] == min(map(max, runs["half0_at_once"],
+                                                 runs["half1_at_once"]))
+        assert math.isclose(row["efficiency"], best["whole"] / (2 * best["sharded"]))
+        assert math.isclose(math.prod(row["factors"].values()), row["efficiency"])
 
 
 def test_sweep_smoke(smoke_results):
