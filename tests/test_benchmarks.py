@@ -190,6 +190,14 @@ def test_smoke_never_writes_into_results(tmp_path):
     assert common.output_folder(tmp_path / "bench", smoke=True) == (tmp_path / "bench").resolve()
 
 
+def test_the_device_count_is_fixed_once_jax_is_imported():
+    common = _load_common()  # the test process has imported JAX with two devices
+    common.force_cpu_devices(2)  # already so: nothing to do
+    with pytest.raises(RuntimeError, match="before jax is imported"):
+        common.force_cpu_devices(1)
+    assert "--xla_force_host_platform_device_count=2" in os.environ["XLA_FLAGS"].split()
+
+
 def test_profile_smoke(smoke_results):
     _, result = smoke_results["profile"]
     assert "benchmarks/profile.py" in result["command"] and "--smoke" in result["command"]
