@@ -52,19 +52,16 @@ FACTORS = ("batch", "cores", "sharding")
 
 
 def halves(group):
-    """The two devices' shares of `group`, as the 2-device program deals them out."""
+    """The two devices' shares of `group`, as the 2-device program deals them out (an odd
+    batch repeats its last experiment, as the program pads it)."""
     order = device_order(group.size, 2).reshape(2, -1)
     return [dataclasses.replace(group, rows={k: v[rows] for k, v in group.rows.items()})
             for rows in order]
 
 
-def sub_plan(plan, group):
-    return dataclasses.replace(plan, groups=(group,))
-
-
 def start_program(plan, group, n_devices: int, strategy: str | None):
     """`(program, states, strategy)`: compiled and run once untimed."""
-    plan = sub_plan(plan, group)
+    plan = dataclasses.replace(plan, groups=(group,))
     strategy = strategy or auto_strategies(WORLD.experiment, plan, "cpu", n_devices)[0]
     program = Program(WORLD.experiment, plan, [strategy], devices=jax.devices()[:n_devices])
     states = jax.block_until_ready(program.init())
