@@ -32,8 +32,7 @@ def _load_common():
     return module
 
 
-# Longest first (about 30, 25, 20, 15, 15, 10 and 10 s alone), so two at a time end
-# together.
+# Longest first, so that two at a time end together.
 SMOKE_RUNS = (("sweep", "sweep", []),
               ("evaluation", "evaluation", []),
               ("train_step", "train_step", []),
@@ -191,11 +190,15 @@ def test_smoke_never_writes_into_results(tmp_path):
 
 
 def test_the_device_count_is_fixed_once_jax_is_imported():
-    common = _load_common()  # the test process has imported JAX with two devices
-    common.force_cpu_devices(2)  # already so: nothing to do
+    import jax
+
+    common = _load_common()  # the test process has imported JAX (conftest sets the count)
+    count = len(jax.devices("cpu"))
+    common.force_cpu_devices(count)  # already so: nothing to do
     with pytest.raises(RuntimeError, match="before jax is imported"):
-        common.force_cpu_devices(1)
-    assert "--xla_force_host_platform_device_count=2" in os.environ["XLA_FLAGS"].split()
+        common.force_cpu_devices(count + 1)
+    flag = f"--xla_force_host_platform_device_count={count}"
+    assert flag in os.environ["XLA_FLAGS"].split()
 
 
 def test_profile_smoke(smoke_results):
