@@ -1,8 +1,9 @@
 """Where the two-device efficiency of faithful training goes: each shape's batch trained
 on one device, as the two devices' shares in two processes, and sharded over two devices.
 
-    python benchmarks/two_devices.py           # six grid-world shapes -> results/benchmarks/
-    python benchmarks/two_devices.py --smoke   # seconds, into a temporary folder
+    python benchmarks/two_devices.py               # grid world -> results/benchmarks/
+    python benchmarks/two_devices.py --world sonar # -> results/benchmarks/two_devices_sonar.*
+    python benchmarks/two_devices.py --smoke       # seconds, into a temporary folder
 
 Per shape, four kinds of run of the training program of `train_step.py` (the same group
 of experiments, logs and passes; each with the strategy `auto` picks for its own batch and
@@ -47,7 +48,6 @@ from jaxloc.program import (  # noqa: E402
     parse_strategy,
 )
 
-WORLD = train_step.WORLDS["grid_world"]
 FACTORS = ("batch", "cores", "sharding")
 
 
@@ -59,11 +59,12 @@ def halves(group):
             for rows in order]
 
 
-def start_program(plan, group, n_devices: int, strategy: str | None):
+def start_program(args, plan, group, n_devices: int):
     """`(program, states, strategy)`: compiled and run once untimed."""
+    experiment = train_step.WORLDS[args.world].experiment
     plan = dataclasses.replace(plan, groups=(group,))
-    strategy = strategy or auto_strategies(WORLD.experiment, plan, "cpu", n_devices)[0]
-    program = Program(WORLD.experiment, plan, [strategy], devices=jax.devices()[:n_devices])
+    strategy = args.strategy or auto_strategies(experiment, plan, "cpu", n_devices)[0]
+    program = Program(experiment, plan, [strategy], devices=jax.devices()[:n_devices])
     states = jax.block_until_ready(program.init())
     program.compile(states)
     states, _ = program.chunk(states, 0)
@@ -77,7 +78,7 @@ def timed_chunk(program, states):
 
 
 def shape_group(args, shape):
-    plan = WORLD.make_plan(args.seeds, args.passes)
+    plan = train_step.WORLDS[args.world].make_plan(args.seeds, args.passes)
     group = next(g for g in plan.groups if (g.static.hidden, g.static.horizon) == shape)
     return plan, group
 
@@ -86,7 +87,7 @@ def half_worker(args, shape, index: int, barrier, results) -> None:
     """One device's share in its own process: run alone in phase `2 + index` and at once
     with the other share in phase 4 of every round (phases are separated by `barrier`)."""
     plan, group = shape_group(args, shape)
-    program, states, strategy = start_program(plan, halves(group)[index], 1, args.strategy)
+    program, states, strategy = start_program(args, plan, halves(group)[index], 1)
     alone, at_once = [], []
     barrier.wait()  # every program is ready
     for _ in range(args.repeats):
@@ -107,8 +108,8 @@ def time_shape(args, shape, context) -> dict:
     for worker in workers:
         worker.start()
     plan, group = shape_group(args, shape)
-    runs = {"whole": start_program(plan, group, 1, args.strategy),
-            "sharded": start_program(plan, group, 2, args.strategy)}
+    runs = {"whole": start_program(args, plan, group, 1),
+            "sharded": start_program(args, plan, group, 2)}
     states = {name: run[1] for name, run in runs.items()}
     times = {"whole": [], "sharded": []}
     barrier.wait()
@@ -162,9 +163,11 @@ def benchmark(args) -> dict:
     return {
         "benchmark": "two_devices",
         "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
-        "settings": {"smoke": args.smoke, "seeds": args.seeds, "passes_per_run": args.passes,
-                     "repeats": args.repeats, "strategy": args.strategy or "auto",
-                     "experiments": WORLD.experiments.format(seeds=args.seeds)},
+        "settings": {"smoke": args.smoke, "world": args.world, "seeds": args.seeds,
+                     "passes_per_run": args.passes, "repeats": args.repeats,
+                     "strategy": args.strategy or "auto",
+                     "experiments": train_step.WORLDS[args.world].experiments.format(
+                         seeds=args.seeds)},
         "results": rows,
     }
 
@@ -192,28 +195,33 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--world", choices=sorted(train_step.WORLDS), default="grid_world",
+                        help="whose shapes and logs (default grid_world)")
     parser.add_argument("--smoke", action="store_true",
                         help="seconds: one shape, 2 seeds, 2 passes, 2 rounds (writes to a "
                              "temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
     parser.add_argument("--shapes", type=lambda t: [train_step.parse_shape(s)
                                                     for s in t.split(",")],
-                        help="comma-separated HIDDENxHORIZON (default: all six)")
+                        help="comma-separated HIDDENxHORIZON (default: all six of the world)")
     parser.add_argument("--strategy", help="one batch strategy for every run (default: auto's "
                                            "pick for each run's batch and devices)")
-    parser.add_argument("--seeds", type=int, default=WORLD.seeds,
-                        help=f"seeds per training-log count (default {WORLD.seeds})")
-    parser.add_argument("--passes", type=int, default=WORLD.passes,
-                        help=f"passes per timed run (default {WORLD.passes})")
+    parser.add_argument("--seeds", type=int,
+                        help="seeds (grid world: per training-log count; default 10)")
+    parser.add_argument("--passes", type=int,
+                        help="passes per timed run (default: grid world 20, sonar 2)")
     parser.add_argument("--repeats", type=int, default=7, help="timed rounds (default 7)")
     args = parser.parse_args(argv)
+    world = train_step.WORLDS[args.world]
     if args.smoke:
-        args.shapes = args.shapes or [WORLD.shapes[0]]
+        args.shapes = args.shapes or [world.shapes[0]]
         args.seeds, args.passes, args.repeats = 2, 2, 2
-    args.shapes = args.shapes or list(WORLD.shapes)
-    unknown = [s for s in args.shapes if s not in WORLD.shapes]
+    args.seeds = args.seeds or world.seeds
+    args.passes = args.passes or world.passes
+    args.shapes = args.shapes or list(world.shapes)
+    unknown = [s for s in args.shapes if s not in world.shapes]
     if unknown:
-        parser.error(f"unknown shape {unknown[0]} (grid-world shapes: {WORLD.shapes})")
+        parser.error(f"unknown shape {unknown[0]} ({args.world} shapes: {world.shapes})")
     if args.strategy:
         try:
             parse_strategy(args.strategy)
@@ -224,7 +232,8 @@ def parse_args(argv) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    return common.run_and_write("two_devices", common.output_folder(args.out, args.smoke),
+    name = {"grid_world": "two_devices", "sonar": "two_devices_sonar"}[args.world]
+    return common.run_and_write(name, common.output_folder(args.out, args.smoke),
                                 lambda: benchmark(args), to_markdown)
 
 
