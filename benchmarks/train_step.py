@@ -125,11 +125,14 @@ WORLDS = {
         make_plan=grid_plan, experiment=train_only(grid_world, grid_logs), logs=grid_logs,
         train_len="train_len", seeds=10, passes=20, result_name="train_step",
         experiments=f"train logs {list(TRAIN_LOGS)} x {{seeds}} seeds"),
+    # Sonar: 10 passes, so that a 1-step shape's chunk lasts about 60 ms. With 2 (about
+    # 12 ms) the per-chunk costs made two devices look slower than they train
+    # (results/benchmarks/sonar_chunk_length/).
     "sonar": World(
         shapes=tuple((h, n) for n in (1, 80) for h in (20, 40, 80)),
         strategies=("vmap", "map", "chunk5"),
         make_plan=sonar_plan, experiment=train_only(sonar, sonar_logs), logs=sonar_logs,
-        train_len="training_len", seeds=10, passes=2, result_name="train_step_sonar",
+        train_len="training_len", seeds=10, passes=10, result_name="train_step_sonar",
         experiments="{seeds} seeds on the training drive"),
 }
 
@@ -397,7 +400,7 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--seeds", type=int,
                         help="seeds (grid world: per training-log count; default 10)")
     parser.add_argument("--passes", type=int,
-                        help="passes per timed run (default: grid world 20, sonar 2)")
+                        help="passes per timed run (default: grid world 20, sonar 10)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs")
     parser.add_argument("--numpy-passes", type=int, default=5)
     args = parser.parse_args(argv)

@@ -23,6 +23,11 @@ finish), the efficiency `t_whole / (2 t_sharded)` is exactly the product of thre
 * cores `(t_half0 + t_half1) / (2 t_at_once)`: two processes on two cores against one
   core (what two busy cores, and any imbalance of the halves, cost each other);
 * sharding `t_at_once / t_sharded`: one program on two devices against two processes.
+
+The factors mean this only where a one-device program keeps about one core busy (the grid
+world's, `train_step.md`'s cores busy). Where XLA splits a one-device program's large
+fusions over both cores (most sonar programs), two such processes at once contend for the
+cores, which lowers *cores* and raises *sharding* by as much.
 """
 
 from __future__ import annotations
@@ -209,7 +214,7 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--seeds", type=int,
                         help="seeds (grid world: per training-log count; default 10)")
     parser.add_argument("--passes", type=int,
-                        help="passes per timed run (default: grid world 20, sonar 2)")
+                        help="passes per timed run (default: grid world 20, sonar 10)")
     parser.add_argument("--repeats", type=int, default=7, help="timed rounds (default 7)")
     args = parser.parse_args(argv)
     world = train_step.WORLDS[args.world]
