@@ -125,9 +125,9 @@ WORLDS = {
         make_plan=grid_plan, experiment=train_only(grid_world, grid_logs), logs=grid_logs,
         train_len="train_len", seeds=10, passes=20, result_name="train_step",
         experiments=f"train logs {list(TRAIN_LOGS)} x {{seeds}} seeds"),
-    # Sonar: 10 passes, so that a 1-step shape's chunk lasts about 60 ms. With 2 (about
-    # 12 ms) the per-chunk costs made two devices look slower than they train
-    # (results/benchmarks/sonar_chunk_length/).
+    # Sonar: 10 passes per chunk. With 2, a 1-step shape's chunk took 9-17 ms on two
+    # devices, and in such short chunks, timed in turns, two devices ran up to 1.7x slower
+    # per step than in longer ones (results/benchmarks/sonar_chunk_length/).
     "sonar": World(
         shapes=tuple((h, n) for n in (1, 80) for h in (20, 40, 80)),
         strategies=("vmap", "map", "chunk5"),
