@@ -385,42 +385,60 @@ def parse_shape(text: str) -> tuple[int, int]:
     return int(hidden), int(horizon)
 
 
-def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_world_arguments(parser: argparse.ArgumentParser, smoke: str) -> None:
+    """`--world`, `--smoke` (`smoke`: what it runs), `--out`, `--shapes`, `--seeds`,
+    `--passes` (this script's and `two_devices.py`'s); `world_defaults` fills them in."""
     parser.add_argument("--world", choices=sorted(WORLDS), default="grid_world",
                         help="whose shapes and logs (default grid_world)")
     parser.add_argument("--smoke", action="store_true",
-                        help="seconds: one shape, two or three strategies, 2 seeds, 2 passes "
-                             "(writes to a temporary folder unless --out)")
+                        help=f"seconds: {smoke} (writes to a temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
     parser.add_argument("--shapes", type=lambda t: [parse_shape(s) for s in t.split(",")],
                         help="comma-separated HIDDENxHORIZON (default: all six of the world)")
-    parser.add_argument("--strategies", type=lambda t: t.split(","),
-                        help="comma-separated batch strategies (default: the world's list)")
     parser.add_argument("--seeds", type=int,
                         help="seeds (grid world: per training-log count; default 10)")
     parser.add_argument("--passes", type=int,
                         help="passes per timed run (default: grid world 20, sonar 10)")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs")
-    parser.add_argument("--numpy-passes", type=int, default=5)
-    args = parser.parse_args(argv)
+
+
+def world_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace) -> World:
+    """Fill in what `add_world_arguments` added (smoke: the first shape, 2 seeds, 2 passes,
+    2 repeats), refuse unknown shapes, and return the world."""
     world = WORLDS[args.world]
     if args.smoke:
         args.shapes = args.shapes or [world.shapes[0]]
-        args.strategies = args.strategies or list(world.strategies[:3])
-        args.seeds, args.passes, args.repeats, args.numpy_passes = 2, 2, 2, 1
+        args.seeds, args.passes, args.repeats = 2, 2, 2
     args.seeds = args.seeds or world.seeds
     args.passes = args.passes or world.passes
     args.shapes = args.shapes or list(world.shapes)
-    args.strategies = args.strategies or list(world.strategies)
-    for strategy in args.strategies:
-        try:
-            parse_strategy(strategy)
-        except ValueError as err:
-            parser.error(str(err))
     unknown = [s for s in args.shapes if s not in world.shapes]
     if unknown:
         parser.error(f"unknown shape {unknown[0]} ({args.world} shapes: {world.shapes})")
+    return world
+
+
+def check_strategy(parser: argparse.ArgumentParser, strategy: str) -> None:
+    try:
+        parse_strategy(strategy)
+    except ValueError as err:
+        parser.error(str(err))
+
+
+def parse_args(argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_world_arguments(parser, "one shape, two or three strategies, 2 seeds, 2 passes")
+    parser.add_argument("--strategies", type=lambda t: t.split(","),
+                        help="comma-separated batch strategies (default: the world's list)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs")
+    parser.add_argument("--numpy-passes", type=int, default=5)
+    args = parser.parse_args(argv)
+    world = world_defaults(parser, args)
+    if args.smoke:
+        args.strategies = args.strategies or list(world.strategies[:3])
+        args.numpy_passes = 1
+    args.strategies = args.strategies or list(world.strategies)
+    for strategy in args.strategies:
+        check_strategy(parser, strategy)
     return args
 
 

@@ -37,7 +37,6 @@ import dataclasses
 import multiprocessing
 import sys
 import time
-from pathlib import Path
 
 import common  # before jax: it forces the CPU device count
 
@@ -46,12 +45,7 @@ common.force_cpu_devices(2)
 import jax  # noqa: E402
 import train_step  # noqa: E402
 
-from jaxloc.program import (  # noqa: E402
-    Program,
-    auto_strategies,
-    device_order,
-    parse_strategy,
-)
+from jaxloc.program import auto_strategies, device_order  # noqa: E402
 
 FACTORS = ("batch", "cores", "sharding")
 
@@ -65,15 +59,14 @@ def halves(group):
 
 
 def start_program(args, plan, group, n_devices: int):
-    """`(program, states, strategy)`: compiled and run once untimed."""
-    experiment = train_step.WORLDS[args.world].experiment
-    plan = dataclasses.replace(plan, groups=(group,))
-    strategy = args.strategy or auto_strategies(experiment, plan, "cpu", n_devices)[0]
-    program = Program(experiment, plan, [strategy], devices=jax.devices()[:n_devices])
-    states = jax.block_until_ready(program.init())
-    program.compile(states)
-    states, _ = program.chunk(states, 0)
-    return program, states, strategy
+    """`(program, states, strategy)`: compiled and run once untimed (`train_step.prepare`),
+    under `--strategy` or what `auto` picks for this batch and device count."""
+    world = train_step.WORLDS[args.world]
+    one_group = dataclasses.replace(plan, groups=(group,))
+    strategy = args.strategy or auto_strategies(world.experiment, one_group, "cpu",
+                                                n_devices)[0]
+    run = train_step.prepare(world, plan, group, strategy, jax.devices()[:n_devices])
+    return run["program"], run["states"], strategy
 
 
 def timed_chunk(program, states):
@@ -200,38 +193,14 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--world", choices=sorted(train_step.WORLDS), default="grid_world",
-                        help="whose shapes and logs (default grid_world)")
-    parser.add_argument("--smoke", action="store_true",
-                        help="seconds: one shape, 2 seeds, 2 passes, 2 rounds (writes to a "
-                             "temporary folder unless --out)")
-    parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--shapes", type=lambda t: [train_step.parse_shape(s)
-                                                    for s in t.split(",")],
-                        help="comma-separated HIDDENxHORIZON (default: all six of the world)")
+    train_step.add_world_arguments(parser, "one shape, 2 seeds, 2 passes, 2 rounds")
     parser.add_argument("--strategy", help="one batch strategy for every run (default: auto's "
                                            "pick for each run's batch and devices)")
-    parser.add_argument("--seeds", type=int,
-                        help="seeds (grid world: per training-log count; default 10)")
-    parser.add_argument("--passes", type=int,
-                        help="passes per timed run (default: grid world 20, sonar 10)")
     parser.add_argument("--repeats", type=int, default=7, help="timed rounds (default 7)")
     args = parser.parse_args(argv)
-    world = train_step.WORLDS[args.world]
-    if args.smoke:
-        args.shapes = args.shapes or [world.shapes[0]]
-        args.seeds, args.passes, args.repeats = 2, 2, 2
-    args.seeds = args.seeds or world.seeds
-    args.passes = args.passes or world.passes
-    args.shapes = args.shapes or list(world.shapes)
-    unknown = [s for s in args.shapes if s not in world.shapes]
-    if unknown:
-        parser.error(f"unknown shape {unknown[0]} ({args.world} shapes: {world.shapes})")
+    train_step.world_defaults(parser, args)
     if args.strategy:
-        try:
-            parse_strategy(args.strategy)
-        except ValueError as err:
-            parser.error(str(err))
+        train_step.check_strategy(parser, args.strategy)
     return args
 
 
