@@ -13,10 +13,9 @@ one device: 1, the `auto` chunk, and the whole group) and trip count:
   (`train_pass(steps=)`, what the grid-world sweep passes). The logs all have length T,
   so both do the same work.
 * *traffic*: the faithful rule updates every weight at every step, so a step must read
-  and write all of them: 16 bytes per hidden-layer parameter (read and write the weight
-  and its velocity, `v = m v - lr g; w = w + v`) and 12 per output-layer one (read the
-  current and previous weights, write the new ones: `elman.heavy_ball_update`). This is
-  a lower bound on the bytes a step moves.
+  and write all of them: 12 bytes per parameter (read the current and previous weights,
+  write the new ones: `elman.heavy_ball_update`). This is a lower bound on the bytes a
+  step moves.
 * *flops*: XLA's cost analysis of the compiled single step (forward, hand-written
   backward, update) of one experiment.
 * From the compiled training program (the XLA HLO after optimisation): in the body of
@@ -170,7 +169,7 @@ def benchmark(args) -> dict:
     for name, n_in, hidden, horizon, length, group in args.shapes:
         n_output = (hidden + 1) * horizon * n_in
         n_params = n_in * hidden + hidden * hidden + hidden + n_output
-        state_bytes, traffic = 8 * n_params, 16 * n_params - 4 * n_output
+        state_bytes, traffic = 8 * n_params, 12 * n_params
         fits = max(1, CPU_CACHE_BUDGET // state_bytes)
         auto_k = max(d for d in range(1, min(group, fits) + 1) if group % d == 0)
         flops = step_flops(n_in, hidden, horizon)

@@ -119,54 +119,57 @@ def targets_and_mask(x: jax.Array, length, horizon: int, active_horizon=None):
     return targets, mask.astype(x.dtype)
 
 
+def hidden_matrix(params: Params) -> jax.Array:
+    """The hidden layer as one matrix `[n_in + H + 1, H]`, rows `w_in`, `w_ctx` and
+    `b_hidden`: `[x_t, h_prev, 1] @ it` is the hidden layer's input sum."""
+    return jnp.concatenate([params["w_in"], params["w_ctx"], params["b_hidden"][None]])
+
+
+def hidden_layer_params(matrix: jax.Array, n_in: int) -> Params:
+    """`w_in`, `w_ctx` and `b_hidden` from `hidden_matrix`'s matrix."""
+    return {"w_in": matrix[:n_in], "w_ctx": matrix[n_in:-1], "b_hidden": matrix[-1]}
+
+
+def _step_deltas(w_hidden, w_out, b_out, x_t, h_prev, target, mask, hidden_mask):
+    """Forward and hand-written backprop of one step's loss `0.5 * sum mask * (out -
+    target)^2`, the hidden layer as `hidden_matrix`. Returns `(z, hidden, delta_hidden,
+    delta_out, loss)`; the gradients are `outer(z, delta_hidden)` (hidden matrix),
+    `outer(hidden, delta_out)` (`w_out`) and `delta_out` (`b_out`)."""
+    horizon = target.shape[0]
+    z = jnp.concatenate([x_t, h_prev, jnp.ones((1,), x_t.dtype)])
+    hidden = jax.nn.sigmoid(z @ w_hidden) * hidden_mask
+    out = jax.nn.sigmoid(hidden @ w_out + b_out).reshape(horizon, -1)
+    err = (out - target) * mask[:, None]
+    delta_out = (err * out * (1.0 - out)).reshape(-1)
+    delta_hidden = (w_out @ delta_out) * hidden * (1.0 - hidden) * hidden_mask
+    return z, hidden, delta_hidden, delta_out, 0.5 * jnp.sum(err * err)
+
+
 def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
     """Hand-written backprop of one step's loss `0.5 * sum mask * (out - target)^2`.
 
     Returns `(grads, hidden, loss)`; the context `h_prev` is a constant input.
     """
-    n_in, _, horizon = shapes(params)
-    hidden, out = forward(params, x_t, h_prev, hidden_mask)
-    err = (out - target) * mask[:, None]
-    loss = 0.5 * jnp.sum(err * err)
-    delta_out = (err * out * (1.0 - out)).reshape(horizon * n_in)
-    delta_hidden = (params["w_out"] @ delta_out) * hidden * (1.0 - hidden) * hidden_mask
-    grads = {
-        "w_in": jnp.outer(x_t, delta_hidden),
-        "w_ctx": jnp.outer(h_prev, delta_hidden),
-        "b_hidden": delta_hidden,
-        "w_out": jnp.outer(hidden, delta_out),
-        "b_out": delta_out,
-    }
+    n_in = params["w_in"].shape[0]
+    z, hidden, delta_hidden, delta_out, loss = _step_deltas(
+        hidden_matrix(params), params["w_out"], params["b_out"], x_t, h_prev, target, mask,
+        hidden_mask)
+    grads = dict(hidden_layer_params(jnp.outer(z, delta_hidden), n_in),
+                 w_out=jnp.outer(hidden, delta_out), b_out=delta_out)
     return grads, hidden, loss
 
 
-HIDDEN_LAYER = ("w_in", "w_ctx", "b_hidden")
-OUTPUT_LAYER = ("w_out", "b_out")
 LOOP_STEPS = 2  # steps per iteration of the loop in `train_pass`
 
 
-def momentum_update(params: Params, velocity: Params, grads: Params, on, lr, momentum):
-    """The faithful update `v = -lr * g + momentum * v; w = w + v` of the parameters named
-    in `grads` (all or some of them). With `on = 0` it changes nothing (momentum 1, update
-    0: the gradient of a step without targets is exactly 0). Returns `(params, velocity)`."""
-    step_momentum = momentum * on + (1.0 - on)
-    params, velocity = dict(params), dict(velocity)
-    for name, grad in grads.items():
-        velocity[name] = step_momentum * velocity[name] - lr * grad
-        params[name] = params[name] + on * velocity[name]
-    return params, velocity
-
-
-def heavy_ball_update(current: Params, previous: Params, grads: Params, on, lr, momentum):
-    """The same update with the velocity kept as `current - previous`, the change the last
-    update made: `v = momentum * (current - previous) - lr * g; current + v`, the new
-    current weights, for the parameters named in `grads`. Where `on = 0` it returns
+def heavy_ball_update(current: jax.Array, previous: jax.Array, grad: jax.Array, on, lr,
+                      momentum) -> jax.Array:
+    """The faithful update `v = -lr * g + momentum * v; w = w + v` with the velocity kept as
+    `current - previous`, the change the last update made: returns the new current weights
+    `current + momentum * (current - previous) - lr * g`. Where `on = 0` it returns
     `previous` unchanged (see `train_pass`)."""
-    new = {}
-    for name, grad in grads.items():
-        step = momentum * (current[name] - previous[name]) - lr * grad
-        new[name] = jnp.where(on > 0, current[name] + step, previous[name])
-    return new
+    step = momentum * (current - previous) - lr * grad
+    return jnp.where(on > 0, current + step, previous)
 
 
 def _kept_apart(value: jax.Array, always_true) -> jax.Array:
@@ -201,78 +204,86 @@ def train_pass(
     the whole batch (the data's longest log - 1, not batched). A batched trip count makes
     the vmapped loop select between old and new values of every weight at every step, and
     XLA then copies weights and velocities each step (`benchmarks/profile.py`). Past
-    `length - 1` the step is switched off (hidden layer: momentum 1, update 0; output
-    layer: its update keeps the buffer it would write), which leaves every value bit for
-    bit unchanged.
+    `length - 1` the step is switched off (an update keeps the buffer it would write),
+    which leaves every value bit for bit unchanged.
 
-    How the output layer (`w_out`, `b_out`, most of the weights) is updated, for speed;
-    it is the same recurrence:
+    How the weights are kept and updated, for speed; it is the same recurrence:
 
-    * It is kept as its current and previous weights, with velocity = current - previous
-      (`heavy_ball_update`): one kernel reads the two and writes a step's new weights,
-      where `v = ...` then `w = w + v` take two kernels and five weight-sized passes (XLA
-      on the CPU makes no kernel with two outputs). It rounds differently from updating a
-      stored velocity, at the level of float32 rounding. Two buffers take turns holding
-      the current weights: each update overwrites the previous ones, so the loop runs two
-      steps per iteration and XLA updates both in place.
-    * A step's update runs at the start of the next step, from the `delta_out` the loop
-      carries (the last one after the loop). Done within the step, XLA fused the making
-      of `delta_out` into the outer product, redoing it for every weight.
+    * The hidden layer is one matrix (`hidden_matrix`): one product `[x_t, h_prev, 1] @ W`
+      and one update kernel per step instead of two products and an update per array.
+    * Each layer is kept as its current and previous weights, with velocity = current -
+      previous (`heavy_ball_update`): one kernel reads the two and writes a step's new
+      weights, where `v = ...` then `w = w + v` take two kernels and five weight-sized
+      passes (XLA on the CPU makes no kernel with two outputs). It rounds differently from
+      updating a stored velocity, at the level of float32 rounding. Two buffers take
+      turns holding the current weights: each update overwrites the previous ones, so the
+      loop runs two steps per iteration and XLA updates both in place.
+    * The output layer's (`w_out`, `b_out`) update of a step runs at the start of the next
+      step, from the `delta_out` the loop carries (the last one after the loop). Done
+      within the step, XLA fused the making of `delta_out` into the outer product, redoing
+      it for every weight.
     """
-    _, _, horizon = shapes(params)
+    n_in, _, horizon = shapes(params)
     targets, mask = targets_and_mask(x, length, horizon, active_horizon)
     hidden_mask = _hidden_mask(params, active_hidden)
     n_updates = jnp.maximum(jnp.asarray(length) - 1, 0)
 
     def output_update(current, previous, hidden, delta_out, on):
         grads = {"w_out": jnp.outer(hidden, delta_out), "b_out": delta_out}
-        return heavy_ball_update(current, previous, grads, on, lr, momentum)
+        return {name: heavy_ball_update(current[name], previous[name], grads[name], on, lr,
+                                        momentum)
+                for name in grads}
 
-    def step(t, hidden_layer, velocity, output_layer, h_prev, loss_sum):
-        grads, hidden, loss = step_gradient(dict(hidden_layer, **output_layer), x[t], h_prev,
-                                            targets[t], mask[t], hidden_mask)
-        # Past the log (no target) the gradient is exactly 0: keep v, add nothing to w.
+    def step(t, w_hidden, w_hidden_previous, output_layer, h_prev, loss_sum):
+        """Step `t` with hidden weights `w_hidden`; returns the hidden layer's update,
+        written over `w_hidden_previous`."""
+        z, hidden, delta_hidden, delta_out, loss = _step_deltas(
+            w_hidden, output_layer["w_out"], output_layer["b_out"], x[t], h_prev, targets[t],
+            mask[t], hidden_mask)
+        # Past the log (no target) the gradient is exactly 0: the update is switched off.
         on = (t < n_updates).astype(jnp.float32)
-        hidden_layer, velocity = momentum_update(hidden_layer, velocity,
-                                                 {name: grads[name] for name in HIDDEN_LAYER},
-                                                 on, lr, momentum)
-        # grads["w_out"] goes unused (XLA drops it): the update rebuilds it from
-        # delta_out, which is grads["b_out"].
-        return hidden_layer, velocity, hidden, loss_sum + loss, grads["b_out"], on
+        w_hidden_previous = heavy_ball_update(w_hidden, w_hidden_previous,
+                                              jnp.outer(z, delta_hidden), on, lr, momentum)
+        return w_hidden_previous, hidden, loss_sum + loss, delta_out, on
 
-    # The update at the start of step t (step t - 1's) writes buffer `a` (t even) or `b`
-    # (t odd) from the other one. Only steps 0 .. n_updates - 1 train, so every update
-    # after the one at the start of step n_updates leaves its buffer as it is. Step 0 has
-    # no step before it: `a` starts with the current weights, `b` with the previous.
+    # Step t uses the hidden weights in buffer `ha` (t even) or `hb` (t odd) and writes
+    # its update into the other one. The output layer's update at the start of step t
+    # (step t - 1's) writes buffer `a` (t even) or `b` (t odd) from the other one. Only
+    # steps 0 .. n_updates - 1 train, so every later update leaves its buffer as it is.
+    # Each `a` buffer starts with the current weights, each `b` with the previous.
     def two_steps(i, carry):
-        hidden_layer, velocity, a, b, h_prev, loss_sum, delta_out, on = carry
+        ha, hb, a, b, h_prev, loss_sum, delta_out, on = carry
         a = output_update(b, a, h_prev, delta_out, on)
-        hidden_layer, velocity, h_prev, loss_sum, delta_out, on = step(
-            LOOP_STEPS * i, hidden_layer, velocity, a, h_prev, loss_sum)
+        hb, h_prev, loss_sum, delta_out, on = step(LOOP_STEPS * i, ha, hb, a, h_prev, loss_sum)
         b = output_update(a, b, h_prev, _kept_apart(delta_out, i >= 0), on)
-        hidden_layer, velocity, h_prev, loss_sum, delta_out, on = step(
-            LOOP_STEPS * i + 1, hidden_layer, velocity, b, h_prev, loss_sum)
-        return hidden_layer, velocity, a, b, h_prev, loss_sum, delta_out, on
+        ha, h_prev, loss_sum, delta_out, on = step(LOOP_STEPS * i + 1, hb, ha, b, h_prev,
+                                                   loss_sum)
+        return ha, hb, a, b, h_prev, loss_sum, delta_out, on
 
-    hidden_layer = {name: params[name] for name in HIDDEN_LAYER}
-    hidden_velocity = {name: velocity[name] for name in HIDDEN_LAYER}
-    current = {name: params[name] for name in OUTPUT_LAYER}
-    previous = {name: params[name] - velocity[name] for name in OUTPUT_LAYER}
-    init = (hidden_layer, hidden_velocity, current, previous,
+    w_hidden = hidden_matrix(params)
+    current = {name: params[name] for name in ("w_out", "b_out")}
+    previous = {name: params[name] - velocity[name] for name in current}
+    init = (w_hidden, w_hidden - hidden_matrix(velocity), current, previous,
             jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0),
             jnp.zeros_like(params["b_out"]), jnp.float32(0.0))
     trips = n_updates if steps is None else steps
     # An odd trip count runs one more step, switched off (t >= n_updates).
     iterations = (trips + LOOP_STEPS - 1) // LOOP_STEPS
-    hidden_layer, hidden_velocity, a, b, hidden, loss_sum, delta_out, on = jax.lax.fori_loop(
+    ha, hb, a, b, hidden, loss_sum, delta_out, on = jax.lax.fori_loop(
         0, iterations, two_steps, init)
     a = output_update(b, a, hidden, delta_out, on)  # at the start of step LOOP_STEPS * iterations
-    in_a = n_updates % 2 == 0  # where the update at the start of step n_updates wrote
-    current = {name: jnp.where(in_a, a[name], b[name]) for name in OUTPUT_LAYER}
-    previous = {name: jnp.where(in_a, b[name], a[name]) for name in OUTPUT_LAYER}
-    params = dict(hidden_layer, **current)
-    velocity = dict(hidden_velocity, **{name: current[name] - previous[name]
-                                        for name in OUTPUT_LAYER})
+    # The last update (step n_updates - 1's) wrote `ha` and `a` when n_updates is even.
+    in_a = n_updates % 2 == 0
+
+    def current_and_change(in_first, second):
+        current = jnp.where(in_a, in_first, second)
+        return current, current - jnp.where(in_a, second, in_first)
+
+    w_hidden, hidden_change = current_and_change(ha, hb)
+    params, velocity = hidden_layer_params(w_hidden, n_in), hidden_layer_params(hidden_change,
+                                                                                 n_in)
+    for name in current:
+        params[name], velocity[name] = current_and_change(a[name], b[name])
     return params, velocity, loss_sum / jnp.maximum(n_updates, 1)
 
 

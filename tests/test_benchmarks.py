@@ -212,13 +212,12 @@ def test_profile_smoke(smoke_results):
     assert {r["trip_count"] for r in rows} == {"per-experiment", "shared"}
     for row in rows:
         n_in, hidden, horizon = row["n_in"], row["hidden"], row["horizon"]
-        # Known answer: every weight and bias of an Elman network, the hidden layer's read
-        # and written with their velocities (16 bytes each), the output layer's as current
-        # and previous weights read and new ones written (12 bytes each).
+        # Known answer: every weight and bias of an Elman network, as current and previous
+        # weights read and new ones written (12 bytes each).
         output = (hidden + 1) * horizon * n_in
         params = n_in * hidden + hidden * hidden + hidden + output
         assert row["parameters"] == params
-        assert row["traffic_bytes_per_step"] == 16 * (params - output) + 12 * output
+        assert row["traffic_bytes_per_step"] == 12 * params
         assert row["kernels_per_step"] >= 3  # at least the forward, backward and update
         # The step's dots alone: three forward, one backward (2 flops per multiply-add).
         out = horizon * n_in

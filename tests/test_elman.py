@@ -48,6 +48,39 @@ def test_train_pass_matches_per_step_grad(n_hidden, horizon, length):
     np.testing.assert_allclose(got_loss, ref_loss, rtol=1e-5)
 
 
+def test_step_gradient_is_the_gradient_of_the_masked_loss():
+    n_in, n_hidden, horizon = 4, 6, 3
+    params = elman.init_params(jax.random.key(0), n_in, n_hidden, horizon)
+    x_t = jax.random.uniform(jax.random.key(1), (n_in,))
+    h_prev = jax.random.uniform(jax.random.key(2), (n_hidden,))
+    target = jax.random.uniform(jax.random.key(3), (horizon, n_in))
+    mask = jnp.array([1.0, 1.0, 0.0])  # the last prediction has no target
+    hidden_mask = jnp.array([1.0] * 4 + [0.0] * 2)
+
+    def loss_fn(p):
+        hidden, out = elman.forward(p, x_t, h_prev, hidden_mask)
+        return 0.5 * jnp.sum(mask[:, None] * (out - target) ** 2), hidden
+
+    (want_loss, want_hidden), want = jax.value_and_grad(loss_fn, has_aux=True)(params)
+    grads, hidden, loss = elman.step_gradient(params, x_t, h_prev, target, mask, hidden_mask)
+    for k in params:
+        np.testing.assert_allclose(grads[k], want[k], rtol=1e-5, atol=1e-8, err_msg=k)
+    np.testing.assert_allclose(hidden, want_hidden, rtol=1e-6)
+    np.testing.assert_allclose(loss, want_loss, rtol=1e-6)
+    assert np.all(np.asarray(grads["w_in"])[:, 4:] == 0)  # switched-off units learn nothing
+
+
+def test_the_hidden_matrix_holds_the_hidden_layer():
+    params = elman.init_params(jax.random.key(0), 4, 6, 3)
+    params["b_hidden"] = jnp.arange(6.0)
+    matrix = elman.hidden_matrix(params)
+    assert matrix.shape == (4 + 6 + 1, 6)
+    back = elman.hidden_layer_params(matrix, 4)
+    assert set(back) == {"w_in", "w_ctx", "b_hidden"}
+    for k in back:
+        np.testing.assert_array_equal(back[k], params[k])
+
+
 @pytest.mark.parametrize("batch", [1, 3])
 def test_the_step_loop_copies_no_weight_matrix(batch):
     """The update runs in place: the compiled training loop (alone and vmapped) holds no
@@ -63,6 +96,7 @@ def test_the_step_loop_copies_no_weight_matrix(batch):
     (body_name,) = re.findall(r"while\(.*?body=%([\w.\-]+)", hlo)
     body = re.search(rf"\n%{re.escape(body_name)} .*?\n\}}", hlo, re.S).group(0)
     copied = re.findall(r"=\s*f32\[([\d,]*)\]\S*\s+copy\(", body)
-    matrices = {f"{n_in},{n_hidden}", f"{n_hidden},{n_hidden}", f"{n_hidden},{horizon * n_in}"}
+    matrices = {f"{n_in},{n_hidden}", f"{n_hidden},{n_hidden}", f"{n_hidden},{horizon * n_in}",
+                f"{n_in + n_hidden + 1},{n_hidden}"}  # the hidden layer as one matrix
     matrices |= {f"{batch},{m}" for m in matrices}
     assert not matrices & set(copied), f"weight-sized copies in the step loop: {copied}"
