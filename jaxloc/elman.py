@@ -275,15 +275,16 @@ def train_pass(
     # The last update (step n_updates - 1's) wrote `ha` and `a` when n_updates is even.
     in_a = n_updates % 2 == 0
 
-    def current_and_change(in_first, second):
-        current = jnp.where(in_a, in_first, second)
-        return current, current - jnp.where(in_a, second, in_first)
+    def current_and_velocity(first, second):
+        """`(current, current - previous)` of a pair of buffers (`ha, hb` or `a, b`)."""
+        current = jnp.where(in_a, first, second)
+        return current, current - jnp.where(in_a, second, first)
 
-    w_hidden, hidden_change = current_and_change(ha, hb)
-    params, velocity = hidden_layer_params(w_hidden, n_in), hidden_layer_params(hidden_change,
-                                                                                 n_in)
+    w_hidden, hidden_velocity = current_and_velocity(ha, hb)
+    params = hidden_layer_params(w_hidden, n_in)
+    velocity = hidden_layer_params(hidden_velocity, n_in)
     for name in current:
-        params[name], velocity[name] = current_and_change(a[name], b[name])
+        params[name], velocity[name] = current_and_velocity(a[name], b[name])
     return params, velocity, loss_sum / jnp.maximum(n_updates, 1)
 
 
