@@ -149,13 +149,18 @@ def steps_per_chunk(world: World, group: exp_common.Group, data, passes: int,
     return total
 
 
+def one_group_plan(plan: exp_common.Plan, group: exp_common.Group) -> exp_common.Plan:
+    """`plan` with `group` as its only group."""
+    return dataclasses.replace(plan, groups=(group,))
+
+
 def prepare(world: World, plan: exp_common.Plan, group: exp_common.Group, strategy: str,
             devices) -> dict:
     """Build, compile (ahead of time) and run once untimed one chunk program of training of
     `group` under `strategy` on `devices`."""
     start = time.perf_counter()
-    sub_plan = dataclasses.replace(plan, groups=(group,))
-    program = Program(world.experiment, sub_plan, [strategy], devices=devices)
+    program = Program(world.experiment, one_group_plan(plan, group), [strategy],
+                      devices=devices)
     states = jax.block_until_ready(program.init())
     setup = time.perf_counter() - start
     compile_seconds = program.compile(states)
@@ -257,7 +262,7 @@ def benchmark(args) -> dict:
     numpy_rows = time_numpy(args.shapes, args.numpy_passes, (np.asarray(x[0]), int(length[0])))
     auto = {}
     for hidden, horizon in args.shapes:
-        one_group = dataclasses.replace(plan, groups=(groups[(hidden, horizon)],))
+        one_group = one_group_plan(plan, groups[(hidden, horizon)])
         auto[f"{hidden}x{horizon}"] = auto_strategies(world.experiment, one_group, "cpu")[0]
     return {
         "benchmark": "train_step",

@@ -62,9 +62,8 @@ def start_program(args, plan, group, n_devices: int):
     """`(program, states, strategy)`: compiled and run once untimed (`train_step.prepare`),
     under `--strategy` or what `auto` picks for this batch and device count."""
     world = train_step.WORLDS[args.world]
-    one_group = dataclasses.replace(plan, groups=(group,))
-    strategy = args.strategy or auto_strategies(world.experiment, one_group, "cpu",
-                                                n_devices)[0]
+    strategy = args.strategy or auto_strategies(
+        world.experiment, train_step.one_group_plan(plan, group), "cpu", n_devices)[0]
     run = train_step.prepare(world, plan, group, strategy, jax.devices()[:n_devices])
     return run["program"], run["states"], strategy
 
