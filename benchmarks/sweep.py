@@ -21,7 +21,11 @@ Variants, all on the same plan (sweeps/grid_world.toml with `--seeds`, `--passes
 Each variant runs the plan's chunks from Python as `jaxloc.sweep` does, minus the
 checkpoints and NaN checks. `setup` = building the program and its initial states
 (including compiling `init`), `compile` = compiling the chunk program ahead of time,
-`run` = every chunk; throughput = experiments x passes / run seconds.
+`run` = every chunk from fresh initial states, the best of `--repeats` runs; throughput =
+experiments x passes / run seconds. Every variant is compiled before any runs, then the
+variants take turns, one run each per round, so that a slow spell of the machine touches
+them all; the fused / best-alternative ratio is also given per round. Repeats must
+compute the same metrics bit for bit (checked).
 """
 
 from __future__ import annotations
@@ -154,65 +158,90 @@ def per_configuration_plans(plan: exp_common.Plan) -> list[exp_common.Plan]:
 # --------------------------------------------------------------------------------------
 
 
-def run_plan(experiment, plan: exp_common.Plan, strategies: list[str]) -> dict:
-    """Build, compile and run every chunk of one program; times and metrics."""
-    start = time.perf_counter()
-    program = Program(experiment, plan, strategies)
-    states = jax.block_until_ready(program.init())
-    setup = time.perf_counter() - start
-    compile_seconds = program.compile(states)
-    start = time.perf_counter()
-    chunks = []
-    for chunk in range(plan.passes // plan.chunk_passes):
-        states, values = program.chunk(states, chunk * program.evals_per_chunk)
-        chunks.append(np.concatenate(values))
-    run = time.perf_counter() - start
-    keys = np.concatenate([np.stack([g.rows["config_id"], g.rows["seed"]], axis=1)
-                           for g in plan.groups])
-    return {"setup": setup, "compile": compile_seconds, "run": run,
-            "metrics": np.concatenate(chunks, axis=1), "keys": keys,
-            "experiments": sum(program.sizes)}
+@dataclasses.dataclass
+class Variant:
+    """One way to run the sweep: its programs (built and compiled), their plans, and the
+    seconds of every timed run of all of them."""
+
+    name: str
+    plans: list[exp_common.Plan]
+    programs: list[Program]
+    strategies: list[str]
+    setup: float
+    compile: float
+    runs: list[float] = dataclasses.field(default_factory=list)
+    metrics: np.ndarray | None = None
 
 
-def run_variant(name: str, experiment, plans: list[exp_common.Plan], strategy: str,
-                platform: str) -> dict:
-    """Run `plans` one after another (`strategy` "auto" or a fixed one); sum the times."""
-    totals = {"setup": 0.0, "compile": 0.0, "run": 0.0}
-    metrics_list, keys_list, experiments, used = [], [], 0, []
+def prepare(name: str, experiment, plans: list[exp_common.Plan], strategy: str,
+            platform: str) -> Variant:
+    """Build every program of a variant (`strategy` "auto" or a fixed one), make its
+    initial states (compiling `init`) and compile its chunk program ahead of time."""
+    setup = compile_seconds = 0.0
+    programs, used = [], []
     for plan in plans:
         strategies = (auto_strategies(experiment, plan, platform) if strategy == "auto"
                       else [strategy] * len(plan.groups))
-        out = run_plan(experiment, plan, strategies)
-        for field in totals:
-            totals[field] += out[field]
-        metrics_list.append(out["metrics"])
-        keys_list.append(out["keys"])
-        experiments += out["experiments"]
+        start = time.perf_counter()
+        program = Program(experiment, plan, strategies)
+        states = jax.block_until_ready(program.init())
+        setup += time.perf_counter() - start
+        compile_seconds += program.compile(states)
+        programs.append(program)
         used += [f"{g.name}:{s}" for g, s in zip(plan.groups, strategies, strict=True)]
-    passes = plans[0].passes
-    print(f"{name:>18}: setup {totals['setup']:6.1f} s, compile {totals['compile']:6.1f} s, "
-          f"run {totals['run']:7.1f} s, {experiments * passes / totals['run']:8.1f} exp-passes/s",
+    return Variant(name, plans, programs, used, setup, compile_seconds)
+
+
+def run_once(variant: Variant) -> None:
+    """Every chunk of every program of `variant` from fresh initial states, as
+    `jaxloc.sweep` runs them; appends the seconds, keeps the metrics in plan order and
+    checks that a repeat computed the same ones bit for bit."""
+    start = time.perf_counter()
+    per_program = []
+    for program, plan in zip(variant.programs, variant.plans, strict=True):
+        states = program.init()
+        chunks = []
+        for chunk in range(plan.passes // plan.chunk_passes):
+            states, values = program.chunk(states, chunk * program.evals_per_chunk)
+            chunks.append(np.concatenate(values))
+        per_program.append(np.concatenate(chunks, axis=1))
+    variant.runs.append(time.perf_counter() - start)
+    keys = np.concatenate([np.stack([g.rows["config_id"], g.rows["seed"]], axis=1)
+                           for plan in variant.plans for g in plan.groups])
+    metrics = np.concatenate(per_program)[np.lexsort((keys[:, 1], keys[:, 0]))]
+    if variant.metrics is not None and not np.array_equal(metrics, variant.metrics,
+                                                          equal_nan=True):
+        raise RuntimeError(f"{variant.name}: a repeat computed different metrics")
+    variant.metrics = metrics
+
+
+def summary(variant: Variant) -> dict:
+    """The JSON entry of a variant: times (the run as its best repeat) and throughputs."""
+    experiments = sum(g.size for plan in variant.plans for g in plan.groups)
+    work = experiments * variant.plans[0].passes
+    run = min(variant.runs)
+    total = variant.setup + variant.compile + run
+    print(f"{variant.name:>18}: setup {variant.setup:6.1f} s, compile {variant.compile:6.1f} s, "
+          f"run {run:7.1f} s (best of {len(variant.runs)}), {work / run:8.1f} exp-passes/s",
           flush=True)
-    keys = np.concatenate(keys_list)
-    order = np.lexsort((keys[:, 1], keys[:, 0]))
     return {
-        "name": name,
-        "programs": len(plans),
-        "strategies": used,
+        "name": variant.name,
+        "programs": len(variant.programs),
+        "strategies": variant.strategies,
         "experiments": experiments,
-        "setup_seconds": totals["setup"],
-        "compile_seconds": totals["compile"],
-        "run_seconds": totals["run"],
-        "total_seconds": sum(totals.values()),
-        "experiment_passes_per_second": experiments * passes / totals["run"],
-        "end_to_end_experiment_passes_per_second": experiments * passes / sum(totals.values()),
-        "_metrics": np.concatenate(metrics_list)[order],
+        "setup_seconds": variant.setup,
+        "compile_seconds": variant.compile,
+        "run_seconds": run,
+        "run_seconds_each_repeat": variant.runs,
+        "total_seconds": total,
+        "experiment_passes_per_second": work / run,
+        "end_to_end_experiment_passes_per_second": work / total,
     }
 
 
-def max_differences(variant: dict, reference: dict, metric_names) -> dict:
+def max_differences(variant: Variant, reference: Variant, metric_names) -> dict:
     """Largest |difference| from the reference's metrics, over error and control metrics."""
-    diff = np.abs(variant["_metrics"] - reference["_metrics"])
+    diff = np.abs(variant.metrics - reference.metrics)
     pick = {"errors": ERROR_METRICS, "control": CONTROL_METRICS}
     return {label: float(diff[..., [metric_names.index(m) for m in names]].max())
             for label, names in pick.items()}
@@ -234,21 +263,27 @@ def make_config(args) -> grid_world.Config:
 
 
 def benchmark(args, cfg: grid_world.Config) -> dict:
-    """The variants on one plan; the fused one is the reference for the differences."""
+    """The variants on one plan, each built and compiled first, then run `args.repeats`
+    times taking turns (so that a slow spell of the machine touches every variant); the
+    fused one is the reference for the differences."""
     plan = grid_world.make_plan(cfg)
     platform = jax.devices()[0].platform
-    variants = [run_variant("fused", grid_world, [plan], "auto", platform)]
+    variants = [prepare("fused", grid_world, [plan], "auto", platform)]
     padded = padded_plan(plan)
     if not args.fused_only:
-        variants.append(run_variant("per_configuration", grid_world,
-                                    per_configuration_plans(plan), "auto", platform))
+        variants.append(prepare("per_configuration", grid_world,
+                                per_configuration_plans(plan), "auto", platform))
         for strategy in args.padded_strategies:
-            variants.append(run_variant(f"padded_{strategy}", PaddedGridWorld, [padded],
-                                        strategy, platform))
-    fused = variants[0]
+            variants.append(prepare(f"padded_{strategy}", PaddedGridWorld, [padded],
+                                    strategy, platform))
+    for _ in range(args.repeats):
+        for variant in variants:
+            run_once(variant)
+    summaries = []
     for variant in variants:
-        variant["max_abs_difference_vs_fused"] = max_differences(variant, fused,
-                                                                 plan.metric_names)
+        summaries.append(summary(variant))
+        summaries[-1]["max_abs_difference_vs_fused"] = max_differences(
+            variant, variants[0], plan.metric_names)
     return {
         "benchmark": "sweep",
         "method": __doc__.split("\n\n", 2)[2].strip(),
@@ -261,10 +296,10 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
                              padded.groups[0].static.base.horizon],
             **dataclasses.asdict(cfg.sweep),
             "experiments": sum(g.size for g in plan.groups),
+            "repeats": args.repeats,
         },
-        "variants": [{k: v for k, v in variant.items() if not k.startswith("_")}
-                     for variant in variants],
-        "fused_over_best_alternative": fused_ratios(fused, variants[1:]),
+        "variants": summaries,
+        "fused_over_best_alternative": fused_ratios(summaries[0], summaries[1:]),
     }
 
 
@@ -282,6 +317,11 @@ def fused_ratios(fused: dict, alternatives: list[dict]) -> dict | None:
         "end_to_end_throughput": fused["end_to_end_experiment_passes_per_second"]
         / best_e2e["end_to_end_experiment_passes_per_second"],
         "best_alternative_end_to_end": best_e2e["name"],
+        # Per round of repeats (the variants ran one after another in each): how the
+        # ratio moves with the machine's speed.
+        "run_throughput_each_repeat": [
+            b / f for f, b in zip(fused["run_seconds_each_repeat"],
+                                  best["run_seconds_each_repeat"], strict=True)],
     }
 
 
@@ -295,7 +335,7 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
     """One table of the variants and the fused / best-alternative ratio."""
     s, ratio = result["settings"], result["fused_over_best_alternative"]
     rows = [[v["name"], v["programs"], v["setup_seconds"], v["compile_seconds"],
-             v["run_seconds"], v["experiment_passes_per_second"],
+             v["run_seconds"], ", ".join(f"{t:.3g}" for t in v["run_seconds_each_repeat"]), v["experiment_passes_per_second"],
              v["end_to_end_experiment_passes_per_second"],
              v["max_abs_difference_vs_fused"]["errors"],
              v["max_abs_difference_vs_fused"]["control"]] for v in result["variants"]]
@@ -310,14 +350,17 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
         f"{s['configurations']} configurations x {s['seeds']} seeds = {s['experiments']} "
         f"experiments, {s['passes']} passes, evaluation every {s['eval_every']}, chunks of "
         f"{s['chunk_passes']}; padded shape {s['padded_shape'][0]} hidden x horizon "
-        f"{s['padded_shape'][1]}.\n",
+        f"{s['padded_shape'][1]}; run = best of {s['repeats']} repeats.\n",
         common.markdown_table(["variant", "programs", "setup s", "compile s", "run s",
+                               "run s, each repeat",
                                "exp-passes/s (run)", "exp-passes/s (end to end)",
                                "max diff errors", "max diff control"], rows),
         f"Strategies: {strategies}.\n",
         "Fused only (`--fused-only`).\n" if ratio is None else
         f"Fused / best alternative: **{ratio['run_throughput']:.2f}x** run throughput "
-        f"(vs {ratio['best_alternative']}), {ratio['end_to_end_throughput']:.2f}x end to end "
+        f"(vs {ratio['best_alternative']}; in each round of repeats: "
+        f"{', '.join(f'{r:.2f}x' for r in ratio['run_throughput_each_repeat'])}), "
+        f"{ratio['end_to_end_throughput']:.2f}x end to end "
         f"(vs {ratio['best_alternative_end_to_end']}).\n",
     ])
 
@@ -332,6 +375,9 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--passes", type=int, default=400)
     parser.add_argument("--eval-every", type=int, default=100)
     parser.add_argument("--chunk-passes", type=int, default=200)
+    parser.add_argument("--repeats", type=int,
+                        help="timed runs of every variant, taking turns; the best counts "
+                             "(default 3; smoke: 1)")
     parser.add_argument("--name", default="sweep",
                         help="base name of the output files (default sweep: sweep.json, .md)")
     parser.add_argument("--fused-only", action="store_true",
@@ -345,6 +391,10 @@ def parse_args(argv) -> argparse.Namespace:
         if args.padded_strategies is None:
             args.padded_strategies = ["vmap"]
     args.padded_strategies = args.padded_strategies or ["vmap", "auto"]
+    if args.repeats is None:
+        args.repeats = 1 if args.smoke else 3
+    if args.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {args.repeats}")
     return args
 
 

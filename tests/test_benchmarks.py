@@ -33,7 +33,7 @@ def _load_common():
 
 
 # Longest first, so that two at a time end together.
-SMOKE_RUNS = (("sweep", "sweep", []),
+SMOKE_RUNS = (("sweep", "sweep", ["--repeats", "2"]),
               ("evaluation", "evaluation", []),
               ("train_step", "train_step", []),
               ("two_devices", "two_devices", []),
@@ -152,8 +152,14 @@ def test_sweep_smoke(smoke_results):
             assert positive(variant[key]), key
         # Not a timing: every variant computes the same sweep as the fused program.
         assert variant["max_abs_difference_vs_fused"]["errors"] < 1e-4
+        runs = variant["run_seconds_each_repeat"]
+        assert len(runs) == 2 and variant["run_seconds"] == min(runs)
     ratio = result["fused_over_best_alternative"]
     assert positive(ratio["run_throughput"]) and positive(ratio["end_to_end_throughput"])
+    best = variants[ratio["best_alternative"]]
+    assert ratio["run_throughput_each_repeat"] == [
+        b / f for f, b in zip(variants["fused"]["run_seconds_each_repeat"],
+                              best["run_seconds_each_repeat"])]
 
 
 def test_sweep_fused_only_smoke(smoke_results):
