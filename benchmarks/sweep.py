@@ -335,7 +335,8 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
     """One table of the variants and the fused / best-alternative ratio."""
     s, ratio = result["settings"], result["fused_over_best_alternative"]
     rows = [[v["name"], v["programs"], v["setup_seconds"], v["compile_seconds"],
-             v["run_seconds"], ", ".join(f"{t:.3g}" for t in v["run_seconds_each_repeat"]), v["experiment_passes_per_second"],
+             v["run_seconds"], ", ".join(f"{t:.3g}" for t in v["run_seconds_each_repeat"]),
+             v["experiment_passes_per_second"],
              v["end_to_end_experiment_passes_per_second"],
              v["max_abs_difference_vs_fused"]["errors"],
              v["max_abs_difference_vs_fused"]["control"]] for v in result["variants"]]
