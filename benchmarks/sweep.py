@@ -189,6 +189,8 @@ def prepare(name: str, experiment, plans: list[exp_common.Plan], strategy: str,
         compile_seconds += program.compile(states)
         programs.append(program)
         used += [f"{g.name}:{s}" for g, s in zip(plan.groups, strategies, strict=True)]
+    print(f"{name}: built and compiled (setup {setup:.1f} s, compile {compile_seconds:.1f} s)",
+          flush=True)
     return Variant(name, plans, programs, used, setup, compile_seconds)
 
 
@@ -206,6 +208,7 @@ def run_once(variant: Variant) -> None:
             chunks.append(np.concatenate(values))
         per_program.append(np.concatenate(chunks, axis=1))
     variant.runs.append(time.perf_counter() - start)
+    print(f"{variant.name}: run {len(variant.runs)} took {variant.runs[-1]:.1f} s", flush=True)
     keys = np.concatenate([np.stack([g.rows["config_id"], g.rows["seed"]], axis=1)
                            for plan in variant.plans for g in plan.groups])
     metrics = np.concatenate(per_program)[np.lexsort((keys[:, 1], keys[:, 0]))]
@@ -221,9 +224,6 @@ def summary(variant: Variant) -> dict:
     work = experiments * variant.plans[0].passes
     run = min(variant.runs)
     total = variant.setup + variant.compile + run
-    print(f"{variant.name:>18}: setup {variant.setup:6.1f} s, compile {variant.compile:6.1f} s, "
-          f"run {run:7.1f} s (best of {len(variant.runs)}), {work / run:8.1f} exp-passes/s",
-          flush=True)
     return {
         "name": variant.name,
         "programs": len(variant.programs),
@@ -284,6 +284,10 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
         summaries.append(summary(variant))
         summaries[-1]["max_abs_difference_vs_fused"] = max_differences(
             variant, variants[0], plan.metric_names)
+    ratio = fused_ratios(summaries[0], summaries[1:])
+    if ratio is not None:
+        print(f"fused / best alternative ({ratio['best_alternative']}): "
+              f"{ratio['run_throughput']:.2f}x run throughput", flush=True)
     return {
         "benchmark": "sweep",
         "method": __doc__.split("\n\n", 2)[2].strip(),
@@ -299,7 +303,7 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
             "repeats": args.repeats,
         },
         "variants": summaries,
-        "fused_over_best_alternative": fused_ratios(summaries[0], summaries[1:]),
+        "fused_over_best_alternative": ratio,
     }
 
 
