@@ -8,20 +8,22 @@ One timed program per point: `jax.jit` of a `lax.scan` over `--passes` passes of
 `jaxloc.elman.train_pass`, vmapped over a batch of B independent experiments (own
 `elman.init_params` key and own random log `x [T, 7]` uniform in [0, 1] each, `length = T`
 passed per experiment and one trip count `steps = T - 1` for the batch as in the grid-world
-sweep, horizon 10, lr 1e-3, momentum 0.5). With 2
-devices the batch is split over them with `jax.shard_map` (B/2 experiments vmapped on each
-device). Every program is compiled ahead of time (`.lower().compile()`, compile seconds
-reported separately), run once untimed, then timed `--repeats` times; the best run counts.
-Cost is reported as seconds per pass (of all B experiments) and microseconds per
-experiment-step = time / (B * passes * (T - 1)). The batch, length and hidden sweeps run in
-one process that has 2 CPU devices but place everything on the first; the device sweep runs
-1 and 2 devices each in a subprocess of this script (the device count must be set before
-JAX starts). "Ratio to linear" of a point x is t(x) / (x / x0 * t(x0)) with x0 the sweep's
-first point and t the time per pass: 1 = exactly linear, below 1 = better than linear
-(fixed costs amortised), above 1 = worse. The "bend" of a sweep is the first point whose
-ratio to linear is more than 20 % above the lowest ratio seen before it (for the batch and
-length sweeps that is the same as the cost per experiment-step rising 20 % above the best
-so far). Two-device efficiency = t(1 device) / (2 * t(2 devices)).
+sweep, horizon 10, lr 1e-3, momentum 0.5). With 2 devices the batch is split over them with
+`jax.shard_map` (B/2 experiments vmapped on each device). Every program is compiled ahead
+of time (`.lower().compile()`, compile seconds reported separately) and run once untimed;
+then all are timed in turns, `--repeats` rounds of one run each, so that a slow spell of
+the machine falls on all points alike; the best run counts. Cost is reported as seconds
+per pass (of all B experiments) and microseconds per experiment-step =
+time / (B * passes * (T - 1)). The batch, length and hidden sweeps run in one process that has 2 CPU devices but
+place everything on the first; the device sweep runs 1 and 2 devices each in a subprocess
+of this script (the device count must be set before JAX starts), also in turns: each round
+runs the 1-device and the 2-device process once, each compiling its program and timing one
+run. "Ratio to linear" of a point x is t(x) / (x / x0 * t(x0)) with x0 the sweep's first
+point and t the time per pass: 1 = exactly linear, below 1 = better than linear (fixed
+costs amortised), above 1 = worse. The "bend" of a sweep is the first point whose ratio to
+linear is more than 20 % above the lowest ratio seen before it (for the batch and length
+sweeps that is the same as the cost per experiment-step rising 20 % above the best so far).
+Two-device efficiency = t(1 device) / (2 * t(2 devices)).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import common  # before jax: it forces the CPU device count
@@ -51,9 +54,9 @@ QUICK = {
 }
 
 
-def time_point(batch: int, length: int, hidden: int, passes: int, repeats: int,
-               devices) -> dict:
-    """Build, compile, warm up and time one program; returns its timings."""
+def prepare_point(batch: int, length: int, hidden: int, passes: int, devices) -> dict:
+    """Build, compile ahead of time and run once untimed one program; returns it with its
+    arguments and the times so far."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -87,22 +90,44 @@ def time_point(batch: int, length: int, hidden: int, passes: int, repeats: int,
     args = jax.block_until_ready(jax.device_put((params, velocity, x, lengths), sharding))
 
     compiled, compile_seconds = common.compile_ahead(program, args)
-    first_run, times, out = common.time_runs(compiled, args, repeats)
+    first_run, _, out = common.time_runs(compiled, args, 0)
     losses = np.asarray(out[2])
     if not np.all(np.isfinite(losses)):
         raise FloatingPointError(f"non-finite loss at batch {batch} length {length} "
                                  f"hidden {hidden} devices {len(devices)}")
-    best = min(times)
-    return {
-        "batch": batch, "length": length, "hidden": hidden, "devices": len(devices),
-        "passes": passes,
-        "compile_seconds": compile_seconds,
-        "first_run_seconds": first_run,
-        "run_seconds": times,
-        "seconds_per_pass": best / passes,
-        "us_per_experiment_step": 1e6 * best / (batch * passes * (length - 1)),
-        "final_pass_mean_loss": float(losses[:, -1].mean()),
-    }
+    return {"compiled": compiled, "args": args, "times": [],
+            "point": {"batch": batch, "length": length, "hidden": hidden,
+                      "devices": len(devices), "passes": passes,
+                      "compile_seconds": compile_seconds, "first_run_seconds": first_run,
+                      "final_pass_mean_loss": float(losses[:, -1].mean())}}
+
+
+def time_once(prepared: dict) -> None:
+    """One timed run of a prepared program, waited for."""
+    import jax
+
+    start = time.perf_counter()
+    jax.block_until_ready(prepared["compiled"](*prepared["args"]))
+    prepared["times"].append(time.perf_counter() - start)
+
+
+def point_result(prepared: dict) -> dict:
+    """The point's JSON: its timed runs and, from the best, its costs."""
+    point, best = dict(prepared["point"]), min(prepared["times"])
+    steps = point["batch"] * point["passes"] * (point["length"] - 1)
+    point.update(run_seconds=prepared["times"], seconds_per_pass=best / point["passes"],
+                 us_per_experiment_step=1e6 * best / steps)
+    return point
+
+
+def time_in_turns(shapes, passes: int, repeats: int, devices) -> dict[tuple, dict]:
+    """Every program first built and compiled, then `repeats` rounds of one timed run each,
+    so that a slow spell of the machine falls on all the points alike."""
+    prepared = {shape: prepare_point(*shape, passes, devices) for shape in shapes}
+    for _ in range(repeats):
+        for entry in prepared.values():
+            time_once(entry)
+    return {shape: point_result(entry) for shape, entry in prepared.items()}
 
 
 def scaling_analysis(points: list[dict], axis: str, size) -> dict:
@@ -140,24 +165,34 @@ def scaling_analysis(points: list[dict], axis: str, size) -> dict:
 
 
 def device_points(args) -> list[dict]:
-    """Run `--only devices --devices N` in a subprocess for N = 1 and 2; collect the JSON."""
+    """The device sweep: `--only devices --devices N` in a subprocess for N = 1 and 2, in
+    turns for `--repeats` rounds (one timed run each); the best run of each counts, and
+    the compile and first-run seconds are the first round's."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(common.REPO), env.get("PYTHONPATH"))
                                         if p)
-    points = []
-    for count in (1, 2):
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--only", "devices",
-               "--devices", str(count), "--device-batch", str(args.device_batch),
-               "--base-length", str(args.base_length), "--base-hidden", str(args.base_hidden),
-               "--passes", str(args.passes), "--repeats", str(args.repeats)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-        if proc.returncode != 0:
-            raise RuntimeError(f"device subprocess {count} failed:\n{proc.stdout}\n"
-                               f"{proc.stderr}")
-        point = json.loads(proc.stdout.strip().splitlines()[-1])
-        points.append(point)
+    rounds = {1: [], 2: []}
+    for _ in range(args.repeats):
+        for count, points in rounds.items():
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--only", "devices",
+                   "--devices", str(count), "--device-batch", str(args.device_batch),
+                   "--base-length", str(args.base_length), "--base-hidden",
+                   str(args.base_hidden), "--passes", str(args.passes), "--repeats", "1"]
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+            if proc.returncode != 0:
+                raise RuntimeError(f"device subprocess {count} failed:\n{proc.stdout}\n"
+                                   f"{proc.stderr}")
+            points.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    result = []
+    for points in rounds.values():
+        point = dict(points[0])
+        times = [t for p in points for t in p["run_seconds"]]
+        steps = point["batch"] * point["passes"] * (point["length"] - 1)
+        point.update(run_seconds=times, seconds_per_pass=min(times) / point["passes"],
+                     us_per_experiment_step=1e6 * min(times) / steps)
         report(point)
-    return points
+        result.append(point)
+    return result
 
 
 def report(point: dict) -> None:
@@ -170,27 +205,21 @@ def report(point: dict) -> None:
 def benchmark(args) -> dict:
     import jax
 
-    device = jax.devices()[:1]
-
-    measured = {}
-
-    def run(batch, length, hidden):
-        """One point; a shape already measured in another sweep is reused (as a copy)."""
-        if (batch, length, hidden) not in measured:
-            measured[batch, length, hidden] = time_point(batch, length, hidden, args.passes,
-                                                         args.repeats, device)
-            report(measured[batch, length, hidden])
-        return dict(measured[batch, length, hidden])
-
-    sweeps = {
-        "batch": scaling_analysis([run(b, args.base_length, args.base_hidden)
-                                   for b in args.batches], "batch", lambda p: p["batch"]),
-        "length": scaling_analysis([run(args.base_batch, t, args.base_hidden)
-                                    for t in args.lengths], "length",
-                                   lambda p: p["length"] - 1),
-        "hidden": scaling_analysis([run(args.base_batch, args.base_length, h)
-                                    for h in args.hiddens], "hidden", lambda p: p["hidden"]),
+    shapes = {
+        "batch": [(b, args.base_length, args.base_hidden) for b in args.batches],
+        "length": [(args.base_batch, t, args.base_hidden) for t in args.lengths],
+        "hidden": [(args.base_batch, args.base_length, h) for h in args.hiddens],
     }
+    # A shape in more than one sweep is one program, timed once per round.
+    unique = list(dict.fromkeys(shape for sweep in shapes.values() for shape in sweep))
+    measured = time_in_turns(unique, args.passes, args.repeats, jax.devices()[:1])
+    for shape in unique:
+        report(measured[shape])
+    sizes = {"batch": lambda p: p["batch"], "length": lambda p: p["length"] - 1,
+             "hidden": lambda p: p["hidden"]}
+    sweeps = {name: scaling_analysis([dict(measured[shape]) for shape in sweep], name,
+                                     sizes[name])
+              for name, sweep in shapes.items()}
     one, two = device_points(args)
     efficiency = one["seconds_per_pass"] / (2 * two["seconds_per_pass"])
     sweeps["devices"] = {
@@ -302,8 +331,8 @@ def device_main(args) -> int:
 
     devices = jax.devices()
     assert len(devices) == args.devices, devices
-    point = time_point(args.device_batch, args.base_length, args.base_hidden, args.passes,
-                       args.repeats, devices)
+    shape = (args.device_batch, args.base_length, args.base_hidden)
+    point = time_in_turns([shape], args.passes, args.repeats, devices)[shape]
     point["device_list"] = [str(d) for d in devices]
     print(json.dumps(point))
     return 0
