@@ -14,8 +14,8 @@ of time (`.lower().compile()`, compile seconds reported separately) and run once
 then all are timed in turns, `--repeats` rounds of one run each, so that a slow spell of
 the machine falls on all points alike; the best run counts. Cost is reported as seconds
 per pass (of all B experiments) and microseconds per experiment-step =
-time / (B * passes * (T - 1)). The batch, length and hidden sweeps run in one process that has 2 CPU devices but
-place everything on the first; the device sweep runs 1 and 2 devices each in a subprocess
+time / (B * passes * (T - 1)). The batch, length and hidden sweeps run in one process that
+has 2 CPU devices but place everything on the first; the device sweep runs 1 and 2 devices each in a subprocess
 of this script (the device count must be set before JAX starts), also in turns: each round
 runs the 1-device and the 2-device process once, each compiling its program and timing one
 run. "Ratio to linear" of a point x is t(x) / (x / x0 * t(x0)) with x0 the sweep's first

@@ -11,7 +11,8 @@ default, real teacher logs; sonar: `--seeds` experiments on the teacher's traini
 coded by the autoencoder), whose per-experiment block is the training half of the sweep's
 block (`elman.train_passes` over `eval_every` passes, cycling through the training logs)
 with the evaluation left out. So the timings include the batch strategy
-(`jaxloc.program._apply`), the `shard_map` over 1 or 2 CPU devices, buffer donation and
+(`jaxloc.program._apply`), the `shard_map` over the devices (`--devices`: 1 and 2 CPU
+devices by default, 1 on an accelerator), buffer donation and
 the host round trip of one chunk, but no evaluation. One chunk = `--passes` passes of
 every experiment. The programs of one shape (every strategy on 1 and on 2 devices) are
 all compiled ahead of time (compile time reported separately) and run once untimed; then
@@ -50,7 +51,6 @@ from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world, sonar  # noqa: E402
 from jaxloc.program import Program, auto_strategies, parse_strategy  # noqa: E402
 
-DEVICE_COUNTS = (1, 2)
 TRAIN_LOGS = (1, 10, 100)
 
 
@@ -188,12 +188,12 @@ def program_fingerprint(hlo: str) -> list[str]:
 
 
 def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
-               strategies, repeats: int) -> dict[tuple[str, int], dict]:
+               strategies, repeats: int, counts) -> dict[tuple[str, int], dict]:
     """Every (strategy, device count) program of one shape, timed in turns: all are
     prepared first, then each of `repeats` rounds runs every program once, starting one
     further along the list each round, so that a slow spell of the machine falls on all of
     them alike instead of on whichever was being timed then."""
-    keys = [(strategy, count) for strategy in strategies for count in DEVICE_COUNTS]
+    keys = [(strategy, count) for strategy in strategies for count in counts]
     runs = {key: prepare(world, plan, group, key[0], jax.devices()[:key[1]]) for key in keys}
     # Every program is at the same chunk in a round, so they all perform the same steps.
     steps = [steps_per_chunk(world, group, plan.data, plan.passes, round_ + 1)
@@ -245,25 +245,28 @@ def benchmark(args) -> dict:
     world = WORLDS[args.world]
     plan = world.make_plan(args.seeds, args.passes)
     groups = {(g.static.hidden, g.static.horizon): g for g in plan.groups}
-    rows = []
+    counts, rows = args.devices, []
     for hidden, horizon in args.shapes:
         timings = time_shape(world, plan, groups[(hidden, horizon)], args.strategies,
-                             args.repeats)
+                             args.repeats, counts)
         for strategy in args.strategies:
             row = {"hidden": hidden, "horizon": horizon, "strategy": strategy,
-                   "devices": {str(c): timings[(strategy, c)] for c in DEVICE_COUNTS}}
-            t1, t2 = (row["devices"][str(c)]["us_per_step"] for c in DEVICE_COUNTS)
-            row["two_device_efficiency"] = t1 / (2 * t2)
-            print(f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7}: {t1:8.3f} us/step "
-                  f"on 1 device, {t2:8.3f} on 2", flush=True)
+                   "devices": {str(c): timings[(strategy, c)] for c in counts}}
+            us = [row["devices"][str(c)]["us_per_step"] for c in counts]
+            if counts == (1, 2):
+                row["two_device_efficiency"] = us[0] / (2 * us[1])
+            print(f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7}: "
+                  + ", ".join(f"{t:8.3f} us/step on {c}" for t, c in zip(us, counts)),
+                  flush=True)
             rows.append(row)
     first = {name: column[0] for name, column in plan.groups[0].rows.items()}
     x, length, _, _ = world.logs(first, plan.data)
     numpy_rows = time_numpy(args.shapes, args.numpy_passes, (np.asarray(x[0]), int(length[0])))
-    auto = {}
+    auto, platform = {}, jax.devices()[0].platform
     for hidden, horizon in args.shapes:
         one_group = one_group_plan(plan, groups[(hidden, horizon)])
-        auto[f"{hidden}x{horizon}"] = auto_strategies(world.experiment, one_group, "cpu")[0]
+        auto[f"{hidden}x{horizon}"] = auto_strategies(world.experiment, one_group, platform,
+                                                      counts[-1])[0]
     return {
         "benchmark": "train_step",
         "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
@@ -278,25 +281,28 @@ def benchmark(args) -> dict:
             "numpy_passes": args.numpy_passes,
             "mean_log_length": float(np.mean(plan.data[world.train_len])),
             "strategies": list(args.strategies),
-            "device_counts": list(DEVICE_COUNTS),
+            "platform": platform,
+            "device_counts": list(counts),
             "auto_strategy": auto,
         },
         "results": rows,
         "numpy": numpy_rows,
-        "summary": summarize(rows, numpy_rows, auto),
+        "summary": summarize(rows, numpy_rows, auto, counts),
     }
 
 
-def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str]) -> list[dict]:
-    """Per shape: the best strategy on 1 and on 2 devices, the speed-up over NumPy, the
-    whole machine's two-device efficiency (best on 1 device against best on 2), and how
-    the strategy `auto` picks compares with the best on 2 devices."""
+def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str],
+              counts: tuple[int, ...]) -> list[dict]:
+    """Per shape: the best strategy on each device count, the speed-up over NumPy, the
+    whole machine's two-device efficiency (best on 1 device against best on 2; with both
+    counts), and how the strategy `auto` picks for the most devices compares with the best
+    there."""
     out = []
     for ref in numpy_rows:
         shape_rows = [r for r in rows if (r["hidden"], r["horizon"]) ==
                       (ref["hidden"], ref["horizon"])]
         entry = dict(ref)
-        for count in DEVICE_COUNTS:
+        for count in counts:
             best = min(shape_rows, key=lambda r, c=str(count): r["devices"][c]["us_per_step"])
             us = best["devices"][str(count)]["us_per_step"]
             entry[f"best_{count}_device"] = {
@@ -306,57 +312,72 @@ def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str]) ->
                 "speedup_vs_numpy_float32": ref["float32_us_per_step"] / us,
                 "speedup_vs_numpy_float64": ref["float64_us_per_step"] / us,
             }
-        best_1, best_2 = (entry[f"best_{c}_device"]["us_per_step"] for c in DEVICE_COUNTS)
-        entry["best_two_device_efficiency"] = best_1 / (2 * best_2)
+        best = [entry[f"best_{c}_device"]["us_per_step"] for c in counts]
+        if counts == (1, 2):
+            entry["best_two_device_efficiency"] = best[0] / (2 * best[1])
         picked = auto[f"{ref['hidden']}x{ref['horizon']}"]
         timed = [r for r in shape_rows if r["strategy"] == picked]
-        entry["auto"] = {"strategy": picked, "us_per_step_2_device": None, "over_best": None}
+        entry["auto"] = {"strategy": picked, "devices": counts[-1], "us_per_step": None,
+                         "over_best": None}
         if timed:
-            us = timed[0]["devices"][str(DEVICE_COUNTS[-1])]["us_per_step"]
-            entry["auto"].update(us_per_step_2_device=us, over_best=us / best_2)
+            us = timed[0]["devices"][str(counts[-1])]["us_per_step"]
+            entry["auto"].update(us_per_step=us, over_best=us / best[-1])
         out.append(entry)
     return out
 
 
 def to_markdown(result: dict, info: dict, command: str) -> str:
-    """Tables: us per step, compile seconds, and the per-shape summary."""
-    strategies = result["settings"]["strategies"]
+    """Tables: us per step, (with 1 and 2 devices) two-device efficiency, cores busy,
+    compile seconds, and the per-shape summary."""
+    s = result["settings"]
+    strategies, counts = s["strategies"], tuple(s["device_counts"])
+    both = counts == (1, 2)
     numpy_by_shape = {(r["hidden"], r["horizon"]): r for r in result["numpy"]}
     by_key = {(r["hidden"], r["horizon"], r["strategy"]): r for r in result["results"]}
     shapes = list(numpy_by_shape)
-    cols = [f"{s} {c}d" for s in strategies for c in DEVICE_COUNTS]
+    cols = [f"{s} {c}d" for s in strategies for c in counts]
 
     def grid(field: str) -> list[list]:
         return [[h, n] + [by_key[(h, n, s)]["devices"][str(c)][field]
-                          for s in strategies for c in DEVICE_COUNTS] for h, n in shapes]
+                          for s in strategies for c in counts] for h, n in shapes]
 
     us_rows = [row + [numpy_by_shape[tuple(row[:2])]["float32_us_per_step"],
                       numpy_by_shape[tuple(row[:2])]["float64_us_per_step"]]
                for row in grid("us_per_step")]
     eff_rows = [[h, n] + [by_key[(h, n, s)]["two_device_efficiency"] for s in strategies]
-                for h, n in shapes]
+                for h, n in shapes] if both else []
 
     def label(best: dict) -> str:
         same = best["strategy"] != "vmap" and best["same_program_as_vmap"]
         return f"{best['strategy']} (= vmap)" if same else best["strategy"]
 
-    summary_rows = [[e["hidden"], e["horizon"],
-                     label(e["best_1_device"]), e["best_1_device"]["us_per_step"],
-                     label(e["best_2_device"]), e["best_2_device"]["us_per_step"],
-                     e["best_two_device_efficiency"],
-                     e["best_2_device"]["speedup_vs_numpy_float32"],
-                     e["best_2_device"]["speedup_vs_numpy_float64"],
-                     e["auto"]["strategy"],
-                     "not timed" if e["auto"]["over_best"] is None else e["auto"]["over_best"]]
-                    for e in result["summary"]]
+    last = counts[-1]
+    summary_rows = []
+    for e in result["summary"]:
+        row = [e["hidden"], e["horizon"]]
+        for c in counts:
+            row += [label(e[f"best_{c}_device"]), e[f"best_{c}_device"]["us_per_step"]]
+        row += [e["best_two_device_efficiency"]] if both else []
+        row += [e[f"best_{last}_device"]["speedup_vs_numpy_float32"],
+                e[f"best_{last}_device"]["speedup_vs_numpy_float64"], e["auto"]["strategy"],
+                "not timed" if e["auto"]["over_best"] is None else e["auto"]["over_best"]]
+        summary_rows.append(row)
+    summary_headers = ["hidden", "horizon"]
+    for c in counts:
+        summary_headers += [f"best {c}d", f"us {c}d"]
+    summary_headers += (["efficiency"] if both else []) + [
+        f"x numpy f32 ({last}d)", f"x numpy f64 ({last}d)", "auto picks", "auto / best"]
     same = sorted({f"{strategy} {c}d" for (_, _, strategy), row in by_key.items()
                    if strategy != "vmap"
-                   for c in DEVICE_COUNTS if row["devices"][str(c)]["same_program_as_vmap"]})
+                   for c in counts if row["devices"][str(c)]["same_program_as_vmap"]})
     same_line = (f"Compiled to the same program as `vmap` on as many devices (the optimized "
                  f"HLO differs only in names and in the order of independent instructions), "
                  f"for at least one shape: {', '.join(same)}. Their timings differ only by "
                  f"the machine's noise.\n" if same else "")
-    s = result["settings"]
+    efficiency = [
+        "## Two-device efficiency t1 / (2 t2)\n",
+        common.markdown_table(["hidden", "horizon", *strategies], eff_rows),
+    ] if both else []
     return "\n".join([
         "# Training step: microseconds per experiment-step\n",
         common.machine_markdown(info, command),
@@ -365,22 +386,21 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
         f"{s['passes_per_run']} passes per timed run,"
         f" best of {s['repeats']} runs; NumPy: {s['numpy_passes']} passes, one log; mean log "
         f"length {s['mean_log_length']:.1f} steps.\n",
-        "## Microseconds per experiment-step (best of runs; `Nd` = N CPU devices)\n",
+        f"## Microseconds per experiment-step (best of runs; `Nd` = N {s['platform']} "
+        "devices)\n",
         common.markdown_table(["hidden", "horizon", *cols, "numpy f32", "numpy f64"], us_rows),
-        "## Two-device efficiency t1 / (2 t2)\n",
-        common.markdown_table(["hidden", "horizon", *strategies], eff_rows),
+        *efficiency,
         "## Cores busy (CPU seconds per wall second of the process, median of runs)\n",
         common.markdown_table(["hidden", "horizon", *cols], grid("cores_busy")),
         "## Compile seconds (chunk program, ahead of time)\n",
         common.markdown_table(["hidden", "horizon", *cols], grid("compile_seconds")),
         "## Best strategy per shape\n",
-        "Efficiency here is the whole machine's: the best on 1 device against the best on 2. "
-        "`auto / best` is the time of the strategy `auto` picks for 2 devices over the best "
-        "one's.\n",
+        ("Efficiency here is the whole machine's: the best on 1 device against the best on "
+         "2. " if both else "")
+        + f"`auto / best` is the time of the strategy `auto` picks for {last} "
+        f"device{'s' if last > 1 else ''} over the best one's.\n",
         *([same_line] if same_line else []),
-        common.markdown_table(["hidden", "horizon", "best 1d", "us 1d", "best 2d", "us 2d",
-                               "efficiency", "x numpy f32 (2d)", "x numpy f64 (2d)",
-                               "auto picks", "auto / best"], summary_rows),
+        common.markdown_table(summary_headers, summary_rows),
     ])
 
 
@@ -422,6 +442,17 @@ def world_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     return world
 
 
+def parse_device_counts(text: str) -> tuple[int, ...]:
+    """`"1,2"` -> `(1, 2)`: distinct positive counts, ascending."""
+    try:
+        counts = tuple(sorted({int(c) for c in text.split(",")}))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of device counts: {text!r}") from None
+    if counts[0] < 1:
+        raise argparse.ArgumentTypeError(f"device counts must be at least 1: {text!r}")
+    return counts
+
+
 def check_strategy(parser: argparse.ArgumentParser, strategy: str) -> None:
     try:
         parse_strategy(strategy)
@@ -436,8 +467,16 @@ def parse_args(argv) -> argparse.Namespace:
                         help="comma-separated batch strategies (default: the world's list)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs")
     parser.add_argument("--numpy-passes", type=int, default=5)
+    parser.add_argument("--devices", type=parse_device_counts,
+                        help="comma-separated device counts to time each program on "
+                             "(default: 1,2 on the CPU, 1 on an accelerator)")
     args = parser.parse_args(argv)
     world = world_defaults(parser, args)
+    available = len(jax.devices())
+    args.devices = args.devices or ((1, 2) if jax.devices()[0].platform == "cpu" else (1,))
+    if args.devices[-1] > available:
+        parser.error(f"--devices asks for {args.devices[-1]} devices; this machine has "
+                     f"{available} ({jax.devices()[0].platform})")
     if args.smoke:
         args.strategies = args.strategies or list(world.strategies[:3])
         args.numpy_passes = 1

@@ -38,6 +38,7 @@ SMOKE_RUNS = (("sweep", "sweep", ["--repeats", "2"]),
               ("train_step", "train_step", []),
               ("two_devices", "two_devices", []),
               ("train_step_sonar", "train_step", ["--world", "sonar"]),
+              ("train_step_one_device", "train_step", ["--devices", "1"]),
               ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
               ("profile", "profile", []))
 
@@ -59,8 +60,10 @@ def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
     for name, future in done.items():
         proc, out = future.result(), outs[name]
         assert proc.returncode == 0, f"{name} --smoke failed:\n{proc.stdout}"
-        assert (out / f"{name}.md").read_text().count("|") > 10
-        results[name] = (out, json.loads((out / f"{name}.json").read_text()))
+        # Each run writes one result into its own folder (train_step's is named by world).
+        (markdown,), (result,) = out.glob("*.md"), out.glob("*.json")
+        assert markdown.read_text().count("|") > 10
+        results[name] = (out, json.loads(result.read_text()))
     return results
 
 
@@ -113,10 +116,24 @@ def test_train_step_smoke(smoke_results, name):
                             entry["best_1_device"]["us_per_step"]
                             / (2 * entry["best_2_device"]["us_per_step"]))
         auto = entry["auto"]
+        assert auto["devices"] == 2
         assert auto["strategy"] == result["settings"]["auto_strategy"][
             f"{entry['hidden']}x{entry['horizon']}"]
         if auto["strategy"] in strategies:
             assert auto["over_best"] >= 1.0  # the best is the fastest timed strategy
+
+
+def test_train_step_one_device_smoke(smoke_results):
+    _, result = smoke_results["train_step_one_device"]
+    assert result["settings"]["device_counts"] == [1]
+    for row in result["results"]:
+        assert set(row["devices"]) == {"1"} and "two_device_efficiency" not in row
+    for entry in result["summary"]:
+        assert "best_2_device" not in entry and "best_two_device_efficiency" not in entry
+        assert entry["auto"]["devices"] == 1
+        if entry["auto"]["us_per_step"] is not None:
+            assert math.isclose(entry["auto"]["over_best"], entry["auto"]["us_per_step"]
+                                / entry["best_1_device"]["us_per_step"])
 
 
 def test_two_devices_smoke(smoke_results):
