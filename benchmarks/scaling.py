@@ -12,13 +12,13 @@ sweep, horizon 10, lr 1e-3, momentum 0.5). With 2 devices the batch is split ove
 `jax.shard_map` (B/2 experiments vmapped on each device). Every program is compiled ahead
 of time (`.lower().compile()`, compile seconds reported separately) and run once untimed;
 then all are timed in turns, `--repeats` rounds of one run each, so that a slow spell of
-the machine falls on all points alike; the best run counts. Cost is reported as seconds
-per pass (of all B experiments) and microseconds per experiment-step =
-time / (B * passes * (T - 1)). The batch, length and hidden sweeps run in one process that
-has 2 CPU devices but place everything on the first; the device sweep runs 1 and 2 devices each in a subprocess
-of this script (the device count must be set before JAX starts), also in turns: each round
-runs the 1-device and the 2-device process once, each compiling its program and timing one
-run. "Ratio to linear" of a point x is t(x) / (x / x0 * t(x0)) with x0 the sweep's first
+the machine falls on all points alike; the best run counts. Cost is reported as seconds per
+pass (of all B experiments) and microseconds per experiment-step = time / (B * passes * (T - 1)).
+The batch, length and hidden sweeps run in one process that has 2 CPU devices but place
+everything on the first; the device sweep runs 1 and 2 devices each in a subprocess of this
+script (the device count must be set before JAX starts), also in turns: each round runs the
+1-device and the 2-device process once, each compiling its program and timing one run.
+"Ratio to linear" of a point x is t(x) / (x / x0 * t(x0)) with x0 the sweep's first
 point and t the time per pass: 1 = exactly linear, below 1 = better than linear (fixed
 costs amortised), above 1 = worse. The "bend" of a sweep is the first point whose ratio to
 linear is more than 20 % above the lowest ratio seen before it (for the batch and length
