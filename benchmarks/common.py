@@ -57,6 +57,7 @@ def machine_info() -> dict:
         "jax": jax.__version__,
         "jaxlib": importlib.metadata.version("jaxlib"),
         "devices": [str(d) for d in jax.devices()],
+        "device_kind": jax.devices()[0].device_kind,  # e.g. the GPU's model
         "xla_flags": os.environ.get("XLA_FLAGS", "").strip(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "git_commit": git_commit(),
@@ -112,7 +113,8 @@ def machine_markdown(info: dict, command: str) -> str:
     return (f"Command: `{command}`\n\n"
             f"Machine: {info['cpu']}, {info['cores']} cores (1-min load "
             f"{info['load_average_1min_at_start']} at start); JAX {info['jax']}, NumPy "
-            f"{info['numpy']}, devices {', '.join(info['devices'])}; {info['date']}; "
+            f"{info['numpy']}, devices {', '.join(info['devices'])} "
+            f"({info.get('device_kind', 'kind not recorded')}); {info['date']}; "
             f"commit {info['git_commit']}.\n")
 
 

@@ -68,6 +68,7 @@ def provenance(command: str, wall_seconds: float, **fields) -> dict:
                     "python": platform.python_version()},
         "jax": jax.__version__,
         "devices": [str(d) for d in jax.devices()],
+        "device_kind": jax.devices()[0].device_kind,  # e.g. the GPU's model
         **fields,
         "wall_seconds": round(wall_seconds, 2),
     }
