@@ -195,13 +195,13 @@ def prepare(name: str, experiment, plans: list[exp_common.Plan], strategy: str,
 
 
 def run_once(variant: Variant) -> None:
-    """Every chunk of every program of `variant` from fresh initial states, as
-    `jaxloc.sweep` runs them; appends the seconds, keeps the metrics in plan order and
-    checks that a repeat computed the same ones bit for bit."""
+    """Every chunk of every program of `variant` from fresh initial states (made before
+    the clock starts), as `jaxloc.sweep` runs them; appends the seconds, keeps the metrics
+    in plan order and checks that a repeat computed the same ones bit for bit."""
+    initial = jax.block_until_ready([program.init() for program in variant.programs])
     start = time.perf_counter()
     per_program = []
-    for program, plan in zip(variant.programs, variant.plans, strict=True):
-        states = program.init()
+    for program, plan, states in zip(variant.programs, variant.plans, initial, strict=True):
         chunks = []
         for chunk in range(plan.passes // plan.chunk_passes):
             states, values = program.chunk(states, chunk * program.evals_per_chunk)
