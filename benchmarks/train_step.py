@@ -14,7 +14,7 @@ with the evaluation left out. So the timings include the batch strategy
 (`jaxloc.program._apply`), the `shard_map` over the devices (`--devices`: 1 and 2 CPU
 devices by default, 1 on an accelerator), buffer donation and
 the host round trip of one chunk, but no evaluation. One chunk = `--passes` passes of
-every experiment. The programs of one shape (every strategy on 1 and on 2 devices) are
+every experiment. The programs of one shape (every strategy on each device count) are
 all compiled ahead of time (compile time reported separately) and run once untimed; then
 `--repeats` rounds run each of them once, in turns that start one program further along
 each round, so that a slow spell of the machine falls on all of them alike. The best
@@ -329,8 +329,8 @@ def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str],
 def to_markdown(result: dict, info: dict, command: str) -> str:
     """Tables: us per step, (with 1 and 2 devices) two-device efficiency, cores busy,
     compile seconds, and the per-shape summary."""
-    s = result["settings"]
-    strategies, counts = s["strategies"], tuple(s["device_counts"])
+    settings = result["settings"]
+    strategies, counts = settings["strategies"], tuple(settings["device_counts"])
     both = counts == (1, 2)
     numpy_by_shape = {(r["hidden"], r["horizon"]): r for r in result["numpy"]}
     by_key = {(r["hidden"], r["horizon"], r["strategy"]): r for r in result["results"]}
@@ -382,11 +382,11 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
         "# Training step: microseconds per experiment-step\n",
         common.machine_markdown(info, command),
         f"Method: {result['method']}\n",
-        f"{s['experiments_per_shape']} experiments per shape ({s['experiments']}), "
-        f"{s['passes_per_run']} passes per timed run,"
-        f" best of {s['repeats']} runs; NumPy: {s['numpy_passes']} passes, one log; mean log "
-        f"length {s['mean_log_length']:.1f} steps.\n",
-        f"## Microseconds per experiment-step (best of runs; `Nd` = N {s['platform']} "
+        f"{settings['experiments_per_shape']} experiments per shape "
+        f"({settings['experiments']}), {settings['passes_per_run']} passes per timed run,"
+        f" best of {settings['repeats']} runs; NumPy: {settings['numpy_passes']} passes, one "
+        f"log; mean log length {settings['mean_log_length']:.1f} steps.\n",
+        f"## Microseconds per experiment-step (best of runs; `Nd` = N {settings['platform']} "
         "devices)\n",
         common.markdown_table(["hidden", "horizon", *cols, "numpy f32", "numpy f64"], us_rows),
         *efficiency,
