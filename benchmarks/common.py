@@ -114,7 +114,7 @@ def machine_markdown(info: dict, command: str) -> str:
             f"Machine: {info['cpu']}, {info['cores']} cores (1-min load "
             f"{info['load_average_1min_at_start']} at start); JAX {info['jax']}, NumPy "
             f"{info['numpy']}, devices {', '.join(info['devices'])} "
-            f"({info.get('device_kind', 'kind not recorded')}); {info['date']}; "
+            f"({info['device_kind']}); {info['date']}; "
             f"commit {info['git_commit']}.\n")
 
 
