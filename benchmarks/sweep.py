@@ -6,7 +6,7 @@ experiment-passes per second (training and evaluation), and compile time.
     python benchmarks/sweep.py --fused-only --eval-every 200   # the fused program alone
 
 Variants, all on the same plan (sweeps/grid_world.toml with `--seeds`, `--passes`,
-`--eval-every`, `--chunk-passes` replaced) and all CPU devices:
+`--eval-every`, `--chunk-passes` replaced) and all devices (2 CPU devices on the CPU):
 
 * `fused`: one `Program` over all shape groups (six) with `auto_strategies`, as
   `python -m jaxloc.sweep` builds it;
