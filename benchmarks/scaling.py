@@ -185,13 +185,9 @@ def device_points(args) -> list[dict]:
             points.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     result = []
     for points in rounds.values():
-        point = dict(points[0])
         times = [t for p in points for t in p["run_seconds"]]
-        steps = point["batch"] * point["passes"] * (point["length"] - 1)
-        point.update(run_seconds=times, seconds_per_pass=min(times) / point["passes"],
-                     us_per_experiment_step=1e6 * min(times) / steps)
-        report(point)
-        result.append(point)
+        result.append(point_result({"point": points[0], "times": times}))
+        report(result[-1])
     return result
 
 
