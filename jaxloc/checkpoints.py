@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import sys
 import warnings
 from pathlib import Path
 
@@ -33,9 +35,29 @@ class Checkpoints:
             try:
                 return self.manager.restore(step, args=self._ocp.args.StandardRestore(target))
             except Exception as err:  # a damaged checkpoint: fall back to an older one
+                _quiet_abandoned_reads()
                 warnings.warn(f"checkpoint {step} is unreadable ({type(err).__name__}); "
                               "trying the previous one", stacklevel=2)
         raise NoCheckpointError(f"no readable checkpoint in {self.manager.directory}")
 
     def close(self) -> None:
         self.manager.close()
+
+
+def _quiet_abandoned_reads() -> None:
+    """A failed orbax restore abandons its other reads: their callbacks find its event loop
+    closed and their tasks' errors are never retrieved, and each prints a traceback. The
+    warning above says what happened; drop those two kinds of report (and only those)."""
+    previous = sys.unraisablehook
+    if getattr(previous, "drops_closed_event_loop_errors", False):
+        return
+
+    def hook(unraisable):
+        if not (isinstance(unraisable.exc_value, RuntimeError)
+                and str(unraisable.exc_value) == "Event loop is closed"):
+            previous(unraisable)
+
+    hook.drops_closed_event_loop_errors = True
+    sys.unraisablehook = hook
+    logging.getLogger("asyncio").addFilter(
+        lambda record: not record.getMessage().startswith("Task exception was never retrieved"))

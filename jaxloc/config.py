@@ -9,6 +9,7 @@ for the quick profile. Unknown keys, wrong types and impossible values raise
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import typing
 from pathlib import Path
@@ -26,9 +27,14 @@ def _coerce(value, annotation, where: str):
             raise ConfigError(f"{where} must be a non-empty list, got {value!r}")
         return tuple(_coerce(v, item_type, f"{where}[{i}]") for i, v in enumerate(value))
     if annotation is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
+        value = float(value)
     if annotation in (int, float, str, bool) and type(value) is not annotation:
         raise ConfigError(f"{where} must be {annotation.__name__}, got {value!r}")
+    if annotation is float and not math.isfinite(value):
+        raise ConfigError(f"{where} must be a finite number, got {value!r}")
+    # The programs hold counts, sizes and seeds as int32.
+    if annotation is int and not -2**31 <= value < 2**31:
+        raise ConfigError(f"{where} must fit in 32 bits (|value| < 2**31), got {value!r}")
     return value
 
 
@@ -71,8 +77,8 @@ def load(path: Path, cls, quick: bool = False):
     if not path.is_file():
         raise ConfigError(f"sweep file {path} does not exist")
     try:
-        table = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path} is not valid TOML: {err}") from None
     quick_table = table.pop("quick", {})
     if not isinstance(quick_table, dict):

@@ -10,7 +10,8 @@ data (same seeds, same keys) and writes to `DIR` (default `SOURCE/localization`)
   own training logs, scored on the held-out test logs), beside the same probe on the raw
   sensorimotor vector; and the mean online error on the test logs, on the overlapping logs
   before and after they leave the original path, and on the different logs;
-* `steps.npz`: per-step traces of seed 0's 40-hidden networks trained on 10 logs, for the
+* `steps.npz`: per-step traces of the pictured networks (by default seed 0's 40-hidden
+  networks trained on 10 logs; `--seed`, `--hidden`, `--train-logs` choose others), for the
   figures (offline error per horizon, online error on three paths, hidden units on six);
 * `provenance.json`, and `figures/` drawn by `jaxloc.localization_figures`.
 """
@@ -181,7 +182,8 @@ def picture_traces(cfg, groups, data, paths, leaves, picture) -> dict[str, np.nd
     one, many = nets[1], nets[horizon]
     x, n = jnp.asarray(data["test_x"][seed, 0]), int(data["test_len"][seed, 0])
     out = {"horizon": np.array(horizon), "length": np.array(n),
-           "index": data["test_index"][seed, 0]}
+           "index": data["test_index"][seed, 0],
+           **{k: np.array(v) for k, v in picture.items()}}
     preds_one, _ = elman.predict_log(one, x, n)
     preds_many, _ = elman.predict_log(many, x, n)
     out["offline_1step_net"] = metrics.offline_prediction_error(preds_one, x, n)
@@ -196,7 +198,7 @@ def picture_traces(cfg, groups, data, paths, leaves, picture) -> dict[str, np.nd
     original = paths["original"]
     out["turns"] = np.flatnonzero(np.any(np.diff(np.diff(original, axis=0), axis=0), axis=1)) + 1
 
-    # Units: the most position-specific by correlation ratio over the 10 test logs.
+    # Units: the most position-specific by correlation ratio over the seed's test logs.
     _, hidden = jax.vmap(lambda xl, ln: elman.predict_log(many, xl, ln))(
         jnp.asarray(data["test_x"][seed]), jnp.asarray(data["test_len"][seed]))
     h, _, index, weight = _flatten(hidden, jnp.asarray(data["test_x"][seed]),
@@ -237,7 +239,7 @@ def markdown(table) -> str:
     header = ["horizon", "hidden", "train_logs", "seeds", *SCORES]
     lines = ["Probe: hidden layer -> position along the original path (path index, linear "
              "ridge regression fit on the network's own training logs, scored on its seed's "
-             "10 held-out test logs: R^2 and RMSE in cells); input_probe: the same from the "
+             "held-out test logs: R^2 and RMSE in cells); input_probe: the same from the "
              "raw sensorimotor vector. Online errors: mean per step. Mean ± std over seeds.",
              "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for e in table:
@@ -250,8 +252,9 @@ def markdown(table) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m jaxloc.localization",
                                      description=__doc__.split("\n\n")[0])
-    parser.add_argument("--source", type=Path, default=Path("results/grid_world"),
-                        help="a finished grid-world run (default results/grid_world)")
+    parser.add_argument("--source", type=Path, default=results.REPO / "results/grid_world",
+                        help="a finished grid-world run (default: results/grid_world of the "
+                             "repository)")
     parser.add_argument("--out", type=Path, help="default SOURCE/localization")
     parser.add_argument("--force", action="store_true", help="replace earlier results")
     parser.add_argument("--hidden", type=int, default=PICTURE["hidden"],
@@ -262,15 +265,13 @@ def main(argv=None) -> int:
                         help="seed of the pictured networks (default %(default)s)")
     args = parser.parse_args(argv)
     out = (args.out or args.source / "localization").resolve()
-    if (out / "probe.json").exists() and not args.force:
-        print(f"error: {out} already holds results; use --force to replace them",
-              file=sys.stderr)
-        return 2
     from tqdm import tqdm
 
     started = time.perf_counter()
     try:
         cfg = sweep_module.check_finished_run(args.source)
+        if (out / "probe.json").exists() and not args.force:
+            raise ConfigError(f"{out} already holds results; use --force to replace them")
         bar = tqdm(total=len(sweep_module.configurations(cfg)) * cfg.sweep.seeds,
                    unit="network", desc="localization", file=sys.stderr, mininterval=5)
         picture = {"hidden": args.hidden, "train_logs": args.train_logs, "seed": args.seed}

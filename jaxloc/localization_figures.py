@@ -53,9 +53,14 @@ def offline_figure(steps: dict):
         ax.tick_params(labelsize=8)
     top.legend(fontsize=8, loc="upper right")
     bottom.set_xlabel("step along a held-out log of the original path", fontsize=9)
-    fig.suptitle("Offline prediction error per step (seed 0, 40 hidden units, 10 training logs)",
-                 fontsize=11)
+    fig.suptitle(f"Offline prediction error per step ({pictured(steps)})", fontsize=11)
     return fig
+
+
+def pictured(steps: dict) -> str:
+    """Which networks the traces are of, as `python -m jaxloc.localization` chose them."""
+    return (f"seed {int(steps['seed'])}, {int(steps['hidden'])} hidden units, "
+            f"{plural(int(steps['train_logs']), 'training log')}")
 
 
 def online_figure(steps: dict):
@@ -77,7 +82,7 @@ def online_figure(steps: dict):
         ax.legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("step", fontsize=9)
     fig.suptitle(f"Online prediction error per step ({int(steps['horizon'])}-step network, "
-                 "seed 0, 40 hidden units, 10 training logs)", fontsize=11)
+                 f"{pictured(steps)})", fontsize=11)
     return fig
 
 
@@ -101,8 +106,9 @@ def hidden_figure(steps: dict):
                for k, (u, s) in enumerate(zip(units, scores))]
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9,
                frameon=False)
-    fig.suptitle(f"Hidden units with the highest position score (correlation ratio over 10 "
-                 f"held-out logs), {int(steps['horizon'])}-step network, seed 0", fontsize=11)
+    fig.suptitle(f"Hidden units with the highest position score (correlation ratio over the "
+                 f"held-out logs), {int(steps['horizon'])}-step network, {pictured(steps)}",
+                 fontsize=11)
     return fig
 
 

@@ -329,8 +329,7 @@ def source_control(folder: Path) -> dict | None:
     learned from, per (hidden, train_logs, horizon); None when that run is not at hand."""
     try:
         cfg = json.loads((folder / "config.json").read_text())
-        source = Path(cfg["source"]["results"])
-        arrays = results.load_metrics(source if source.is_absolute() else results.REPO / source)
+        arrays = results.load_metrics(results.source_folder(cfg["source"]["results"]))
     except (OSError, KeyError, ValueError):
         return None
     out = {}
@@ -342,8 +341,9 @@ def source_control(folder: Path) -> dict | None:
 
 
 def rl_figure(arrays: dict, folder: Path) -> Figure:
-    """Distance (top) and completion % (bottom) per epoch; one column per hidden size,
-    one curve per training-log count; dashed: predictive control of the same networks."""
+    """Per epoch: distance along the path (top), cells moved (SPEC §3's "distance
+    travelled", middle) and completion % (bottom); one column per hidden size, one curve
+    per training-log count; dashed: predictive control of the same networks."""
     confs = configs(arrays)
     episodes = arrays["passes"]
     hiddens = unique(c["hidden"] for c in confs)
@@ -356,15 +356,17 @@ def rl_figure(arrays: dict, folder: Path) -> Figure:
     except (OSError, KeyError, ValueError):
         greedy_from = None
 
-    fig = new_figure(4.0 * len(hiddens) + 1.0, 6.4)
-    axes = fig.subplots(2, len(hiddens), sharex=True, sharey="row", squeeze=False)
+    fig = new_figure(4.0 * len(hiddens) + 1.0, 8.8)
+    axes = fig.subplots(3, len(hiddens), sharex=True, sharey="row", squeeze=False)
     for col, hidden in enumerate(hiddens):
-        top, bottom = axes[:, col]
+        top, middle, bottom = axes[:, col]
         for cid, c in enumerate(confs):
             if c["hidden"] != hidden:
                 continue
             colour = colours.get(c["train_logs"], "0.3")
             draw_band(top, episodes, seed_runs(arrays, cid, "distance"), color=colour,
+                      linewidth=1.3)
+            draw_band(middle, episodes, seed_runs(arrays, cid, "moved"), color=colour,
                       linewidth=1.3)
             draw_band(bottom, episodes, 100 * seed_runs(arrays, cid, "completion"),
                       limits=(0, 100), color=colour, linewidth=1.3)
@@ -375,16 +377,18 @@ def rl_figure(arrays: dict, folder: Path) -> Figure:
                     bottom.axhline(100 * ref["completion"], color=colour, linestyle="--",
                                    linewidth=1)
         top.set_title(f"{hidden} hidden units", fontsize=10)
-        for ax in (top, bottom):
+        for ax in (top, middle, bottom):
             if greedy_from is not None:
                 ax.axvline(greedy_from, color="0.5", linewidth=0.8, linestyle=":")
             ax.grid(alpha=0.3)
             ax.tick_params(labelsize=8)
         bottom.set_xlabel("episodes", fontsize=9)
     axes[0, 0].set_ylabel("distance along the path (cells)", fontsize=9)
-    axes[1, 0].set_ylabel("episodes completing the path (%)", fontsize=9)
-    axes[1, 0].set_ylim(-3, 103)
+    axes[1, 0].set_ylabel("cells moved", fontsize=9)
+    axes[2, 0].set_ylabel("episodes completing the path (%)", fontsize=9)
+    axes[2, 0].set_ylim(-3, 103)
     axes[0, 0].set_ylim(bottom=0)
+    axes[1, 0].set_ylim(bottom=0)
     handles = [Line2D([], [], color=col, linewidth=2, label=plural(n, "training log"))
                for n, col in colours.items()]
     if control is not None:

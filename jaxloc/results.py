@@ -30,6 +30,13 @@ REPO = Path(__file__).resolve().parent.parent
 RESULT_FILES = ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json")
 
 
+def source_folder(folder: str | Path) -> Path:
+    """The folder of a run that another sweep reads: a relative path is taken from the
+    repository, where the sweeps write by default."""
+    folder = Path(folder)
+    return folder if folder.is_absolute() else REPO / folder
+
+
 def git_commit() -> str:
     """`git rev-parse HEAD` of the checkout jaxloc runs from, `-dirty` when tracked files
     differ from it."""

@@ -123,7 +123,7 @@ def q_episode(key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_o
 
     `eps_of(t)` is the exploration rate at step `t`; `learn` (bool) switches Q updates.
     The episode ends when the online error exceeds `agent.end_above` or after `max_steps`
-    steps. Returns `(q, velocity, stats, steps)`.
+    steps. Returns `(q, velocity, stats, steps, ended_by_error)`.
     """
     n_in, _, horizon = elman.shapes(net)
     n_sensors = n_in - task.n_motor
@@ -147,16 +147,16 @@ def q_episode(key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_o
                 "q": jax.tree.map(keep, q_new, c["q"]),
                 "velocity": jax.tree.map(keep, v_new, c["velocity"]),
                 "stats": task.track(c["stats"], c["t"], c["env"], env),
-                "done": ends | (t >= max_steps)}
+                "ended_by_error": ends, "done": ends | (t >= max_steps)}
 
     h0 = jnp.zeros_like(net["b_hidden"])
     first_state = jnp.concatenate([task.observe(jax.random.fold_in(key, max_steps + 1), env),
                                    jnp.zeros((task.n_motor,), jnp.float32), h0])
     init = {"t": jnp.int32(0), "env": env, "state": first_state, "h_prev": h0,
             "preds": jnp.zeros((horizon, n_in), jnp.float32), "q": q, "velocity": velocity,
-            "stats": stats, "done": jnp.bool_(False)}
+            "stats": stats, "ended_by_error": jnp.bool_(False), "done": jnp.bool_(False)}
     c = jax.lax.while_loop(lambda c: ~c["done"], body, init)
-    return c["q"], c["velocity"], c["stats"], c["t"]
+    return c["q"], c["velocity"], c["stats"], c["t"], c["ended_by_error"]
 
 
 def grid_episode(key, q, velocity, net, world, path, gp: grid_world.GridWorldParams,
@@ -187,7 +187,7 @@ def grid_episode(key, q, velocity, net, world, path, gp: grid_world.GridWorldPar
                 move=lambda k, pos, action: grid_world.move(k, pos, action, gp),
                 track=track, n_motor=grid_world.N_ACTIONS)
     stats = {"following": jnp.bool_(True), "distance": jnp.int32(0), "moved": jnp.int32(0)}
-    q, velocity, stats, steps = q_episode(
+    q, velocity, stats, steps, _ = q_episode(
         key, q, velocity, net, agent, task, path[0], stats,
         lambda t: jnp.where(explore, epsilon(t, best, agent), 0.0), learn, max_steps)
     return q, velocity, {"distance": stats["distance"], "completed": stats["distance"] == last,

@@ -79,7 +79,7 @@ def resolve(args):
     path = args.config or SWEEPS / f"{args.name}.toml"
     cfg = config_lib.load(path, experiment.Config, quick=args.quick)
     experiment.validate(cfg)
-    out = args.out or Path("results") / args.name / ("quick" if args.quick else "")
+    out = args.out or results.REPO / "results" / args.name / ("quick" if args.quick else "")
     out = out.resolve()
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
@@ -87,7 +87,10 @@ def resolve(args):
     if args.resume:
         if not (out / "checkpoints").is_dir() or not (out / "config.json").is_file():
             raise UsageError(f"--resume: {out} holds no checkpointed run")
-        saved = json.loads((out / "config.json").read_text())
+        try:
+            saved = json.loads((out / "config.json").read_text())
+        except (ValueError, UnicodeDecodeError) as err:
+            raise UsageError(f"--resume: {out / 'config.json'} is unreadable ({err})") from None
         if saved != json.loads(json.dumps(config_lib.to_dict(cfg))):
             raise UsageError(f"--resume: the configuration differs from the run in {out}")
     elif held and not args.force:

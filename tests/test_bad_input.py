@@ -45,6 +45,11 @@ CASES = [
     ("short-logs", ("[eval]", "[world]\nmax_log_len = 100\n[eval]"), [],
      "world.max_log_len (100) is shorter than the original path"),
     ("bad-toml", ("seeds = 2", "seeds = = 2"), [], "is not valid TOML"),
+    ("infinite-float", ("lr = 0.01", "lr = inf"), [], "training.lr must be a finite number"),
+    ("nan-float", ("[eval]", "[world]\nblur_sigma = nan\n[eval]"), [],
+     "world.blur_sigma must be a finite number"),
+    ("huge-seed", ("root_seed = 3", "root_seed = 99999999999999999999"), [],
+     "sweep.root_seed must fit in 32 bits"),
 ]
 
 
@@ -91,3 +96,23 @@ def test_resume_with_another_configuration_is_refused(tmp_path, capsys):
     assert sweep.main(["grid_world", "--config", str(cfg), "--out", str(out), "--resume"]) == 2
     assert "configuration differs" in capsys.readouterr().err
     assert (out / "config.json").read_text() == '{"sweep": {}}'
+
+
+def test_a_sweep_file_that_is_not_utf8_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_bytes(TINY_GRID_WORLD.encode() + b"# \xff\xfe\n")
+    out = tmp_path / "out"
+    assert sweep.main(["grid_world", "--config", str(cfg), "--out", str(out)]) == 2
+    assert "is not valid TOML" in capsys.readouterr().err and not out.exists()
+
+
+def test_resume_with_an_unreadable_config_json_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)
+    out = tmp_path / "out"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "config.json").write_text('{"sweep": ')
+    assert sweep.main(["grid_world", "--config", str(cfg), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "config.json is unreadable" in err, err
+    assert (out / "config.json").read_text() == '{"sweep": '

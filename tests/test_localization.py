@@ -87,10 +87,8 @@ def test_cli_writes_scores_traces_and_figures(tiny_run, tmp_path, capsys):
         assert (out / "figures" / f"{name}.png").stat().st_size > 10_000
     with np.load(out / "steps.npz") as steps:
         assert steps["offline_terms"].shape[1] == 3 and len(steps["paths"]) == 6
-        # The shares are each horizon's term divided by the horizon; the first is the
-        # network's own 1-step error.
-        np.testing.assert_allclose(3 * steps["offline_terms"][:, 0],
-                                   steps["first_term_of_long_net"], rtol=1e-5)
+        # The traces name the networks they picture (the figures' titles say so).
+        assert (int(steps["seed"]), int(steps["hidden"]), int(steps["train_logs"])) == (0, 5, 2)
     before = (out / "probe.json").read_bytes()
     assert localization.main(args) == 2  # never overwritten without --force
     assert "already holds results" in capsys.readouterr().err

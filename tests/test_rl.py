@@ -119,6 +119,27 @@ def test_a_large_error_ends_the_episode_at_once():
     assert int(stats["steps"]) == 2
 
 
+def test_an_error_on_the_last_allowed_step_counts_as_ending_the_episode():
+    """With the zero network the error first exceeds the limit at step 2 (as above): an
+    episode allowed 2 steps ends by error, one allowed 1 step or with no limit does not."""
+    zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
+    q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
+    task = rl.Task(observe=lambda k, env: jnp.zeros(gw.N_IN - gw.N_ACTIONS),
+                   motor=lambda env, action: jax.nn.one_hot(action, gw.N_ACTIONS),
+                   move=lambda k, env, action: env, track=lambda stats, t, old, env: stats,
+                   n_motor=gw.N_ACTIONS)
+
+    def run(agent, max_steps):
+        *_, steps, ended = rl.q_episode(jax.random.key(3), q, jax.tree.map(jnp.zeros_like, q),
+                                        zero_net, agent, task, jnp.int32(0), {},
+                                        lambda t: 0.0, False, max_steps)
+        return int(steps), bool(ended)
+
+    assert run(rl.Agent(), 2) == (2, True)
+    assert run(rl.Agent(), 1) == (1, False)
+    assert run(rl.Agent(end_above=1e9), 2) == (2, False)
+
+
 # --- the grid_world_rl sweep on the networks of a tiny grid-world run ---------------------
 
 def tiny_rl_file(source, tmp_path, extra=""):

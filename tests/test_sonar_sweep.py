@@ -9,9 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import config, control, sweep
+from jaxloc import config, control, elman, sweep
 from jaxloc.envs import hospital, sonar
-from jaxloc.experiments import common
 from jaxloc.experiments import sonar as sonar_sweep
 from jaxloc.program import Program
 
@@ -124,6 +123,15 @@ def test_cli_writes_control_outcomes_and_figures(tiny, tmp_path):
     assert sweep.main(["sonar", "--config", str(path), "--out", str(out)]) == 2
 
 
+def test_a_log_too_short_for_the_teacher_drive_is_refused(tmp_path, capsys):
+    path = tmp_path / "short.toml"
+    path.write_text(TINY_SONAR + "[robot]\nmax_log_len = 150\n")
+    assert sweep.main(["sonar", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "robot.max_log_len (150) is too short for the teacher's drive" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 def test_lookahead_longer_than_every_horizon_is_refused(tmp_path, capsys):
     path = tmp_path / "bad.toml"
     path.write_text(TINY_SONAR.replace("lookahead = 4", "lookahead = 9"))
@@ -133,8 +141,18 @@ def test_lookahead_longer_than_every_horizon_is_refused(tmp_path, capsys):
 
 
 def test_keys_come_from_configuration_and_seed(tiny):
+    """A network's initial weights come from `fold_in(fold_in(root, config_id), seed)`
+    (DESIGN.md), so other (configuration, seed) pairs start from other weights."""
     _, cfg, plan = tiny
-    a = sonar_sweep.init(plan.groups[1].static, {"config_id": 1, "seed": 1}, plan.data)
-    b = common.init_network(cfg.sweep.root_seed, {"config_id": 1, "seed": 1}, 16, 5, 1)
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
-        np.testing.assert_array_equal(x, y)
+    spec = plan.groups[1].static
+
+    def weights(config_id, seed):
+        return sonar_sweep.init(spec, {"config_id": config_id, "seed": seed}, plan.data)["params"]
+
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.sweep.root_seed), 1), 1)
+    expected = elman.init_params(jax.random.fold_in(key, 0), spec.n_in, spec.hidden,
+                                 spec.horizon)
+    for name, value in weights(1, 1).items():
+        np.testing.assert_array_equal(value, expected[name])
+    for other in ((1, 0), (0, 1)):
+        assert not np.array_equal(weights(*other)["w_in"], expected["w_in"])

@@ -3,6 +3,7 @@ count; the CLI writes its results and resumes bit-identically."""
 
 import dataclasses
 import json
+import sys
 
 import jax
 import numpy as np
@@ -62,7 +63,7 @@ def test_training_reduces_the_error(reference):
     assert np.all((completion >= 0) & (completion <= 1))
 
 
-def test_cli_writes_results_and_resumes_identically(tmp_path):
+def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch):
     cfg_path = tmp_path / "tiny.toml"
     cfg_path.write_text(TINY_GRID_WORLD)
     out = tmp_path / "out"
@@ -75,18 +76,25 @@ def test_cli_writes_results_and_resumes_identically(tmp_path):
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["experiments"] == 16 and provenance["compile_seconds"] > 0
     first = np.load(out / "metrics.npz")["metrics"]
-    # Damage the newest checkpoint: resume warns, falls back to the one before it and
-    # recomputes the last chunk.
+    # Damage the newest checkpoint, its arrays only and then every file: each time resume
+    # warns, falls back to the one before it and recomputes the last chunk. Nothing else
+    # is reported: the reads orbax abandons raise no error that would print a traceback.
+    unreported = []
+    monkeypatch.setattr(sys, "unraisablehook", unreported.append)
     steps = sorted((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
                    key=lambda p: int(p.name))
     assert [p.name for p in steps] == ["1", "2"]
-    for f in steps[-1].rglob("*"):
-        if f.is_file():
-            f.write_bytes(b"damaged")
-    with pytest.warns(UserWarning, match="checkpoint 2 is unreadable"):
-        assert sweep.main(args + ["--resume"]) == 0
-    np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"], first)
-    assert json.loads((out / "provenance.json").read_text())["resumed_from_chunk"] == 1
+    for damaged in ("arrays", "everything"):
+        for f in steps[-1].rglob("*"):
+            if damaged == "everything" and f.is_file():
+                f.write_bytes(b"damaged")
+            elif f.is_file() and not f.name.endswith(("METADATA", "commit_success.txt")):
+                f.write_bytes(b"")
+        with pytest.warns(UserWarning, match="checkpoint 2 is unreadable"):
+            assert sweep.main(args + ["--resume"]) == 0
+        assert not unreported, (damaged, unreported)
+        np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"], first)
+        assert json.loads((out / "provenance.json").read_text())["resumed_from_chunk"] == 1
 
 
 def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):

@@ -75,16 +75,11 @@ def configurations(cfg: Config) -> list[dict]:
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
     confs = configurations(cfg)
-    groups = []
-    for cid, c in enumerate(confs):
-        records = [{"config_id": cid, "seed": seed, "lr": cfg.training.lr,
-                    "momentum": cfg.training.momentum} for seed in range(cfg.sweep.seeds)]
-        spec = GroupSpec(hidden=c["hidden"], horizon=c["horizon"],
-                         root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
-        groups.append(common.Group(name=f"n{c['horizon']}_h{c['hidden']}", static=spec,
-                                   rows=common.table(records)))
+    groups = common.seed_groups(confs, cfg.sweep, cfg.training, lambda c: GroupSpec(
+        hidden=c["hidden"], horizon=c["horizon"], root_seed=cfg.sweep.root_seed,
+        eval_every=cfg.sweep.eval_every))
     data = {"x": sequence(cfg.sequence.block, cfg.sequence.length)}
-    return common.Plan(groups=tuple(groups), data=data, metric_names=METRICS,
+    return common.Plan(groups=groups, data=data, metric_names=METRICS,
                        passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
                        chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
 

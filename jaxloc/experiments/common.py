@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloc import config as config_lib
-from jaxloc import elman
+from jaxloc import elman, results
 from jaxloc.checkpoints import Checkpoints, NoCheckpointError
 from jaxloc.config import ConfigError, require
 
@@ -108,6 +108,19 @@ class Plan:
         return self.passes // self.eval_every
 
 
+def seed_groups(configurations: list[dict], sweep: SweepSection, training: TrainingSection,
+                make_spec) -> tuple[Group, ...]:
+    """One group per `{"horizon", "hidden"}` configuration, its seeds as the rows;
+    `make_spec(configuration)` gives the group's static spec."""
+    groups = []
+    for cid, c in enumerate(configurations):
+        records = [{"config_id": cid, "seed": seed, "lr": training.lr,
+                    "momentum": training.momentum} for seed in range(sweep.seeds)]
+        groups.append(Group(name=f"n{c['horizon']}_h{c['hidden']}", static=make_spec(c),
+                            rows=table(records)))
+    return tuple(groups)
+
+
 def experiment_key(root_seed: int, config_id, seed) -> jax.Array:
     """`fold_in(fold_in(root, config_id), seed)` (DESIGN.md)."""
     root = jax.random.key(root_seed)
@@ -131,20 +144,61 @@ def table(records: list[dict]) -> dict[str, np.ndarray]:
 def finished_run_config(folder: Path, sweep_name: str, cls):
     """The configuration (an instance of `cls`) of the finished `sweep_name` run in
     `folder`; a `ConfigError` naming the command that makes or finishes it otherwise."""
-    folder = Path(folder)
-    make = f"python -m jaxloc.sweep {sweep_name}" + (" --quick" if folder.name == "quick"
-                                                      else f" --out {folder}")
-    if not (folder / "config.json").is_file() or not (folder / "checkpoints").is_dir():
-        raise ConfigError(f"no {sweep_name} run in {folder} (its config.json and "
-                          f"checkpoints/ are missing); make it with: {make}")
+    folder = Path(folder).resolve()
+    saved = None
+    if (folder / "config.json").is_file():
+        try:
+            saved = json.loads((folder / "config.json").read_text())
+        except (ValueError, UnicodeDecodeError) as err:
+            raise ConfigError(f"{folder / 'config.json'} is unreadable ({err})") from None
+    make = make_command(folder, sweep_name, cls, saved)
+    if saved is None or not (folder / "checkpoints").is_dir():
+        missing = "checkpoints/ is" if saved is not None else "config.json and checkpoints/ are"
+        # Committed results come without their checkpoints: rerunning replaces them.
+        force = " --force" if any((folder / f).exists() for f in results.RESULT_FILES) else ""
+        raise ConfigError(f"no {sweep_name} run with checkpoints in {folder} ({missing} "
+                          f"missing); make it with: {make}{force}")
     if not (folder / "metrics.npz").is_file():
         raise ConfigError(f"the {sweep_name} run in {folder} is unfinished; finish it with: "
                           f"{make} --resume")
     try:
-        return config_lib.from_dict(cls, json.loads((folder / "config.json").read_text()))
-    except (ValueError, ConfigError) as err:
+        return config_lib.from_dict(cls, saved)
+    except ConfigError as err:
         raise ConfigError(f"{folder / 'config.json'} is not a {sweep_name} configuration: "
                           f"{err}") from None
+
+
+def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
+    """The `jaxloc.sweep` command that makes the `sweep_name` run in `folder`: from the sweep
+    file in `sweeps/` (paper or quick profile) whose configuration is `saved` (the run's
+    config.json), else from the sweep's own file."""
+    sweep_file, quick = results.REPO / "sweeps" / f"{sweep_name}.toml", folder.name == "quick"
+    if saved is not None:
+        candidates = [(path, q) for path in sorted((results.REPO / "sweeps").glob("*.toml"))
+                      for q in (False, True)]
+        for path, q in candidates:
+            try:
+                cfg = config_lib.load(path, cls, quick=q)
+            except ConfigError:
+                continue  # another experiment's sweep file
+            if json.loads(json.dumps(config_lib.to_dict(cfg))) == saved:
+                sweep_file, quick = path, q
+                break
+    words = ["python -m jaxloc.sweep", sweep_name]
+    if sweep_file.stem != sweep_name:
+        words.append(f"--config {shown(sweep_file)}")
+    if quick:
+        words.append("--quick")
+    default_out = results.REPO / "results" / sweep_name / ("quick" if quick else "")
+    if folder != default_out.resolve():
+        words.append(f"--out {shown(folder)}")
+    return " ".join(words)
+
+
+def shown(path: Path) -> str:
+    """`path` as a command typed here would give it: relative below the current folder."""
+    path = Path(path).resolve()
+    return str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
 
 
 def final_states(folder: Path, sweep: SweepSection) -> list:

@@ -10,7 +10,6 @@ Agent keys come from `fold_in(fold_in(root, config_id), seed)` and the episode n
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -43,18 +42,26 @@ class ScheduleSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class AgentSection:
+class QAgentSection:
+    """The Q-network, its learning and the reward from the online error (SPEC §3)."""
+
     q_hidden: int = 30
     lr: float = 0.01
     momentum: float = 0.5
     discount: float = 0.9
-    epsilon_min: float = 1e-4
-    epsilon_max: float = 0.2
     good_below: float = 0.05
     end_above: float = 0.2
     good: float = 1.0
     middle: float = 0.0
     end_reward: float = -1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentSection(QAgentSection):
+    """Exploration rises from `epsilon_min` to `epsilon_max` along an episode (SPEC §3)."""
+
+    epsilon_min: float = 1e-4
+    epsilon_max: float = 0.2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,11 +80,6 @@ class GroupSpec:
     schedule: ScheduleSection
 
 
-def source_folder(cfg: Config) -> Path:
-    folder = Path(cfg.source.results)
-    return folder if folder.is_absolute() else results.REPO / folder
-
-
 def validate(cfg: Config) -> None:
     s, a = cfg.schedule, cfg.agent
     for name in ("training_episodes", "epoch", "chunk_episodes", "max_steps"):
@@ -90,32 +92,38 @@ def validate(cfg: Config) -> None:
     require(total % s.chunk_episodes == 0, f"schedule: training + greedy episodes ({total}) "
             f"must be a multiple of schedule.chunk_episodes ({s.chunk_episodes})")
     check_agent(a)
-    source_cfg = source_sweep.check_finished_run(source_folder(cfg))
+    source = results.source_folder(cfg.source.results)
+    source_cfg = source_sweep.check_finished_run(source)
     missing = sorted(set(cfg.source.horizons) - set(source_cfg.grid.horizons))
     require(not missing, f"source.horizons {missing} are not in the grid-world run in "
-            f"{source_folder(cfg)} (it has {list(source_cfg.grid.horizons)})")
+            f"{source} (it has {list(source_cfg.grid.horizons)})")
 
 
-def check_agent(a: AgentSection) -> None:
+def check_q_agent(a: QAgentSection) -> None:
     require(a.q_hidden > 0, f"agent.q_hidden must be > 0, got {a.q_hidden}")
     require(a.lr > 0, f"agent.lr must be > 0, got {a.lr}")
     require(0 <= a.momentum < 1, f"agent.momentum must be in [0, 1), got {a.momentum}")
     require(0 <= a.discount < 1, f"agent.discount must be in [0, 1), got {a.discount}")
-    require(0 < a.epsilon_min <= a.epsilon_max <= 1,
-            f"agent: need 0 < epsilon_min <= epsilon_max <= 1, got {a.epsilon_min}, "
-            f"{a.epsilon_max}")
     require(a.good_below <= a.end_above, f"agent.good_below ({a.good_below}) exceeds "
             f"agent.end_above ({a.end_above})")
 
 
-def agent_params(a: AgentSection) -> rl.Agent:
+def check_agent(a: AgentSection) -> None:
+    check_q_agent(a)
+    require(0 < a.epsilon_min <= a.epsilon_max <= 1,
+            f"agent: need 0 < epsilon_min <= epsilon_max <= 1, got {a.epsilon_min}, "
+            f"{a.epsilon_max}")
+
+
+def agent_params(a: QAgentSection) -> rl.Agent:
     fields = {f.name for f in dataclasses.fields(rl.Agent)}
     return rl.Agent(**{k: v for k, v in dataclasses.asdict(a).items() if k in fields})
 
 
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
-    source_cfg, networks = source_sweep.trained_networks(source_folder(cfg))
+    source = results.source_folder(cfg.source.results)
+    source_cfg, networks = source_sweep.trained_networks(source)
     source_confs = source_sweep.configurations(source_cfg)
     chosen = [cid for cid, c in enumerate(source_confs) if c["horizon"] in cfg.source.horizons]
     confs = tuple(source_confs[cid] for cid in chosen)

@@ -133,6 +133,10 @@ def drive_routes(cfg: Config):
         route = jnp.asarray(hospital.routes()[name])
         readings, motor, poses, collisions, length = jax.jit(
             sonar.teacher_log, static_argnums=3)(jax.random.fold_in(key, i), route, walls, sp)
+        # A drive that fills the whole log did not reach its STOP: the log would be cut.
+        require(int(length) < cfg.robot.max_log_len,
+                f"robot.max_log_len ({cfg.robot.max_log_len}) is too short for the teacher's "
+                f"drive of the {name} route; raise it")
         for field, value in (("readings", readings), ("motor", motor), ("poses", poses),
                              ("collisions", collisions), ("len", length)):
             out[f"{name}_{field}"] = np.asarray(value)
@@ -182,16 +186,10 @@ def make_data(cfg: Config):
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
     confs = configurations(cfg)
-    groups = []
-    for cid, c in enumerate(confs):
-        records = [{"config_id": cid, "seed": seed, "lr": cfg.training.lr,
-                    "momentum": cfg.training.momentum} for seed in range(cfg.sweep.seeds)]
-        spec = GroupSpec(n_in=cfg.abstraction.code + sonar.N_MOTOR, hidden=c["hidden"],
-                         horizon=c["horizon"],
-                         root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
-        groups.append(common.Group(name=f"n{c['horizon']}_h{c['hidden']}", static=spec,
-                                   rows=common.table(records)))
-    return common.Plan(groups=tuple(groups), data=make_data(cfg), metric_names=METRICS,
+    groups = common.seed_groups(confs, cfg.sweep, cfg.training, lambda c: GroupSpec(
+        n_in=cfg.abstraction.code + sonar.N_MOTOR, hidden=c["hidden"], horizon=c["horizon"],
+        root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every))
+    return common.Plan(groups=groups, data=make_data(cfg), metric_names=METRICS,
                        passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
                        chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
 
@@ -306,7 +304,7 @@ def online_errors(data, params) -> dict[str, np.ndarray]:
 
 def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
     """Control and per-step errors of every longest-horizon, largest network; writes
-    `control.npz`, `control.json` and `steps.npz` into `out`."""
+    `control.npz` (with the per-step errors) and `control.json` into `out`."""
     n, h = max(cfg.grid.horizons), max(cfg.grid.hidden)
     index = next(i for i, g in enumerate(plan.groups) if (g.static.horizon, g.static.hidden)
                  == (n, h))

@@ -42,12 +42,12 @@ class ScheduleSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class AgentSection(grid_world_rl.AgentSection):
-    """SPEC §4: discount 0.96, epsilon 0.01, reward 1 / 0.1 / end at 0.03 / 0.1875."""
+class AgentSection(grid_world_rl.QAgentSection):
+    """SPEC §4: discount 0.96, constant exploration epsilon 0.01, reward 1 / 0.1 / end at
+    0.03 / 0.1875."""
 
     discount: float = 0.96
-    epsilon_min: float = 0.01
-    epsilon_max: float = 0.01
+    epsilon: float = 0.01
     good_below: float = 0.03
     end_above: float = 0.1875
     middle: float = 0.1
@@ -70,11 +70,6 @@ class GroupSpec:
     robot: source_sweep.RobotSection
 
 
-def source_folder(cfg: Config) -> Path:
-    folder = Path(cfg.source.results)
-    return folder if folder.is_absolute() else results.REPO / folder
-
-
 def validate(cfg: Config) -> None:
     s = cfg.schedule
     for name in ("episodes", "epoch", "chunk_episodes", "max_steps"):
@@ -84,15 +79,18 @@ def validate(cfg: Config) -> None:
             f"must be a multiple of schedule.epoch ({s.epoch})")
     require(s.episodes % s.chunk_episodes == 0, f"schedule.episodes ({s.episodes}) must be a "
             f"multiple of schedule.chunk_episodes ({s.chunk_episodes})")
-    grid_world_rl.check_agent(cfg.agent)
-    source_sweep.check_finished_run(source_folder(cfg))
+    grid_world_rl.check_q_agent(cfg.agent)
+    require(0 <= cfg.agent.epsilon <= 1, f"agent.epsilon must be in [0, 1], got "
+            f"{cfg.agent.epsilon}")
+    source_sweep.check_finished_run(results.source_folder(cfg.source.results))
 
 
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
-    source_cfg = source_sweep.check_finished_run(source_folder(cfg))
+    source = results.source_folder(cfg.source.results)
+    source_cfg = source_sweep.check_finished_run(source)
     n, h = max(source_cfg.grid.horizons), max(source_cfg.grid.hidden)
-    _, params = source_sweep.trained_networks(source_folder(cfg), n, h)
+    _, params = source_sweep.trained_networks(source, n, h)
     seeds = params["w_in"].shape[0]
     rows = {"config_id": np.zeros(seeds, np.int32), "seed": np.arange(seeds, dtype=np.int32),
             **{f"net_{k}": v for k, v in params.items()}}
@@ -101,6 +99,7 @@ def make_plan(cfg: Config) -> common.Plan:
             "goal": jnp.asarray(hospital.routes()["training"][-1]),
             "sonar": source_sweep.sonar_params(source_cfg.robot),
             "agent": grid_world_rl.agent_params(cfg.agent),
+            "epsilon": jnp.float32(cfg.agent.epsilon),
             "starts": jnp.asarray(source_sweep.control_starts(source_cfg))}
     spec = GroupSpec(hidden=h, q_hidden=cfg.agent.q_hidden, schedule=cfg.schedule,
                      control=source_cfg.control, robot=source_cfg.robot)
@@ -141,12 +140,12 @@ def block(spec: GroupSpec, state, row, data, eval_index):
         k = jax.random.fold_in(key, eval_index * s.epoch + i)
         k_start, k_run = jax.random.split(k)
         start = source_sweep.perturbed_starts(spec.control, k_start, 1)[0]
-        q, velocity, stats, steps = episode(spec, q, velocity, row, data, k_run, start,
-                                            data["agent"].epsilon_max, True)
+        q, velocity, stats, steps, ended = episode(spec, q, velocity, row, data, k_run,
+                                                   start, data["epsilon"], True)
         values = jnp.stack([steps.astype(jnp.float32),
                             (stats["arrived_at"] >= 0).astype(jnp.float32),
                             stats["collisions"].astype(jnp.float32),
-                            (steps < s.max_steps).astype(jnp.float32)])
+                            ended.astype(jnp.float32)])
         return (q, velocity), values
 
     (q, velocity), values = jax.lax.scan(one, (state["q"], state["velocity"]),
@@ -169,9 +168,10 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
             data["starts"].shape[0])
 
         def one(start, key):
-            _, _, stats, steps = episode(spec, q, jax.tree.map(jnp.zeros_like, q), row, data,
-                                         key, start, 0.0, False, record=s.max_steps)
-            return stats, steps
+            _, _, stats, steps, ended = episode(spec, q, jax.tree.map(jnp.zeros_like, q), row,
+                                                data, key, start, 0.0, False,
+                                                record=s.max_steps)
+            return stats, steps, ended
 
         return jax.vmap(one)(data["starts"], keys)
 
@@ -179,12 +179,12 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
     for i in range(group.size):
         row = {k: jnp.asarray(v[i]) for k, v in group.rows.items()}
         q = jax.tree.map(lambda a, i=i: jnp.asarray(a[i]), states[0]["q"])
-        stats, steps = jax.device_get(drive_all(q, row))
+        stats, steps, ended = jax.device_get(drive_all(q, row))
         visited = np.arange(s.max_steps)[None, :] < steps[:, None]
         near = np.linalg.norm(stats["positions"] - np.asarray(second_leg), axis=-1)
         missed = np.where(visited, near, np.inf).min(axis=1) > spec.control.corner_radius
         per_agent.append({
-            "seed": i, "not_ended_by_error": int((steps >= s.max_steps).sum()),
+            "seed": i, "not_ended_by_error": int((~ended).sum()),
             "arrivals": int((stats["arrived_at"] >= 0).sum()),
             "runs_with_collisions": int((stats["collisions"] > 0).sum()),
             "collisions": int(stats["collisions"].sum()),
