@@ -1,11 +1,12 @@
-"""Shared helpers of the benchmark scripts: forced CPU devices, machine info, output folder,
-and writing a result as JSON plus a Markdown table.
+"""Shared helpers of the benchmark scripts: forced CPU devices, machine info, command-line
+options, output folder, and writing a result as JSON plus a Markdown table.
 
 Import this module before JAX: `force_cpu_devices()` must run before `import jax`.
 """
 
 from __future__ import annotations
 
+import argparse
 import datetime
 import importlib.metadata
 import json
@@ -67,6 +68,30 @@ def machine_info() -> dict:
 def command_line() -> str:
     """The exact command that is running, as a shell would take it."""
     return shlex.join(["python", *sys.argv])
+
+
+def positive_int(text: str) -> int:
+    """argparse type of counts and sizes: an integer of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def positive_ints(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated integers of at least 1."""
+    return tuple(positive_int(v) for v in text.split(","))
+
+
+def fill_defaults(args: argparse.Namespace, defaults: dict) -> None:
+    """Give every option of `defaults` that the command line left unset (None) its default,
+    so that a profile such as `--smoke` sets sizes without overriding those asked for."""
+    for name, value in defaults.items():
+        if getattr(args, name, None) is None:
+            setattr(args, name, value)
 
 
 def output_folder(out: Path | None, smoke: bool) -> Path:

@@ -39,9 +39,12 @@ import numpy as np
 
 from jaxloc.envs import grid_world, hospital, sonar
 
-BATCH_SIZES = (1, 16, 256, 4096, 65536)
-QUICK_BATCH_SIZES = (1, 16)
 NUMPY_BATCH = 1024
+DEFAULTS = {"batch_sizes": (1, 16, 256, 4096, 65536), "repeats": 5, "grid_work": 1 << 22,
+            "sonar_work": 1 << 18, "max_steps": 4096, "numpy_batch": NUMPY_BATCH,
+            "numpy_steps": 3}
+QUICK = {"batch_sizes": (1, 16), "repeats": 1, "grid_work": 1 << 10, "sonar_work": 1 << 8,
+         "max_steps": 64, "numpy_batch": 16, "numpy_steps": 1}
 
 
 # --------------------------------------------------------------------------------------
@@ -308,25 +311,22 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 
 def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true",
                         help="seconds: batch sizes 1 and 16, NumPy at batch 16, 1 repeat "
                              "(writes to a temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--grid-work", type=int, default=1 << 22,
-                        help="robot-steps per timed grid-world run")
-    parser.add_argument("--sonar-work", type=int, default=1 << 18,
-                        help="robot-steps per timed sonar run")
-    parser.add_argument("--max-steps", type=int, default=4096, help="longest scan")
-    parser.add_argument("--numpy-batch", type=int, default=NUMPY_BATCH)
-    parser.add_argument("--numpy-steps", type=int, default=3)
+    count = common.positive_int
+    parser.add_argument("--repeats", type=count, help="timed runs (default 5)")
+    parser.add_argument("--grid-work", type=count,
+                        help="robot-steps per timed grid-world run (default 2**22)")
+    parser.add_argument("--sonar-work", type=count,
+                        help="robot-steps per timed sonar run (default 2**18)")
+    parser.add_argument("--max-steps", type=count, help="longest scan (default 4096)")
+    parser.add_argument("--numpy-batch", type=count, help=f"default {NUMPY_BATCH}")
+    parser.add_argument("--numpy-steps", type=count, help="default 3")
     args = parser.parse_args(argv)
-    args.batch_sizes = BATCH_SIZES
-    if args.quick:
-        args.batch_sizes = QUICK_BATCH_SIZES
-        args.repeats, args.grid_work, args.sonar_work = 1, 1 << 10, 1 << 8
-        args.max_steps, args.numpy_batch, args.numpy_steps = 64, 16, 1
+    common.fill_defaults(args, QUICK if args.quick else DEFAULTS)
     return args
 
 

@@ -154,21 +154,19 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 
 def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true",
                         help="seconds: untrained toy networks (temporary folder unless --out)")
     parser.add_argument("--run", type=Path, default=DEFAULT_RUN,
                         help="finished grid-world run whose networks to evaluate "
                              "(default results/grid_world)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=common.positive_int,
+                        help="timed runs (default 3; smoke 1)")
     parser.add_argument("--name", default="evaluation",
                         help="base name of the output files (default evaluation)")
     args = parser.parse_args(argv)
-    if args.repeats < 1:
-        parser.error(f"--repeats must be >= 1, got {args.repeats}")
-    if args.smoke:
-        args.repeats = 1
+    common.fill_defaults(args, {"repeats": 1 if args.smoke else 3})
     return args
 
 

@@ -344,9 +344,11 @@ GRID_SHAPES = tuple((h, n) for n in (1, 10) for h in (20, 40, 80))  # (hidden, h
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Print microseconds per training step for the six grid-world shapes."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--passes", type=int, default=3, help="timed passes per shape")
     args = parser.parse_args(argv)
+    if args.passes < 1:
+        parser.error(f"--passes must be at least 1, got {args.passes}")
     x, length = make_teacher_log()
     print(f"NumPy {np.__version__} reference, grid-world log of {length} steps, "
           f"{args.passes} timed passes; microseconds per training step")

@@ -228,16 +228,18 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 
 def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true",
                         help="seconds: one tiny shape (writes to a temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--passes", type=int, default=3, help="passes per timed run")
-    parser.add_argument("--repeats", type=int, default=3, help="timed runs")
+    parser.add_argument("--passes", type=common.positive_int,
+                        help="passes per timed run (default 3; smoke 1)")
+    parser.add_argument("--repeats", type=common.positive_int,
+                        help="timed runs (default 3; smoke 1)")
     args = parser.parse_args(argv)
     args.shapes = SMOKE_SHAPES if args.smoke else SHAPES
-    if args.smoke:
-        args.passes, args.repeats = 1, 1
+    common.fill_defaults(args, {"passes": 1, "repeats": 1} if args.smoke
+                         else {"passes": 3, "repeats": 3})
     return args
 
 

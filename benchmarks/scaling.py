@@ -288,29 +288,22 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
     ])
 
 
-def parse_ints(text: str) -> tuple[int, ...]:
-    return tuple(int(v) for v in text.split(","))
-
-
 def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", "--smoke", dest="smoke", action="store_true",
                         help="seconds: two points per sweep, tiny shapes (writes to a "
                              "temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--batches", type=parse_ints)
-    parser.add_argument("--lengths", type=parse_ints)
-    parser.add_argument("--hiddens", type=parse_ints)
+    parser.add_argument("--batches", type=common.positive_ints)
+    parser.add_argument("--lengths", type=common.positive_ints)
+    parser.add_argument("--hiddens", type=common.positive_ints)
     for name in ("base_batch", "base_length", "base_hidden", "device_batch", "passes",
                  "repeats"):
-        parser.add_argument("--" + name.replace("_", "-"), type=int)
+        parser.add_argument("--" + name.replace("_", "-"), type=common.positive_int)
     parser.add_argument("--only", choices=["devices"], help=argparse.SUPPRESS)
     parser.add_argument("--devices", type=int, choices=[1, 2], help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    defaults = QUICK if args.smoke else DEFAULTS
-    for name, value in defaults.items():
-        if getattr(args, name) is None:
-            setattr(args, name, value)
+    common.fill_defaults(args, QUICK if args.smoke else DEFAULTS)
     if min((*args.lengths, args.base_length)) < 2:
         parser.error("log lengths must be at least 2")
     if args.device_batch % 2:

@@ -54,6 +54,10 @@ from jaxloc.program import Program, auto_strategies  # noqa: E402
 SWEEP_FILE = common.REPO / "sweeps" / "grid_world.toml"
 ERROR_METRICS = ("train", "test", "overlapping", "different", "train_loss")
 CONTROL_METRICS = ("control_distance", "control_completion")
+DEFAULTS = {"seeds": 4, "passes": 400, "eval_every": 100, "chunk_passes": 200, "repeats": 3,
+            "padded_strategies": ["vmap", "auto"]}
+SMOKE = {"seeds": 2, "passes": 20, "eval_every": 10, "chunk_passes": 10, "repeats": 1,
+         "padded_strategies": ["vmap"]}
 
 
 # --------------------------------------------------------------------------------------
@@ -371,16 +375,17 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 
 def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true",
                         help="seconds: a 4-configuration toy grid, 2 seeds, 20 passes "
                              "(writes to a temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--seeds", type=int, default=4)
-    parser.add_argument("--passes", type=int, default=400)
-    parser.add_argument("--eval-every", type=int, default=100)
-    parser.add_argument("--chunk-passes", type=int, default=200)
-    parser.add_argument("--repeats", type=int,
+    count = common.positive_int
+    parser.add_argument("--seeds", type=count, help="default 4; smoke 2")
+    parser.add_argument("--passes", type=count, help="default 400; smoke 20")
+    parser.add_argument("--eval-every", type=count, help="default 100; smoke 10")
+    parser.add_argument("--chunk-passes", type=count, help="default 200; smoke 10")
+    parser.add_argument("--repeats", type=count,
                         help="timed runs of every variant, taking turns; the best counts "
                              "(default 3; smoke: 1)")
     parser.add_argument("--name", default="sweep",
@@ -391,15 +396,7 @@ def parse_args(argv) -> argparse.Namespace:
                         help="strategies of the padded variant, comma-separated (default "
                              "vmap,auto; smoke: vmap)")
     args = parser.parse_args(argv)
-    if args.smoke:
-        args.seeds, args.passes, args.eval_every, args.chunk_passes = 2, 20, 10, 10
-        if args.padded_strategies is None:
-            args.padded_strategies = ["vmap"]
-    args.padded_strategies = args.padded_strategies or ["vmap", "auto"]
-    if args.repeats is None:
-        args.repeats = 1 if args.smoke else 3
-    if args.repeats < 1:
-        parser.error(f"--repeats must be at least 1, got {args.repeats}")
+    common.fill_defaults(args, SMOKE if args.smoke else DEFAULTS)
     return args
 
 

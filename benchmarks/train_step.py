@@ -420,22 +420,23 @@ def add_world_arguments(parser: argparse.ArgumentParser, smoke: str) -> None:
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
     parser.add_argument("--shapes", type=lambda t: [parse_shape(s) for s in t.split(",")],
                         help="comma-separated HIDDENxHORIZON (default: all six of the world)")
-    parser.add_argument("--seeds", type=int,
+    parser.add_argument("--seeds", type=common.positive_int,
                         help="seeds (grid world: per training-log count; default 10)")
-    parser.add_argument("--passes", type=int,
+    parser.add_argument("--passes", type=common.positive_int,
                         help="passes per timed run (default: grid world 20, sonar 10)")
 
 
-def world_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace) -> World:
-    """Fill in what `add_world_arguments` added (smoke: the first shape, 2 seeds, 2 passes,
-    2 repeats), refuse unknown shapes, and return the world."""
+def world_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                   repeats: int) -> World:
+    """Fill in what `add_world_arguments` added and `--repeats` (`repeats`; smoke: the
+    first shape, 2 seeds, 2 passes, 2 repeats) where not given, refuse unknown shapes, and
+    return the world."""
     world = WORLDS[args.world]
     if args.smoke:
-        args.shapes = args.shapes or [world.shapes[0]]
-        args.seeds, args.passes, args.repeats = 2, 2, 2
-    args.seeds = args.seeds or world.seeds
-    args.passes = args.passes or world.passes
-    args.shapes = args.shapes or list(world.shapes)
+        common.fill_defaults(args, {"shapes": [world.shapes[0]], "seeds": 2, "passes": 2,
+                                    "repeats": 2})
+    common.fill_defaults(args, {"shapes": list(world.shapes), "seeds": world.seeds,
+                                "passes": world.passes, "repeats": repeats})
     unknown = [s for s in args.shapes if s not in world.shapes]
     if unknown:
         parser.error(f"unknown shape {unknown[0]} ({args.world} shapes: {world.shapes})")
@@ -461,26 +462,28 @@ def check_strategy(parser: argparse.ArgumentParser, strategy: str) -> None:
 
 
 def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_world_arguments(parser, "one shape, two or three strategies, 2 seeds, 2 passes")
     parser.add_argument("--strategies", type=lambda t: t.split(","),
                         help="comma-separated batch strategies (default: the world's list)")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs")
-    parser.add_argument("--numpy-passes", type=int, default=5)
+    parser.add_argument("--repeats", type=common.positive_int,
+                        help="timed runs (default 5; smoke 2)")
+    parser.add_argument("--numpy-passes", type=common.positive_int,
+                        help="passes of the NumPy reference (default 5; smoke 1)")
     parser.add_argument("--devices", type=parse_device_counts,
                         help="comma-separated device counts to time each program on "
                              "(default: 1,2 on the CPU, 1 on an accelerator)")
     args = parser.parse_args(argv)
-    world = world_defaults(parser, args)
+    world = world_defaults(parser, args, repeats=5)
     available = len(jax.devices())
     args.devices = args.devices or ((1, 2) if jax.devices()[0].platform == "cpu" else (1,))
     if args.devices[-1] > available:
         parser.error(f"--devices asks for {args.devices[-1]} devices; this machine has "
                      f"{available} ({jax.devices()[0].platform})")
     if args.smoke:
-        args.strategies = args.strategies or list(world.strategies[:3])
-        args.numpy_passes = 1
-    args.strategies = args.strategies or list(world.strategies)
+        common.fill_defaults(args, {"strategies": list(world.strategies[:3]),
+                                    "numpy_passes": 1})
+    common.fill_defaults(args, {"strategies": list(world.strategies), "numpy_passes": 5})
     for strategy in args.strategies:
         check_strategy(parser, strategy)
     return args

@@ -191,13 +191,14 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 
 def parse_args(argv) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     train_step.add_world_arguments(parser, "one shape, 2 seeds, 2 passes, 2 rounds")
     parser.add_argument("--strategy", help="one batch strategy for every run (default: auto's "
                                            "pick for each run's batch and devices)")
-    parser.add_argument("--repeats", type=int, default=7, help="timed rounds (default 7)")
+    parser.add_argument("--repeats", type=common.positive_int,
+                        help="timed rounds (default 7; smoke 2)")
     args = parser.parse_args(argv)
-    train_step.world_defaults(parser, args)
+    train_step.world_defaults(parser, args, repeats=7)
     if args.strategy:
         train_step.check_strategy(parser, args.strategy)
     return args

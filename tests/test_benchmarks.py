@@ -38,7 +38,7 @@ SMOKE_RUNS = (("sweep", "sweep", ["--repeats", "2"]),
               ("train_step", "train_step", []),
               ("two_devices", "two_devices", []),
               ("train_step_sonar", "train_step", ["--world", "sonar"]),
-              ("train_step_one_device", "train_step", ["--devices", "1"]),
+              ("train_step_one_device", "train_step", ["--devices", "1", "--seeds", "3"]),
               ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
               ("profile", "profile", []))
 
@@ -126,6 +126,8 @@ def test_train_step_smoke(smoke_results, name):
 def test_train_step_one_device_smoke(smoke_results):
     _, result = smoke_results["train_step_one_device"]
     assert result["settings"]["device_counts"] == [1]
+    # `--seeds 3` holds beside `--smoke` (3 seeds x 3 training-log counts).
+    assert result["settings"]["experiments_per_shape"] == 9
     for row in result["results"]:
         assert set(row["devices"]) == {"1"} and "two_device_efficiency" not in row
     for entry in result["summary"]:
@@ -194,7 +196,9 @@ def test_evaluation_smoke(smoke_results):
     for part in parts.values():
         assert positive(part["compile_seconds"]) and positive(part["seconds"])
         assert len(part["strategies"]) == len(result["settings"]["groups"])
-    assert parts["block"]["fraction_of_block"] == 1.0
+    for part in parts.values():
+        assert math.isclose(part["fraction_of_block"],
+                            part["seconds"] / parts["block"]["seconds"], rel_tol=1e-3)
 
 
 def test_evaluation_needs_a_finished_run(tmp_path):
