@@ -151,6 +151,8 @@ def finished_run_config(folder: Path, sweep_name: str, cls):
             saved = json.loads((folder / "config.json").read_text())
         except (ValueError, UnicodeDecodeError) as err:
             raise ConfigError(f"{folder / 'config.json'} is unreadable ({err})") from None
+        if not isinstance(saved, dict):
+            raise ConfigError(f"{folder / 'config.json'} is not a {sweep_name} configuration")
     make = make_command(folder, sweep_name, cls, saved)
     if saved is None or not (folder / "checkpoints").is_dir():
         missing = "checkpoints/ is" if saved is not None else "config.json and checkpoints/ are"
