@@ -209,6 +209,17 @@ def test_evaluation_needs_a_finished_run(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("script, option", [("scaling", "--repeats"), ("train_step", "--passes"),
+                                            ("sweep", "--seeds"), ("envs", "--numpy-batch")])
+def test_a_count_below_one_is_refused_before_any_work(script, option, tmp_path):
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), option, "0",
+                           "--out", str(tmp_path / "out")], cwd=REPO, capture_output=True,
+                          text=True, timeout=TIMEOUT_S)
+    assert proc.returncode == 2, proc.stderr
+    assert f"argument {option}: must be at least 1, got 0" in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_smoke_never_writes_into_results(tmp_path):
     common = _load_common()
     with pytest.raises(SystemExit):
