@@ -122,7 +122,8 @@ def seed_groups(configurations: list[dict], sweep: SweepSection, training: Train
 
 
 def experiment_key(root_seed: int, config_id, seed) -> jax.Array:
-    """`fold_in(fold_in(root, config_id), seed)` (DESIGN.md)."""
+    """`fold_in(fold_in(root, config_id), seed)`: a key per experiment that does not depend
+    on which other experiments run (README, *How a sweep becomes one program*)."""
     root = jax.random.key(root_seed)
     return jax.random.fold_in(jax.random.fold_in(root, config_id), seed)
 
