@@ -7,23 +7,24 @@ length, the hidden size and the device count (1 or 2 CPU devices).
 One timed program per point: `jax.jit` of a `lax.scan` over `--passes` passes of
 `jaxloc.elman.train_pass`, vmapped over a batch of B independent experiments (own
 `elman.init_params` key and own random log `x [T, 7]` uniform in [0, 1] each, `length = T`
-passed per experiment and one trip count `steps = T - 1` for the batch as in the grid-world
-sweep, horizon 10, lr 1e-3, momentum 0.5). With 2 devices the batch is split over them with
-`jax.shard_map` (B/2 experiments vmapped on each device). Every program is compiled ahead
-of time (`.lower().compile()`, compile seconds reported separately) and run once untimed;
-then all are timed in turns, `--repeats` rounds of one run each, so that a slow spell of
-the machine falls on all points alike; the best run counts. Cost is reported as seconds per
-pass (of all B experiments) and microseconds per experiment-step = time / (B * passes * (T - 1)).
-The batch, length and hidden sweeps run in one process that has 2 CPU devices but place
-everything on the first; the device sweep runs 1 and 2 devices each in a subprocess of this
-script (the device count must be set before JAX starts), also in turns: each round runs the
-1-device and the 2-device process once, each compiling its program and timing one run.
-"Ratio to linear" of a point x is t(x) / (x / x0 * t(x0)) with x0 the sweep's first
-point and t the time per pass: 1 = exactly linear, below 1 = better than linear (fixed
-costs amortised), above 1 = worse. The "bend" of a sweep is the first point whose ratio to
-linear is more than 20 % above the lowest ratio seen before it (for the batch and length
-sweeps that is the same as the cost per experiment-step rising 20 % above the best so far).
-Two-device efficiency = t(1 device) / (2 * t(2 devices)).
+passed per experiment and one trip count `steps = T - 1` for the batch as in the
+grid-world sweep, horizon `--horizon` (default 10), lr 1e-3, momentum 0.5). With 2 devices
+the batch is split over them with `jax.shard_map` (B/2 experiments vmapped on each
+device). Every program is compiled ahead of time (`.lower().compile()`, compile seconds
+reported separately) and run once untimed; then all are timed in turns, `--repeats` rounds
+of one run each, so that a slow spell of the machine falls on all points alike; the best
+run counts. Cost is reported as seconds per pass (of all B experiments) and microseconds
+per experiment-step = time / (B * passes * (T - 1)). The batch, length and hidden sweeps
+run in one process that has 2 CPU devices but place everything on the first; the device
+sweep runs 1 and 2 devices each in a subprocess of this script (the device count must be
+set before JAX starts), also in turns: each round runs the 1-device and the 2-device
+process once, each compiling its program and timing one run. "Ratio to linear" of a point
+x is t(x) / (x / x0 * t(x0)) with x0 the sweep's first point and t the time per pass:
+1 = exactly linear, below 1 = better than linear (fixed costs amortised), above 1 = worse. The
+"bend" of a sweep is the first point whose ratio to linear is more than 20 % above the
+lowest ratio seen before it (for the batch and length sweeps that is the same as the cost
+per experiment-step rising 20 % above the best so far). Two-device efficiency =
+t(1 device) / (2 * t(2 devices)).
 """
 
 from __future__ import annotations
@@ -39,22 +40,24 @@ from pathlib import Path
 
 import common  # before jax: it forces the CPU device count
 
-N_IN, HORIZON, LR, MOMENTUM = 7, 10, 1e-3, 0.5
+N_IN, LR, MOMENTUM = 7, 1e-3, 0.5
 BEND_THRESHOLD = 0.2
 SWEEPS = ("batch", "length", "hidden", "devices")
 
 DEFAULTS = {
     "batches": (1, 2, 4, 8, 16, 32, 64), "lengths": (40, 80, 160, 320),
     "hiddens": (10, 20, 40, 80, 160), "base_batch": 16, "base_length": 160,
-    "base_hidden": 40, "device_batch": 32, "passes": 20, "repeats": 3,
+    "base_hidden": 40, "device_batch": 32, "horizon": 10, "passes": 20, "repeats": 3,
 }
 QUICK = {
     "batches": (1, 4), "lengths": (20, 40), "hiddens": (10, 20), "base_batch": 4,
-    "base_length": 40, "base_hidden": 10, "device_batch": 4, "passes": 2, "repeats": 2,
+    "base_length": 40, "base_hidden": 10, "device_batch": 4, "horizon": 2, "passes": 2,
+    "repeats": 2,
 }
 
 
-def prepare_point(batch: int, length: int, hidden: int, passes: int, devices) -> dict:
+def prepare_point(batch: int, length: int, hidden: int, horizon: int, passes: int,
+                  devices) -> dict:
     """Build, compile ahead of time and run once untimed one program; returns it with its
     arguments and the times so far."""
     import jax
@@ -68,7 +71,7 @@ def prepare_point(batch: int, length: int, hidden: int, passes: int, devices) ->
         raise ValueError(f"batch {batch} does not split over {len(devices)} devices")
     key_params, key_logs = jax.random.split(jax.random.key(0))
     keys = jax.random.split(key_params, batch)
-    params = jax.vmap(lambda k: elman.init_params(k, N_IN, hidden, HORIZON))(keys)
+    params = jax.vmap(lambda k: elman.init_params(k, N_IN, hidden, horizon))(keys)
     velocity = elman.zeros_like(params)
     x = jax.random.uniform(key_logs, (batch, length, N_IN), jnp.float32)
     lengths = jnp.full((batch,), length, jnp.int32)
@@ -120,10 +123,11 @@ def point_result(prepared: dict) -> dict:
     return point
 
 
-def time_in_turns(shapes, passes: int, repeats: int, devices) -> dict[tuple, dict]:
+def time_in_turns(shapes, horizon: int, passes: int, repeats: int, devices
+                  ) -> dict[tuple, dict]:
     """Every program first built and compiled, then `repeats` rounds of one timed run each,
     so that a slow spell of the machine falls on all the points alike."""
-    prepared = {shape: prepare_point(*shape, passes, devices) for shape in shapes}
+    prepared = {shape: prepare_point(*shape, horizon, passes, devices) for shape in shapes}
     for _ in range(repeats):
         for entry in prepared.values():
             time_once(entry)
@@ -177,7 +181,8 @@ def device_points(args) -> list[dict]:
             cmd = [sys.executable, str(Path(__file__).resolve()), "--only", "devices",
                    "--devices", str(count), "--device-batch", str(args.device_batch),
                    "--base-length", str(args.base_length), "--base-hidden",
-                   str(args.base_hidden), "--passes", str(args.passes), "--repeats", "1"]
+                   str(args.base_hidden), "--horizon", str(args.horizon), "--passes",
+                   str(args.passes), "--repeats", "1"]
             proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
             if proc.returncode != 0:
                 raise RuntimeError(f"device subprocess {count} failed:\n{proc.stdout}\n"
@@ -208,7 +213,8 @@ def benchmark(args) -> dict:
     }
     # A shape in more than one sweep is one program, timed once per round.
     unique = list(dict.fromkeys(shape for sweep in shapes.values() for shape in sweep))
-    measured = time_in_turns(unique, args.passes, args.repeats, jax.devices()[:1])
+    measured = time_in_turns(unique, args.horizon, args.passes, args.repeats,
+                             jax.devices()[:1])
     for shape in unique:
         report(measured[shape])
     sizes = {"batch": lambda p: p["batch"], "length": lambda p: p["length"] - 1,
@@ -238,7 +244,7 @@ def benchmark(args) -> dict:
             "hiddens": list(args.hiddens), "base_batch": args.base_batch,
             "base_length": args.base_length, "base_hidden": args.base_hidden,
             "device_batch": args.device_batch, "passes": args.passes,
-            "repeats": args.repeats, "n_in": N_IN, "horizon": HORIZON, "lr": LR,
+            "repeats": args.repeats, "n_in": N_IN, "horizon": args.horizon, "lr": LR,
             "momentum": MOMENTUM, "bend_threshold": BEND_THRESHOLD,
             "devices_used": "batch/length/hidden sweeps: 1 device (cpu:0) of 2 available; "
                             "devices sweep: 1 and 2 devices, each in its own process",
@@ -297,8 +303,8 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--batches", type=common.positive_ints)
     parser.add_argument("--lengths", type=common.positive_ints)
     parser.add_argument("--hiddens", type=common.positive_ints)
-    for name in ("base_batch", "base_length", "base_hidden", "device_batch", "passes",
-                 "repeats"):
+    for name in ("base_batch", "base_length", "base_hidden", "device_batch", "horizon",
+                 "passes", "repeats"):
         parser.add_argument("--" + name.replace("_", "-"), type=common.positive_int)
     parser.add_argument("--only", choices=["devices"], help=argparse.SUPPRESS)
     parser.add_argument("--devices", type=int, choices=[1, 2], help=argparse.SUPPRESS)
@@ -321,7 +327,7 @@ def device_main(args) -> int:
     devices = jax.devices()
     assert len(devices) == args.devices, devices
     shape = (args.device_batch, args.base_length, args.base_hidden)
-    point = time_in_turns([shape], args.passes, args.repeats, devices)[shape]
+    point = time_in_turns([shape], args.horizon, args.passes, args.repeats, devices)[shape]
     point["device_list"] = [str(d) for d in devices]
     print(json.dumps(point))
     return 0
