@@ -9,6 +9,7 @@ for the quick profile. Unknown keys, wrong types and impossible values raise
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 import typing
@@ -97,6 +98,12 @@ def from_dict(cls, table: dict):
 def to_dict(config) -> dict:
     """Plain nested dict (for provenance and for checking a resumed run's config)."""
     return dataclasses.asdict(config)
+
+
+def as_saved(config) -> dict:
+    """`to_dict(config)` as a run's config.json reads back (tuples become lists), to compare
+    a configuration with a saved run's."""
+    return json.loads(json.dumps(to_dict(config)))
 
 
 def require(condition: bool, message: str) -> None:

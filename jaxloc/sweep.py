@@ -91,7 +91,7 @@ def resolve(args):
             saved = json.loads((out / "config.json").read_text())
         except (ValueError, UnicodeDecodeError) as err:
             raise UsageError(f"--resume: {out / 'config.json'} is unreadable ({err})") from None
-        if saved != json.loads(json.dumps(config_lib.to_dict(cfg))):
+        if saved != config_lib.as_saved(cfg):
             raise UsageError(f"--resume: the configuration differs from the run in {out}")
     elif held and not args.force:
         raise UsageError(f"{out} already holds results ({', '.join(held)}); "

@@ -87,15 +87,20 @@ def test_existing_results_are_never_overwritten(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
 
 
-def test_resume_with_another_configuration_is_refused(tmp_path, capsys):
+def resume_over(tmp_path, config_json: str) -> int:
+    """`--resume` of the tiny sweep into a folder with checkpoints and `config_json`."""
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(TINY_GRID_WORLD)
     out = tmp_path / "out"
     (out / "checkpoints").mkdir(parents=True)
-    (out / "config.json").write_text('{"sweep": {}}')
-    assert sweep.main(["grid_world", "--config", str(cfg), "--out", str(out), "--resume"]) == 2
+    (out / "config.json").write_text(config_json)
+    return sweep.main(["grid_world", "--config", str(cfg), "--out", str(out), "--resume"])
+
+
+def test_resume_with_another_configuration_is_refused(tmp_path, capsys):
+    assert resume_over(tmp_path, '{"sweep": {}}') == 2
     assert "configuration differs" in capsys.readouterr().err
-    assert (out / "config.json").read_text() == '{"sweep": {}}'
+    assert (tmp_path / "out" / "config.json").read_text() == '{"sweep": {}}'
 
 
 def test_a_sweep_file_that_is_not_utf8_is_refused(tmp_path, capsys):
@@ -107,12 +112,7 @@ def test_a_sweep_file_that_is_not_utf8_is_refused(tmp_path, capsys):
 
 
 def test_resume_with_an_unreadable_config_json_is_refused(tmp_path, capsys):
-    cfg = tmp_path / "sweep.toml"
-    cfg.write_text(TINY_GRID_WORLD)
-    out = tmp_path / "out"
-    (out / "checkpoints").mkdir(parents=True)
-    (out / "config.json").write_text('{"sweep": ')
-    assert sweep.main(["grid_world", "--config", str(cfg), "--out", str(out), "--resume"]) == 2
+    assert resume_over(tmp_path, '{"sweep": ') == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "config.json is unreadable" in err, err
-    assert (out / "config.json").read_text() == '{"sweep": '
+    assert (tmp_path / "out" / "config.json").read_text() == '{"sweep": '

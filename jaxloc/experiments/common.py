@@ -184,7 +184,7 @@ def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
                 cfg = config_lib.load(path, cls, quick=q)
             except ConfigError:
                 continue  # another experiment's sweep file
-            if json.loads(json.dumps(config_lib.to_dict(cfg))) == saved:
+            if config_lib.as_saved(cfg) == saved:
                 sweep_file, quick = path, q
                 break
     words = ["python -m jaxloc.sweep", sweep_name]
