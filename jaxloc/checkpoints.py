@@ -31,11 +31,11 @@ class Checkpoints:
     def restore_latest(self, target=None):
         """The newest readable checkpoint, restored into the structure of `target` (or as
         saved: dicts, lists and numpy arrays, when `target` is None)."""
+        _quiet_abandoned_reads()  # before restoring: a failed read's reports can come first
         for step in sorted(self.manager.all_steps(), reverse=True):
             try:
                 return self.manager.restore(step, args=self._ocp.args.StandardRestore(target))
             except Exception as err:  # a damaged checkpoint: fall back to an older one
-                _quiet_abandoned_reads()
                 warnings.warn(f"checkpoint {step} is unreadable ({type(err).__name__}); "
                               "trying the previous one", stacklevel=2)
         raise NoCheckpointError(f"no readable checkpoint in {self.manager.directory}")
@@ -47,7 +47,8 @@ class Checkpoints:
 def _quiet_abandoned_reads() -> None:
     """A failed orbax restore abandons its other reads: their callbacks find its event loop
     closed and their tasks' errors are never retrieved, and each prints a traceback. The
-    warning above says what happened; drop those two kinds of report (and only those)."""
+    warning `restore_latest` gives says what happened; drop those two kinds of report (and
+    only those)."""
     previous = sys.unraisablehook
     if getattr(previous, "drops_closed_event_loop_errors", False):
         return

@@ -2,6 +2,7 @@
 count; the CLI writes its results and resumes bit-identically."""
 
 import dataclasses
+import gc
 import json
 import sys
 
@@ -80,6 +81,7 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch):
     # warns, falls back to the one before it and recomputes the last chunk. Nothing else
     # is reported: the reads orbax abandons raise no error that would print a traceback.
     unreported = []
+    gc.collect()  # what earlier tests left behind is reported now, not below
     monkeypatch.setattr(sys, "unraisablehook", unreported.append)
     steps = sorted((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
                    key=lambda p: int(p.name))
