@@ -37,14 +37,16 @@ def source_folder(folder: str | Path) -> Path:
     return folder if folder.is_absolute() else REPO / folder
 
 
-def git_commit() -> str:
+def git_commit(repo: Path = REPO) -> str:
     """`git rev-parse HEAD` of the checkout jaxloc runs from, `-dirty` when tracked files
-    differ from it."""
+    outside `results/` differ from it: a run that replaces committed results (`--force`)
+    still ran the committed code."""
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
                                 text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=REPO, capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":(exclude)results"],
+                               cwd=repo, capture_output=True, text=True).stdout.strip()
         return commit + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"

@@ -1,0 +1,51 @@
+"""The committed results are what the shipped sweep files make: each `results/NAME/` run is
+complete, and its config.json is the configuration that its recorded command reads today
+(so `--resume`, the figures and the RL sweeps that read it still accept it), and replacing
+them does not mark the code as changed."""
+
+import json
+import shlex
+import subprocess
+
+import pytest
+
+from jaxloc import config, results
+from jaxloc.experiments import EXPERIMENTS
+
+RUNS = sorted(path.parent for path in (results.REPO / "results").glob("*/config.json"))
+
+
+def test_the_headline_runs_are_all_here():
+    names = {run.name for run in RUNS}
+    assert {"grid_world", "grid_world_rl", "alternating", "sonar", "sonar_rl"} <= names
+
+
+@pytest.mark.parametrize("run", RUNS, ids=lambda run: run.name)
+def test_committed_run_matches_its_sweep_file(run):
+    for name in results.RESULT_FILES:
+        assert (run / name).is_file(), f"{run.name}: {name} is missing"
+    command = shlex.split(json.loads((run / "provenance.json").read_text())["command"])
+    assert command[:3] == ["python", "-m", "jaxloc.sweep"], command
+    sweep = command[3]
+    sweep_file = (results.REPO / command[command.index("--config") + 1] if "--config" in command
+                  else results.REPO / "sweeps" / f"{sweep}.toml")
+    cfg = config.load(sweep_file, EXPERIMENTS[sweep].Config, quick="--quick" in command)
+    assert json.loads((run / "config.json").read_text()) == config.as_saved(cfg)
+
+
+def test_replacing_results_leaves_the_commit_clean(tmp_path):
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "results").mkdir()
+    for name in ("code.py", "results/summary.json"):
+        (tmp_path / name).write_text("1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first")
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, check=True,
+                          capture_output=True, text=True).stdout.strip()
+    (tmp_path / "results" / "summary.json").unlink()  # what --force does
+    assert results.git_commit(tmp_path) == head
+    (tmp_path / "code.py").write_text("2\n")
+    assert results.git_commit(tmp_path) == head + "-dirty"
