@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from jaxloc import config, results
+from jaxloc import config, results, sweep
 from jaxloc.experiments import EXPERIMENTS
 
 RUNS = sorted(path.parent for path in (results.REPO / "results").glob("*/config.json"))
@@ -26,10 +26,9 @@ def test_committed_run_matches_its_sweep_file(run):
         assert (run / name).is_file(), f"{run.name}: {name} is missing"
     command = shlex.split(json.loads((run / "provenance.json").read_text())["command"])
     assert command[:3] == ["python", "-m", "jaxloc.sweep"], command
-    sweep = command[3]
-    sweep_file = (results.REPO / command[command.index("--config") + 1] if "--config" in command
-                  else results.REPO / "sweeps" / f"{sweep}.toml")
-    cfg = config.load(sweep_file, EXPERIMENTS[sweep].Config, quick="--quick" in command)
+    args = sweep.parse_args(command[3:])  # the CLI's own reading of the recorded command
+    sweep_file = results.REPO / args.config if args.config else sweep.SWEEPS / f"{args.name}.toml"
+    cfg = config.load(sweep_file, EXPERIMENTS[args.name].Config, quick=args.quick)
     assert json.loads((run / "config.json").read_text()) == config.as_saved(cfg)
 
 
