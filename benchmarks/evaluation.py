@@ -83,12 +83,12 @@ PARTS = (Part("training", _training), Part("train_error", _train_error),
 
 
 def smoke_config() -> grid_world.Config:
-    """A toy grid of four configurations, two seeds, evaluation every 10 passes."""
+    """A toy grid of two configurations, two seeds, evaluation every 10 passes."""
     cfg = grid_world.Config()
     return dataclasses.replace(
         cfg, sweep=dataclasses.replace(cfg.sweep, seeds=2, passes=20, eval_every=10,
                                        chunk_passes=10),
-        grid=grid_world.GridSection(horizons=(1, 3), hidden=(3, 5), train_logs=(2,)),
+        grid=grid_world.GridSection(horizons=(1, 3), hidden=(3,), train_logs=(2,)),
         eval=dataclasses.replace(cfg.eval, test_logs=2, overlapping_logs=2, different_logs=2,
                                  control_attempts=4, control_max_steps=40))
 

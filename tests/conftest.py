@@ -7,16 +7,17 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + " --xla_force_host_platform_device_count=2")
 
-# One persistent compilation cache for the whole test run: many tests compile the same
-# tiny sweep programs, in the xdist workers and in the subprocesses they start (all inherit
-# this environment from the process that made the folder). A size limit turns on JAX's
-# file lock, so that no process reads an entry another is still writing.
+# One persistent compilation cache for the whole test run (a temporary folder, unless
+# JAX_COMPILATION_CACHE_DIR names one to keep): many tests compile the same tiny sweep
+# programs, in the xdist workers and in the subprocesses they start (all inherit this
+# environment from the process that made the folder). A size limit turns on JAX's file
+# lock, so that no process reads an entry another is still writing.
 _OWN_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _OWN_CACHE = tempfile.mkdtemp(prefix="jaxloc-tests-jax-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_CACHE
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))
 
 import jax  # noqa: E402
 

@@ -127,9 +127,10 @@ def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
 
 
 def test_a_checkpoint_moves_between_device_counts(tiny_cfg):
-    # Three experiments per group: padded to four on two devices, not padded on one.
+    # One group of three experiments: padded to four on two devices, not padded on one.
     odd = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=3),
-                              grid=dataclasses.replace(tiny_cfg.grid, train_logs=(1,)))
+                              grid=grid_world.GridSection(horizons=(3,), hidden=(5,),
+                                                          train_logs=(1,)))
     plan = grid_world.make_plan(odd)
     one = Program(grid_world, plan, ["map"] * len(plan.groups), devices=jax.devices()[:1])
     two = Program(grid_world, plan, ["map"] * len(plan.groups))
