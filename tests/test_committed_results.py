@@ -33,8 +33,9 @@ def test_committed_run_matches_its_sweep_file(run):
 
 
 def test_replacing_results_leaves_the_commit_clean(tmp_path):
-    def git(*args):
-        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+    def git(*args) -> str:
+        return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True,
+                              text=True).stdout.strip()
 
     git("init", "-q")
     (tmp_path / "results").mkdir()
@@ -42,8 +43,7 @@ def test_replacing_results_leaves_the_commit_clean(tmp_path):
         (tmp_path / name).write_text("1\n")
     git("add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first")
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, check=True,
-                          capture_output=True, text=True).stdout.strip()
+    head = git("rev-parse", "HEAD")
     (tmp_path / "results" / "summary.json").unlink()  # what --force does
     assert results.git_commit(tmp_path) == head
     (tmp_path / "code.py").write_text("2\n")
