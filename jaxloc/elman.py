@@ -132,15 +132,15 @@ def hidden_layer_params(matrix: jax.Array, n_in: int) -> Params:
 
 def _step_deltas(w_hidden, w_out, b_out, x_t, h_prev, target, mask, hidden_mask):
     """Forward and hand-written backprop of one step's loss `0.5 * sum mask * (out -
-    target)^2`, the hidden layer as `hidden_matrix`. Returns `(z, hidden, delta_hidden,
-    delta_out, loss)`; the gradients are `outer(z, delta_hidden)` (hidden matrix),
-    `outer(hidden, delta_out)` (`w_out`) and `delta_out` (`b_out`)."""
-    horizon = target.shape[0]
+    target)^2`, the hidden layer as `hidden_matrix`, the outputs flat (`target`, `mask`:
+    `[n_out]`). Returns `(z, hidden, delta_hidden, delta_out, loss)`; the gradients are
+    `outer(z, delta_hidden)` (hidden matrix), `outer(hidden, delta_out)` (`w_out`) and
+    `delta_out` (`b_out`)."""
     z = jnp.concatenate([x_t, h_prev, jnp.ones((1,), x_t.dtype)])
     hidden = jax.nn.sigmoid(z @ w_hidden) * hidden_mask
-    out = jax.nn.sigmoid(hidden @ w_out + b_out).reshape(horizon, -1)
-    err = (out - target) * mask[:, None]
-    delta_out = (err * out * (1.0 - out)).reshape(-1)
+    out = jax.nn.sigmoid(hidden @ w_out + b_out)
+    err = (out - target) * mask
+    delta_out = err * out * (1.0 - out)
     delta_hidden = (w_out @ delta_out) * hidden * (1.0 - hidden) * hidden_mask
     return z, hidden, delta_hidden, delta_out, 0.5 * jnp.sum(err * err)
 
@@ -152,14 +152,15 @@ def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
     """
     n_in = params["w_in"].shape[0]
     z, hidden, delta_hidden, delta_out, loss = _step_deltas(
-        hidden_matrix(params), params["w_out"], params["b_out"], x_t, h_prev, target, mask,
-        hidden_mask)
+        hidden_matrix(params), params["w_out"], params["b_out"], x_t, h_prev,
+        target.reshape(-1), jnp.repeat(mask, n_in), hidden_mask)
     grads = dict(hidden_layer_params(jnp.outer(z, delta_hidden), n_in),
                  w_out=jnp.outer(hidden, delta_out), b_out=delta_out)
     return grads, hidden, loss
 
 
 LOOP_STEPS = 2  # steps per iteration of the loop in `train_pass`
+LANES = 8  # float32 values in a 256-bit vector register: `train_pass` pads widths to it
 
 
 def heavy_ball_update(current: jax.Array, previous: jax.Array, grad: jax.Array, on, lr,
@@ -222,10 +223,66 @@ def train_pass(
       step, from the `delta_out` the loop carries (the last one after the loop). Done
       within the step, XLA fused the making of `delta_out` into the outer product, redoing
       it for every weight.
+    * The hidden layer and the (flat) outputs train zero-padded to whole `LANES`, the extra
+      units switched off (`_lane_padded`): on the CPU, kernels over widths such as 7, 20
+      or 70 compile to slower code than over 8, 24 or 72.
     """
-    n_in, _, horizon = shapes(params)
+    n_in, n_hidden, horizon = shapes(params)
+    padded, padded_velocity, loss = _padded_pass(
+        _lane_padded(params), _lane_padded(velocity), x, length, n_in, horizon, lr, momentum,
+        _lane_hidden_mask(n_hidden, active_hidden), active_horizon, steps)
+    n_out = horizon * n_in
+    return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out),
+            loss)
+
+
+def _lanes(n: int) -> int:
+    """`n` rounded up to a whole number of `LANES`."""
+    return -(-n // LANES) * LANES
+
+
+def _lane_padded(params: Params) -> Params:
+    """`params` with the hidden units and the flat outputs zero-padded to whole `LANES`.
+    Training keeps the extra weights at zero: the extra hidden units are masked and the
+    extra outputs have no target."""
+    n_in, n_hidden, horizon = shapes(params)
+    padded = pad_params(params, _lanes(n_hidden), horizon)
+    extra_out = _lanes(horizon * n_in) - horizon * n_in
+    padded["w_out"] = jnp.pad(padded["w_out"], ((0, 0), (0, extra_out)))
+    padded["b_out"] = jnp.pad(padded["b_out"], (0, extra_out))
+    return padded
+
+
+def _unpadded(padded: Params, n_hidden: int, n_out: int) -> Params:
+    """The model of `n_hidden` units and `n_out` outputs inside `_lane_padded`'s."""
+    return {"w_in": padded["w_in"][:, :n_hidden],
+            "w_ctx": padded["w_ctx"][:n_hidden, :n_hidden],
+            "b_hidden": padded["b_hidden"][:n_hidden],
+            "w_out": padded["w_out"][:n_hidden, :n_out],
+            "b_out": padded["b_out"][:n_out]}
+
+
+def _lane_hidden_mask(n_hidden: int, active_hidden) -> jax.Array:
+    """The hidden mask of a `_lane_padded` model of `n_hidden` units."""
+    active = n_hidden if active_hidden is None else active_hidden
+    return (jnp.arange(_lanes(n_hidden)) < active).astype(jnp.float32)
+
+
+def _flat_targets_and_mask(x, length, horizon: int, active_horizon, n_out: int):
+    """`targets_and_mask` flattened to `[T, horizon * n_in]` and zero-padded to `n_out`
+    outputs (the padding has no target)."""
     targets, mask = targets_and_mask(x, length, horizon, active_horizon)
-    hidden_mask = _hidden_mask(params, active_hidden)
+    t_max, _, n_in = targets.shape
+    extra = ((0, 0), (0, n_out - horizon * n_in))
+    return (jnp.pad(targets.reshape(t_max, -1), extra),
+            jnp.pad(jnp.repeat(mask, n_in, axis=1), extra))
+
+
+def _padded_pass(params, velocity, x, length, n_in, horizon, lr, momentum, hidden_mask,
+                 active_horizon, steps):
+    """`train_pass` on a `_lane_padded` model."""
+    targets, mask = _flat_targets_and_mask(x, length, horizon, active_horizon,
+                                           params["b_out"].shape[0])
     n_updates = jnp.maximum(jnp.asarray(length) - 1, 0)
 
     def output_update(current, previous, hidden, delta_out, on):
@@ -307,19 +364,23 @@ def train_passes(
     (`n_logs` defaults to `L`; it may be traced), each with `steps` (see `train_pass`).
     Returns `(params, velocity, losses [passes])`."""
     n_logs = logs_x.shape[0] if n_logs is None else n_logs
+    n_in, n_hidden, horizon = shapes(params)
+    hidden_mask = _lane_hidden_mask(n_hidden, active_hidden)
 
     def one_pass(carry, p):
         params, velocity = carry
         log = p % n_logs
-        params, velocity, loss = train_pass(params, velocity, logs_x[log], logs_len[log],
-                                            lr=lr, momentum=momentum,
-                                            active_hidden=active_hidden,
-                                            active_horizon=active_horizon, steps=steps)
+        params, velocity, loss = _padded_pass(params, velocity, logs_x[log], logs_len[log],
+                                              n_in, horizon, lr, momentum, hidden_mask,
+                                              active_horizon, steps)
         return (params, velocity), loss
 
-    (params, velocity), losses = jax.lax.scan(one_pass, (params, velocity),
-                                              first_pass + jnp.arange(passes))
-    return params, velocity, losses
+    (padded, padded_velocity), losses = jax.lax.scan(
+        one_pass, (_lane_padded(params), _lane_padded(velocity)),
+        first_pass + jnp.arange(passes))
+    n_out = horizon * n_in
+    return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out),
+            losses)
 
 
 def zeros_like(params: Params) -> Params:
