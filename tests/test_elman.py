@@ -33,7 +33,7 @@ def reference_pass(params, velocity, x, length, lr, momentum):
     return params, velocity, float(np.mean(losses))
 
 
-@pytest.mark.parametrize("n_hidden,horizon,length", [(5, 1, 9), (6, 3, 9), (6, 3, 12)])
+@pytest.mark.parametrize("n_hidden,horizon,length", [(5, 1, 9), (6, 3, 9), (6, 3, 12), (8, 2, 12)])
 def test_train_pass_matches_per_step_grad(n_hidden, horizon, length):
     key = jax.random.key(0)
     x = jax.random.uniform(jax.random.key(1), (12, 4))
@@ -46,6 +46,25 @@ def test_train_pass_matches_per_step_grad(n_hidden, horizon, length):
         np.testing.assert_allclose(got_p[k], ref_p[k], rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(got_v[k], ref_v[k], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(got_loss, ref_loss, rtol=1e-5)
+
+
+def test_train_passes_is_train_pass_over_the_logs_in_turn():
+    """`train_passes` keeps the model padded across its passes (`train_pass` pads and unpads
+    each one): both give the same weights, velocities and losses."""
+    logs = jax.random.uniform(jax.random.key(1), (2, 12, 4))
+    lengths = jnp.array([12, 9])
+    params = elman.init_params(jax.random.key(0), 4, 6, 3)
+    velocity = elman.zeros_like(params)
+    got_p, got_v, got_losses = elman.train_passes(params, velocity, logs, lengths, 3, lr=0.1)
+    losses = []
+    for p in range(3):
+        params, velocity, loss = elman.train_pass(params, velocity, logs[p % 2], lengths[p % 2],
+                                                  lr=0.1)
+        losses.append(loss)
+    for k in params:
+        np.testing.assert_allclose(got_p[k], params[k], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(got_v[k], velocity[k], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(got_losses, losses, rtol=1e-6)
 
 
 def test_step_gradient_is_the_gradient_of_the_masked_loss():
@@ -96,7 +115,10 @@ def test_the_step_loop_copies_no_weight_matrix(batch):
     (body_name,) = re.findall(r"while\(.*?body=%([\w.\-]+)", hlo)
     body = re.search(rf"\n%{re.escape(body_name)} .*?\n\}}", hlo, re.S).group(0)
     copied = re.findall(r"=\s*f32\[([\d,]*)\]\S*\s+copy\(", body)
-    matrices = {f"{n_in},{n_hidden}", f"{n_hidden},{n_hidden}", f"{n_hidden},{horizon * n_in}",
-                f"{n_in + n_hidden + 1},{n_hidden}"}  # the hidden layer as one matrix
-    matrices |= {f"{batch},{m}" for m in matrices}
+    # The loop trains the model padded to whole lanes, the hidden layer as one matrix.
+    hidden, outputs = (-(-n // elman.LANES) * elman.LANES for n in (n_hidden, horizon * n_in))
+    unbatched = {f"{n_in + hidden + 1},{hidden}", f"{hidden},{outputs}"}
+    matrices = unbatched | {f"{batch},{m}" for m in unbatched}
     assert not matrices & set(copied), f"weight-sized copies in the step loop: {copied}"
+    # Not vacuous: the loop does hold the padded matrices.
+    assert all(re.search(rf"f32\[({batch},)?{m}\]", body) for m in unbatched)
