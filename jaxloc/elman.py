@@ -59,11 +59,11 @@ def shapes(params: Params) -> tuple[int, int, int]:
     return n_in, n_hidden, params["w_out"].shape[1] // n_in
 
 
-def _hidden_mask(params: Params, active_hidden) -> jax.Array:
-    n_hidden = params["w_in"].shape[1]
-    if active_hidden is None:
-        return jnp.ones((n_hidden,), jnp.float32)
-    return (jnp.arange(n_hidden) < active_hidden).astype(jnp.float32)
+def _hidden_mask(n_hidden: int, active_hidden, width: int | None = None) -> jax.Array:
+    """The mask of a hidden layer of `width` units (default `n_hidden`, more when padded):
+    the first `active_hidden` (default `n_hidden`) on."""
+    active = n_hidden if active_hidden is None else active_hidden
+    return (jnp.arange(width or n_hidden) < active).astype(jnp.float32)
 
 
 def hidden_step(params: Params, x_t: jax.Array, h_prev: jax.Array, hidden_mask=None):
@@ -94,7 +94,7 @@ def predict_log(params: Params, x: jax.Array, length, active_hidden=None):
 
     Returns `(preds [T, horizon, n_in], hidden [T, H])`, both zero past `length`.
     """
-    hidden_mask = _hidden_mask(params, active_hidden)
+    hidden_mask = _hidden_mask(params["w_in"].shape[1], active_hidden)
     steps = jnp.arange(x.shape[0])
 
     def body(h_prev, inputs):
@@ -230,7 +230,7 @@ def train_pass(
     n_in, n_hidden, horizon = shapes(params)
     padded, padded_velocity, loss = _padded_pass(
         _lane_padded(params), _lane_padded(velocity), x, length, n_in, horizon, lr, momentum,
-        _lane_hidden_mask(n_hidden, active_hidden), active_horizon, steps)
+        _hidden_mask(n_hidden, active_hidden, _lanes(n_hidden)), active_horizon, steps)
     n_out = horizon * n_in
     return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out),
             loss)
@@ -260,12 +260,6 @@ def _unpadded(padded: Params, n_hidden: int, n_out: int) -> Params:
             "b_hidden": padded["b_hidden"][:n_hidden],
             "w_out": padded["w_out"][:n_hidden, :n_out],
             "b_out": padded["b_out"][:n_out]}
-
-
-def _lane_hidden_mask(n_hidden: int, active_hidden) -> jax.Array:
-    """The hidden mask of a `_lane_padded` model of `n_hidden` units."""
-    active = n_hidden if active_hidden is None else active_hidden
-    return (jnp.arange(_lanes(n_hidden)) < active).astype(jnp.float32)
 
 
 def _flat_targets_and_mask(x, length, horizon: int, active_horizon, n_out: int):
@@ -365,7 +359,7 @@ def train_passes(
     Returns `(params, velocity, losses [passes])`."""
     n_logs = logs_x.shape[0] if n_logs is None else n_logs
     n_in, n_hidden, horizon = shapes(params)
-    hidden_mask = _lane_hidden_mask(n_hidden, active_hidden)
+    hidden_mask = _hidden_mask(n_hidden, active_hidden, _lanes(n_hidden))
 
     def one_pass(carry, p):
         params, velocity = carry
