@@ -121,7 +121,7 @@ class World:
 WORLDS = {
     "grid_world": World(
         shapes=tuple((h, n) for n in (1, 10) for h in (20, 40, 80)),
-        strategies=("vmap", "map", "chunk2", "chunk5", "chunk15"),
+        strategies=("vmap", "vmap+1", "map", "chunk2", "chunk5", "chunk15"),
         make_plan=grid_plan, experiment=train_only(grid_world, grid_logs), logs=grid_logs,
         train_len="train_len", seeds=10, passes=20, result_name="train_step",
         experiments=f"train logs {list(TRAIN_LOGS)} x {{seeds}} seeds"),

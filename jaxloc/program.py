@@ -6,7 +6,10 @@ experiments is executed is the *batch strategy*:
 
 * `vmap`: all experiments of a device at once (accelerators);
 * `map`: one experiment at a time, its weights resident in cache (CPU);
-* `chunkK`: `K` experiments at a time (`lax.map` with `batch_size=K`).
+* `chunkK`: `K` experiments at a time (`lax.map` with `batch_size=K`);
+* `vmap+E`, `chunkK+E`: as `vmap` / `chunkK`, each batch run with `E` extra copies of its
+  last experiment, whose results are dropped. On the CPU a batch of 16 small networks
+  compiles to vector code where one of 15 does not (`auto_strategies`).
 
 The experiment axis is sharded over the devices with `jax.shard_map`. Each group's batch
 is padded to a multiple of the device count by repeating its last experiment (the repeats
@@ -18,6 +21,7 @@ the plan's.
 
 from __future__ import annotations
 
+import re
 import time
 
 import jax
@@ -26,19 +30,21 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from jaxloc import elman
 from jaxloc.experiments.common import Plan
 
 AXIS = "exp"
 
 
-def parse_strategy(name: str) -> tuple[str, int]:
-    """`"vmap" | "map" | "chunkK"` -> `(kind, K)`; raises `ValueError` on anything else."""
-    if name in ("vmap", "map"):
-        return name, 0
-    if name.startswith("chunk") and name[5:].isdigit() and int(name[5:]) > 0:
-        return "chunk", int(name[5:])
-    raise ValueError(
-        f"unknown batch strategy {name!r} (use auto, vmap, map or chunkK, e.g. chunk4)")
+def parse_strategy(name: str) -> tuple[str, int, int]:
+    """`"vmap" | "map" | "chunkK"`, optionally `+E` (not for `map`) -> `(kind, K, E)`, `K`
+    0 for `vmap` and `map`; raises `ValueError` on anything else."""
+    match = re.fullmatch(r"(vmap|map|chunk([1-9][0-9]*))(?:\+([1-9][0-9]*))?", name)
+    if match is None or (match[1] == "map" and match[3]):
+        raise ValueError(f"unknown batch strategy {name!r} (use auto, vmap, map or chunkK, "
+                         "e.g. chunk4; vmap and chunkK may add +E padding copies, e.g. vmap+1)")
+    kind = "chunk" if match[2] else match[1]
+    return kind, int(match[2] or 0), int(match[3] or 0)
 
 
 # Per-core cache share for the experiments a CPU device runs at once. Measured on a 2-core
@@ -69,12 +75,33 @@ def uniform_span(group, n_devices: int) -> int:
     return int(np.gcd.reduce(np.append(changes, share)))
 
 
+# On the CPU, LLVM compiles a batch of small networks' kernels (sigmoids, deltas: the
+# hidden widths up to this one, zero-padded to whole vectors) to vector code across the
+# batch only when the batch is a multiple of `elman.LANES` or at least twice that; other
+# batches below 16 run scalar code, 1.12x-1.29x slower per experiment
+# (results/benchmarks/REPORT.md, *Why 15 experiments a device cost so much*).
+NARROW_HIDDEN = 32
+
+
+def vector_padding(group, k: int) -> int:
+    """Copies to add to a CPU batch of `k` experiments of `group` so that it compiles to
+    vector code: up to the next multiple of `elman.LANES`, where that adds at most one
+    copy per 7 experiments (the measured gain outweighs it), for narrow networks only."""
+    if getattr(group.static, "hidden", NARROW_HIDDEN + 1) > NARROW_HIDDEN:
+        return 0
+    if k >= 2 * elman.LANES:
+        return 0
+    extra = -k % elman.LANES
+    return extra if 7 * extra <= k else 0
+
+
 def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None = None
                     ) -> list[str]:
     """One strategy per group: `vmap` on accelerators; on CPU, chunks sized so that the
     chunk's training state fits `CPU_CACHE_BUDGET`, and (the largest such size) dividing
     `uniform_span`: each device's share, since a remainder compiles the body a second
-    time, and the runs of equal cost, since a mixed batch runs every loop to its longest."""
+    time, and the runs of equal cost, since a mixed batch runs every loop to its longest.
+    Batches of narrow networks get the copies `vector_padding` adds."""
     if platform != "cpu":
         return ["vmap"] * len(plan.groups)
     n_devices = n_devices or len(jax.devices())
@@ -87,15 +114,37 @@ def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None
         span = uniform_span(group, n_devices)
         fits = max(1, CPU_CACHE_BUDGET // state_bytes)
         k = max(d for d in range(1, min(fits, span) + 1) if span % d == 0)
-        strategies.append("map" if k == 1 else "vmap" if k == share else f"chunk{k}")
+        strategy = "map" if k == 1 else "vmap" if k == share else f"chunk{k}"
+        extra = vector_padding(group, k)
+        strategies.append(f"{strategy}+{extra}" if extra else strategy)
     return strategies
 
 
 def _apply(strategy: str, fn, *batched):
-    kind, k = parse_strategy(strategy)
+    kind, k, extra = parse_strategy(strategy)
+    if extra:
+        return _padded_chunks(fn, batched, k or _batch_size(batched), extra)
     if kind == "vmap":
         return jax.vmap(fn)(*batched)
     return jax.lax.map(lambda args: fn(*args), batched, batch_size=k or None)
+
+
+def _batch_size(batched) -> int:
+    return jax.tree.leaves(batched)[0].shape[0]
+
+
+def _padded_chunks(fn, batched, k: int, extra: int):
+    """`vmap(fn)` over chunks of `k` experiments in turn (`lax.map`), each chunk run with
+    `extra` copies of its last experiment appended; their results are dropped."""
+    n = _batch_size(batched)
+
+    def split(leaf):
+        chunks = leaf.reshape(n // k, k, *leaf.shape[1:])
+        copies = jnp.repeat(chunks[:, -1:], extra, axis=1)
+        return jnp.concatenate([chunks, copies], axis=1)
+
+    out = jax.lax.map(lambda args: jax.vmap(fn)(*args), jax.tree.map(split, batched))
+    return jax.tree.map(lambda leaf: leaf[:, :k].reshape(n, *leaf.shape[2:]), out)
 
 
 class Program:
@@ -104,10 +153,14 @@ class Program:
     def __init__(self, experiment, plan: Plan, strategies: list[str], devices=None):
         if len(strategies) != len(plan.groups):
             raise ValueError(f"need one strategy per group ({len(plan.groups)})")
-        for strategy in strategies:
-            parse_strategy(strategy)
         self.experiment, self.plan, self.strategies = experiment, plan, list(strategies)
         self.devices = list(devices or jax.devices())
+        for group, strategy in zip(plan.groups, strategies):
+            kind, k, extra = parse_strategy(strategy)
+            share = -(-group.size // len(self.devices))
+            if extra and kind == "chunk" and share % k:
+                raise ValueError(f"{strategy}: chunks of {k} do not divide the {share} "
+                                 f"experiments of group {group.name} on each device")
         self.mesh = Mesh(np.array(self.devices), (AXIS,))
         self.batched = NamedSharding(self.mesh, P(AXIS))
         self.replicated = NamedSharding(self.mesh, P())

@@ -13,7 +13,7 @@ from sweep_helpers import TINY_GRID_WORLD
 
 from jaxloc import config, results, sweep
 from jaxloc.experiments import grid_world
-from jaxloc.program import Program
+from jaxloc.program import Program, parse_strategy
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def reference(tiny_cfg):
     return run_program(tiny_cfg, "map")
 
 
-@pytest.mark.parametrize("strategy", ["vmap", "chunk2"])
+@pytest.mark.parametrize("strategy", ["vmap", "chunk2", "vmap+1", "chunk1+2"])
 def test_strategies_agree(tiny_cfg, reference, strategy):
     metrics, states = run_program(tiny_cfg, strategy)
     np.testing.assert_allclose(metrics, reference[0], rtol=1e-6, atol=1e-6)
@@ -161,6 +161,34 @@ def test_auto_chunks_divide_each_devices_share(tiny_cfg, monkeypatch):
         dataclasses.replace(g, cost_column=None) for g in plan.groups))
     assert program.auto_strategies(grid_world, unsorted, "cpu", n_devices=1)[-1] == "chunk4"
     assert program.auto_strategies(grid_world, plan, "gpu") == ["vmap"] * len(plan.groups)
+
+
+def test_auto_pads_batches_of_narrow_networks_to_whole_vectors(tiny_cfg):
+    from jaxloc import program
+
+    # One group per hidden size of 30 experiments (one training-log count): 15 per device.
+    cfg = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=30),
+                              grid=grid_world.GridSection(horizons=(1,), hidden=(20, 40),
+                                                          train_logs=(1,)))
+    plan = grid_world.make_plan(cfg)
+    assert [g.static.hidden for g in plan.groups] == [20, 40]
+    assert program.auto_strategies(grid_world, plan, "cpu", n_devices=2) == ["vmap+1", "vmap"]
+    assert program.auto_strategies(grid_world, plan, "cpu", n_devices=1) == ["vmap", "chunk15"]
+    narrow = plan.groups[0]
+    # Up to the next multiple of 8 where that adds at most one copy per 7 experiments.
+    assert [program.vector_padding(narrow, k) for k in (1, 5, 6, 7, 8, 12, 13, 14, 15, 16,
+                                                        17)] == [0, 0, 0, 1, 0, 0, 0, 2, 1, 0, 0]
+
+
+def test_padded_chunks_must_divide_each_devices_share(tiny_cfg):
+    plan = grid_world.make_plan(tiny_cfg)  # groups of 4 experiments: 2 per device
+    with pytest.raises(ValueError, match="chunks of 3 do not divide the 2 experiments"):
+        Program(grid_world, plan, ["chunk3+1"] * len(plan.groups))
+    for bad in ("map+1", "vmap+0", "chunk0", "chunk2+", "vmap1"):
+        with pytest.raises(ValueError, match="unknown batch strategy"):
+            parse_strategy(bad)
+    assert parse_strategy("chunk15+1") == ("chunk", 15, 1)
+    assert parse_strategy("vmap") == ("vmap", 0, 0)
 
 
 def test_devices_get_strided_shares_of_equal_cost():
