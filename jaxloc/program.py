@@ -86,7 +86,8 @@ NARROW_HIDDEN = 32
 def vector_padding(group, k: int) -> int:
     """Copies to add to a CPU batch of `k` experiments of `group` so that it compiles to
     vector code: up to the next multiple of `elman.LANES`, where that adds at most one
-    copy per 7 experiments (the measured gain outweighs it), for narrow networks only."""
+    copy per 7 experiments (the measured gain outweighs it), for groups whose
+    `static.hidden` is at most `NARROW_HIDDEN`."""
     if getattr(group.static, "hidden", NARROW_HIDDEN + 1) > NARROW_HIDDEN:
         return 0
     if k >= 2 * elman.LANES:
