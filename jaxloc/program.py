@@ -88,9 +88,8 @@ def vector_padding(group, k: int) -> int:
     vector code: up to the next multiple of `elman.LANES`, where that adds at most one
     copy per 7 experiments (the measured gain outweighs it), for groups whose
     `static.hidden` is at most `NARROW_HIDDEN`."""
-    if getattr(group.static, "hidden", NARROW_HIDDEN + 1) > NARROW_HIDDEN:
-        return 0
-    if k >= 2 * elman.LANES:
+    hidden = getattr(group.static, "hidden", None)
+    if hidden is None or hidden > NARROW_HIDDEN or k >= 2 * elman.LANES:
         return 0
     extra = -k % elman.LANES
     return extra if 7 * extra <= k else 0
