@@ -75,11 +75,10 @@ def uniform_span(group, n_devices: int) -> int:
     return int(np.gcd.reduce(np.append(changes, share)))
 
 
-# On the CPU, LLVM compiles a batch of small networks' kernels (sigmoids, deltas: the
-# hidden widths up to this one, zero-padded to whole vectors) to vector code across the
-# batch only when the batch is a multiple of `elman.LANES` or at least twice that; other
-# batches below 16 run scalar code, 1.12x-1.29x slower per experiment
-# (results/benchmarks/REPORT.md, *Why 15 experiments a device cost so much*).
+# On the CPU, the small kernels (sigmoids, deltas) of networks of up to this many hidden
+# units compile to vector code across the batch only when the batch is a multiple of
+# `elman.LANES` or at least twice that; other batches run scalar code, 1.12x-1.29x slower
+# per experiment (results/benchmarks/REPORT.md, *Padding the batches of narrow networks*).
 NARROW_HIDDEN = 32
 
 
