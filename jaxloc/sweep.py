@@ -57,7 +57,8 @@ def parse_args(argv):
     parser.add_argument("--force", action="store_true",
                         help="replace the results already in --out")
     parser.add_argument("--strategy", default="auto",
-                        help="batch strategy: auto (per platform), vmap, map or chunkK")
+                        help="batch strategy: auto (per platform), vmap, map or chunkK; "
+                             "vmap+E and chunkK+E add E padding copies to each batch")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
     return parser.parse_args(argv)
 
