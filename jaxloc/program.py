@@ -53,11 +53,16 @@ def parse_strategy(name: str) -> tuple[str, int, int]:
 CPU_CACHE_BUDGET = 512 * 1024
 
 
+def device_share(n: int, n_devices: int) -> int:
+    """Experiments each device holds of a group of `n`, padding included."""
+    return -(-n // n_devices)
+
+
 def device_order(n: int, n_devices: int) -> np.ndarray:
     """Which experiment sits at each position of the sharded batch axis: device `d` holds
     positions `[d * share, (d + 1) * share)`, filled with experiments `d, d + D, ...`;
     past the last experiment it is repeated (padding)."""
-    share = -(-n // n_devices)
+    share = device_share(n, n_devices)
     padded = np.minimum(np.arange(share * n_devices), n - 1)
     return padded.reshape(share, n_devices).T.reshape(-1)
 
@@ -66,7 +71,7 @@ def uniform_span(group, n_devices: int) -> int:
     """The largest batch size that never mixes values of `group.cost_column` on a device
     and divides each device's share: the gcd of the share and every position where the
     column changes value along a device's experiments."""
-    share = -(-group.size // n_devices)
+    share = device_share(group.size, n_devices)
     if group.cost_column is None:
         return share
     cost = group.rows[group.cost_column][device_order(group.size, n_devices)]
@@ -109,7 +114,7 @@ def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None
         row = jax.tree.map(lambda column: column[0], group.rows)
         state = jax.eval_shape(lambda r, g=group: experiment.init(g.static, r, plan.data), row)
         state_bytes = sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(state))
-        share = -(-group.size // n_devices)
+        share = device_share(group.size, n_devices)
         span = uniform_span(group, n_devices)
         fits = max(1, CPU_CACHE_BUDGET // state_bytes)
         k = max(d for d in range(1, min(fits, span) + 1) if span % d == 0)
@@ -156,7 +161,7 @@ class Program:
         self.devices = list(devices or jax.devices())
         for group, strategy in zip(plan.groups, strategies):
             kind, k, extra = parse_strategy(strategy)
-            share = -(-group.size // len(self.devices))
+            share = device_share(group.size, len(self.devices))
             if extra and kind == "chunk" and share % k:
                 raise ValueError(f"{strategy}: chunks of {k} do not divide the {share} "
                                  f"experiments of group {group.name} on each device")
