@@ -110,6 +110,13 @@ def test_cli_writes_control_outcomes_and_figures(tiny, tmp_path):
         for method in ("replay", "predictive"):
             assert 0 <= s[f"{method}_arrivals"] <= 3
             assert 0 <= s[f"{method}_first_corner_missed"] <= 3
+    # Replay does not use the network: one set of runs, counted once in the totals.
+    first, second = summary["per_seed"]
+    for what in ("arrivals", "collisions", "runs_with_collisions", "first_corner_missed"):
+        assert first[f"replay_{what}"] == second[f"replay_{what}"]
+        assert summary["totals"][f"replay_{what}"] == first[f"replay_{what}"]
+        assert summary["totals"][f"predictive_{what}"] == (first[f"predictive_{what}"]
+                                                           + second[f"predictive_{what}"])
     with np.load(out / "control.npz") as f:
         assert f["predictive_poses"].shape == (2, 3, 60, 3)
         # No step ends inside a wall.
@@ -129,6 +136,15 @@ def test_a_log_too_short_for_the_teacher_drive_is_refused(tmp_path, capsys):
     assert sweep.main(["sonar", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "robot.max_log_len (150) is too short for the teacher's drive" in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_horizon_longer_than_a_teacher_drive_is_refused(tmp_path, capsys):
+    path = tmp_path / "long.toml"
+    path.write_text(TINY_SONAR.replace("horizons = [1, 4]", "horizons = [1, 5000]"))
+    assert sweep.main(["sonar", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "a horizon of 5000 is longer than the shortest teacher drive" in err, err
     assert not (tmp_path / "o").exists()
 
 

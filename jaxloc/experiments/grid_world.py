@@ -139,7 +139,22 @@ def make_data(cfg: Config):
             data[f"{name}_x"], data[f"{name}_len"], data[f"{name}_index"] = x, length, index
         return data
 
-    return jax.jit(jax.vmap(one_seed))(jnp.arange(cfg.sweep.seeds))
+    data = jax.jit(jax.vmap(one_seed))(jnp.arange(cfg.sweep.seeds))
+    for name, path in path_of.items():
+        check_complete(cfg.world, name, data[f"{name}_index"], data[f"{name}_len"],
+                       len(paths[path]))
+    return data
+
+
+def check_complete(w: WorldSection, name: str, index, length, path_cells: int) -> None:
+    """Refuse teacher logs that `max_log_len` cut before the end of their path: a log
+    ends at the path's last cell (`index` there is `path_cells - 1`)."""
+    index, length = np.asarray(index), np.asarray(length)
+    last = np.take_along_axis(index, np.maximum(length - 1, 0)[..., None], axis=-1)[..., 0]
+    cut = int((last != path_cells - 1).sum())
+    require(cut == 0, f"world.max_log_len ({w.max_log_len}) cuts {cut} of {last.size} "
+            f"{name} logs before the end of their path (world.move_prob {w.move_prob}); "
+            "raise it")
 
 
 def trim_logs(data):

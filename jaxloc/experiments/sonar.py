@@ -71,7 +71,7 @@ class ControlSection:
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    sweep: common.SweepSection = common.SweepSection(seeds=10, chunk_passes=1000)
+    sweep: common.SweepSection = common.SweepSection(seeds=10)
     grid: GridSection = GridSection()
     training: common.TrainingSection = common.TrainingSection()
     abstraction: AbstractionSection = AbstractionSection()
@@ -140,6 +140,10 @@ def drive_routes(cfg: Config):
         for field, value in (("readings", readings), ("motor", motor), ("poses", poses),
                              ("collisions", collisions), ("len", length)):
             out[f"{name}_{field}"] = np.asarray(value)
+    shortest = min(int(out[f"{name}_len"]) for name in ROUTES)
+    require(max(cfg.grid.horizons) < shortest,
+            f"grid.horizons: a horizon of {max(cfg.grid.horizons)} is longer than the "
+            f"shortest teacher drive ({shortest} steps)")
     return out
 
 
@@ -254,8 +258,10 @@ def control_starts(cfg: Config) -> np.ndarray:
     return np.asarray(perturbed_starts(cfg.control, key, cfg.control.starts))
 
 
-def control_outcomes(cfg: Config, data, params) -> dict[str, np.ndarray]:
-    """Replay and predictive control of one network from every perturbed start."""
+def control_outcomes(cfg: Config, data, params, methods=("replay", "predictive")
+                     ) -> dict[str, np.ndarray]:
+    """Replay and/or predictive control of one network from every perturbed start (replay
+    does not use the network: `params` may then be None)."""
     c = cfg.control
     sp = sonar_params(cfg.robot)
     walls = jnp.asarray(hospital.walls())
@@ -274,12 +280,13 @@ def control_outcomes(cfg: Config, data, params) -> dict[str, np.ndarray]:
         return control.sonar_drive(k, start, walls, sp, first, policy, p_state, goal,
                                    c.arrive_radius, c.max_steps)
 
-    replay, replay_init = control.replay_policy(commands, data["training_len"])
-    predictive, predictive_init = control.predictive_policy(params, encoder, sp, c.lookahead)
+    policies = {"replay": lambda: control.replay_policy(commands, data["training_len"]),
+                "predictive": lambda: control.predictive_policy(params, encoder, sp,
+                                                                c.lookahead)}
     keys = jax.random.split(key, c.starts)
     out = {}
-    for name, policy, p_init in (("replay", replay, replay_init),
-                                 ("predictive", predictive, predictive_init)):
+    for name in methods:
+        policy, p_init = policies[name]()
         poses, collided, arrived_at = jax.jit(jax.vmap(
             lambda s, k, policy=policy, p_init=p_init: drive(policy, p_init, s, k)))(starts, keys)
         near_leg = jnp.linalg.norm(poses[..., :2] - second_leg[None, None, :], axis=-1)
@@ -311,9 +318,10 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
     params_all = states[index]["params"]
     data = plan.data
     arrays, summary = {}, {"network": {"horizon": n, "hidden": h}, "per_seed": []}
+    replay = control_outcomes(cfg, data, None, methods=("replay",))  # the same for every seed
     for seed in range(plan.groups[index].size):
         params = jax.tree.map(lambda a, s=seed: jnp.asarray(a[s]), params_all)
-        outcome = control_outcomes(cfg, data, params)
+        outcome = {**replay, **control_outcomes(cfg, data, params, methods=("predictive",))}
         errors = online_errors(data, params)
         for k, v in {**outcome, **errors}.items():
             arrays.setdefault(k, []).append(v)
@@ -341,7 +349,9 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
         stacked[f"route_{name}"] = waypoints
     summary["starts"], summary["lookahead"] = cfg.control.starts, cfg.control.lookahead
     per_seed = summary["per_seed"]
-    summary["totals"] = {k: sum(s[k] for s in per_seed) for k in per_seed[0]
+    # Replay's counts are those of one set of runs, repeated in every seed's entry.
+    summary["totals"] = {k: per_seed[0][k] if k.startswith("replay") else
+                         sum(s[k] for s in per_seed) for k in per_seed[0]
                          if k.endswith(("arrivals", "collisions", "first_corner_missed"))}
     summary["abstraction_final_error"] = float(np.asarray(data["abstraction_curve"])[-1])
     results.atomic_write_npz(out / "control.npz", **stacked)
