@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import re
 import statistics
 import sys
@@ -49,7 +50,7 @@ import numpy_reference  # noqa: E402
 from jaxloc import elman  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world, sonar  # noqa: E402
-from jaxloc.program import Program, auto_strategies, parse_strategy  # noqa: E402
+from jaxloc.program import Program, auto_strategies, check_strategies, parse_strategy  # noqa: E402
 
 TRAIN_LOGS = (1, 10, 100)
 
@@ -246,6 +247,12 @@ def benchmark(args) -> dict:
     plan = world.make_plan(args.seeds, args.passes)
     groups = {(g.static.hidden, g.static.horizon): g for g in plan.groups}
     counts, rows = args.devices, []
+    for (hidden, horizon), strategy, count in itertools.product(args.shapes, args.strategies,
+                                                                counts):
+        try:  # before anything compiles
+            check_strategies(one_group_plan(plan, groups[(hidden, horizon)]), [strategy], count)
+        except ValueError as err:
+            raise SystemExit(f"error: --strategies: {err}") from None
     for hidden, horizon in args.shapes:
         timings = time_shape(world, plan, groups[(hidden, horizon)], args.strategies,
                              args.repeats, counts)
@@ -406,8 +413,15 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
 
 def parse_shape(text: str) -> tuple[int, int]:
     """`"80x10"` -> `(80, 10)` (hidden x horizon)."""
-    hidden, horizon = text.lower().split("x")
-    return int(hidden), int(horizon)
+    try:
+        hidden, horizon = text.lower().split("x")
+        return int(hidden), int(horizon)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a HIDDENxHORIZON shape: {text!r}") from None
+
+
+def parse_shapes(text: str) -> list[tuple[int, int]]:
+    return [parse_shape(s) for s in text.split(",")]
 
 
 def add_world_arguments(parser: argparse.ArgumentParser, smoke: str) -> None:
@@ -418,7 +432,7 @@ def add_world_arguments(parser: argparse.ArgumentParser, smoke: str) -> None:
     parser.add_argument("--smoke", action="store_true",
                         help=f"seconds: {smoke} (writes to a temporary folder unless --out)")
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--shapes", type=lambda t: [parse_shape(s) for s in t.split(",")],
+    parser.add_argument("--shapes", type=parse_shapes,
                         help="comma-separated HIDDENxHORIZON (default: all six of the world)")
     parser.add_argument("--seeds", type=common.positive_int,
                         help="seeds (grid world: per training-log count; default 10)")

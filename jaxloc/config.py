@@ -75,6 +75,8 @@ def _merge(base: dict, override: dict) -> dict:
 def load(path: Path, cls, quick: bool = False):
     """Read `path` into an instance of the dataclass `cls` (the `[quick]` profile if asked)."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"sweep file {path} is a folder")
     if not path.is_file():
         raise ConfigError(f"sweep file {path} does not exist")
     try:
@@ -84,10 +86,11 @@ def load(path: Path, cls, quick: bool = False):
     quick_table = table.pop("quick", {})
     if not isinstance(quick_table, dict):
         raise ConfigError(f"[quick] in {path} must be a table")
+    if quick and not quick_table:  # else --quick would silently run the full protocol
+        raise ConfigError(f"--quick: {path} has no [quick] profile")
+    config = _build(cls, table, "")  # first: another sweep's file fails on its own keys
     _build(cls, quick_table, "quick")  # reject unknown keys even when not used
-    if quick:
-        table = _merge(table, quick_table)
-    return _build(cls, table, "")
+    return _build(cls, _merge(table, quick_table), "") if quick else config
 
 
 def from_dict(cls, table: dict):

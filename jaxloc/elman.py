@@ -159,7 +159,10 @@ def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
     return grads, hidden, loss
 
 
-LOOP_STEPS = 2  # steps per iteration of the loop in `train_pass`
+# Steps per iteration of the loop in `train_pass`. Fixed: two weight buffers take turns,
+# so `two_steps` is written out for exactly two; the name keeps the index arithmetic
+# and `benchmarks/profile.py` readable.
+LOOP_STEPS = 2
 LANES = 8  # float32 values in a 256-bit vector register: `train_pass` pads widths to it
 
 

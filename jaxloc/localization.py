@@ -19,6 +19,7 @@ data (same seeds, same keys) and writes to `DIR` (default `SOURCE/localization`)
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -285,7 +286,7 @@ def main(argv=None) -> int:
     results.atomic_write_bytes(out / "probe.md", markdown(table).encode())
     results.atomic_write_npz(out / "steps.npz", **traces)
     results.atomic_write_json(out / "provenance.json", results.provenance(
-        "python -m jaxloc.localization " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "python -m jaxloc.localization " + shlex.join(argv if argv is not None else sys.argv[1:]),
         time.perf_counter() - started, source=str(args.source)))
     from jaxloc.localization_figures import plot_localization
 

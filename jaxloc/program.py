@@ -124,6 +124,17 @@ def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None
     return strategies
 
 
+def check_strategies(plan: Plan, strategies: list[str], n_devices: int) -> None:
+    """Raise `ValueError` for a strategy that cannot run its group: a padded chunk must
+    divide each device's share, since the padding copies are appended per chunk."""
+    for group, strategy in zip(plan.groups, strategies):
+        kind, k, extra = parse_strategy(strategy)
+        share = device_share(group.size, n_devices)
+        if extra and kind == "chunk" and share % k:
+            raise ValueError(f"{strategy}: chunks of {k} do not divide the {share} "
+                             f"experiments of group {group.name} on each device")
+
+
 def _apply(strategy: str, fn, *batched):
     kind, k, extra = parse_strategy(strategy)
     if extra:
@@ -159,12 +170,7 @@ class Program:
             raise ValueError(f"need one strategy per group ({len(plan.groups)})")
         self.experiment, self.plan, self.strategies = experiment, plan, list(strategies)
         self.devices = list(devices or jax.devices())
-        for group, strategy in zip(plan.groups, strategies):
-            kind, k, extra = parse_strategy(strategy)
-            share = device_share(group.size, len(self.devices))
-            if extra and kind == "chunk" and share % k:
-                raise ValueError(f"{strategy}: chunks of {k} do not divide the {share} "
-                                 f"experiments of group {group.name} on each device")
+        check_strategies(plan, strategies, len(self.devices))
         self.mesh = Mesh(np.array(self.devices), (AXIS,))
         self.batched = NamedSharding(self.mesh, P(AXIS))
         self.replicated = NamedSharding(self.mesh, P())

@@ -30,6 +30,12 @@ REPO = Path(__file__).resolve().parent.parent
 RESULT_FILES = ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json")
 
 
+def default_folder(sweep_file: Path, quick: bool) -> Path:
+    """Where a sweep run writes unless told otherwise: `results/` and the sweep file's name
+    (`sweeps/sonar_reduced.toml`: `results/sonar_reduced`), its `quick/` for `--quick`."""
+    return REPO / "results" / Path(sweep_file).stem / ("quick" if quick else "")
+
+
 def source_folder(folder: str | Path) -> Path:
     """The folder of a run that another sweep reads: a relative path is taken from the
     repository, where the sweeps write by default."""

@@ -51,11 +51,13 @@ def parse_args(argv):
                         help="the [quick] profile of the sweep file (minutes, not hours)")
     parser.add_argument("--config", type=Path, help="sweep file (default sweeps/NAME.toml)")
     parser.add_argument("--out", type=Path,
-                        help="results folder (default results/NAME, or results/NAME/quick)")
+                        help="results folder (default results/ and the sweep file's name, "
+                             "e.g. results/grid_world, or results/grid_world/quick)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its newest checkpoint")
     parser.add_argument("--force", action="store_true",
-                        help="replace the results already in --out")
+                        help="replace the results already in --out (they are deleted as "
+                             "the run starts)")
     parser.add_argument("--strategy", default="auto",
                         help="batch strategy: auto (per platform), vmap, map or chunkK; "
                              "vmap+E and chunkK+E add E padding copies to each batch")
@@ -80,10 +82,13 @@ def resolve(args):
     path = args.config or SWEEPS / f"{args.name}.toml"
     cfg = config_lib.load(path, experiment.Config, quick=args.quick)
     experiment.validate(cfg)
-    out = args.out or results.REPO / "results" / args.name / ("quick" if args.quick else "")
+    out = args.out or results.default_folder(path, args.quick)
     out = out.resolve()
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
+    blocking = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise UsageError(f"--out {out}: {blocking} is a file, not a folder")
     held = [f for f in (*result_files(experiment), "checkpoints") if (out / f).exists()]
     if args.resume:
         if not (out / "checkpoints").is_dir() or not (out / "config.json").is_file():
@@ -105,20 +110,91 @@ def result_files(experiment) -> tuple[str, ...]:
     return (*results.RESULT_FILES, *getattr(experiment, "EXTRA_FILES", ()))
 
 
-def run(args, command: str) -> Path:
+class Interrupted(Exception):
+    """Ctrl-C during a run; the message says how to go on."""
+
+
+def interrupted_message(argv: list[str], saved_chunks: int | None, n_chunks: int) -> str:
+    """How to go on after an interrupt, given the chunks the checkpoints in `--out` hold
+    for this run (None: the run has not changed `--out`)."""
+    if saved_chunks is None:
+        return "interrupted: nothing was lost; run the same command again"
+    if saved_chunks == 0:
+        return ("interrupted before the first chunk was checkpointed: nothing to resume; "
+                "run the same command with --force to start again")
+    again = [a for a in argv if a != "--force"] + ([] if "--resume" in argv else ["--resume"])
+    return (f"interrupted with {saved_chunks} of {n_chunks} chunks checkpointed: continue "
+            f"with python -m jaxloc.sweep {shlex.join(again)}")
+
+
+def run(args, argv: list[str]) -> Path:
     experiment, cfg, out = resolve(args)
     import jax
     from tqdm import tqdm
 
-    from jaxloc.program import Program, auto_strategies
+    from jaxloc.program import Program, auto_strategies, check_strategies
 
     started = time.perf_counter()
     plan = experiment.make_plan(cfg)
     platform_name = jax.devices()[0].platform
     strategies = (auto_strategies(experiment, plan, platform_name) if args.strategy == "auto"
                   else [args.strategy] * len(plan.groups))
+    try:
+        check_strategies(plan, strategies, len(jax.devices()))
+    except ValueError as err:
+        raise UsageError(f"--strategy {err}") from None
     program = Program(experiment, plan, strategies)
+    n_chunks = plan.passes // plan.chunk_passes
+    # Chunks the checkpoints in `out` hold for this run: None while a resumed run has not
+    # yet restored (its old checkpoints stand), 0 once a new run may have written there.
+    saved = None if args.resume else 0
+    try:
+        states, metrics, first_chunk, checkpoints = start(args, experiment, cfg, out, program)
+        saved = first_chunk
+        compile_seconds = program.compile(states)
+        faults_seen: set = set()
+        per_chunk = program.evals_per_chunk
+        train_started = time.perf_counter()
+        with tqdm(total=plan.passes, initial=first_chunk * plan.chunk_passes, unit=plan.unit,
+                  desc=f"{args.name} ({sum(program.sizes)} experiments)", mininterval=5,
+                  file=sys.stderr) as bar:  # closed before an interrupt's message
+            for chunk in range(first_chunk, n_chunks):
+                states, values = program.chunk(states, chunk * per_chunk)
+                for m, v in zip(metrics, values):
+                    m[:, chunk * per_chunk:(chunk + 1) * per_chunk] = v
+                report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
+                checkpoints.save(chunk + 1, {"states": program.to_host(states),
+                                             "metrics": metrics, "next_chunk": np.array(chunk + 1)})
+                saved = chunk + 1
+                bar.update(plan.chunk_passes)
+        checkpoints.close()
+        train_seconds = time.perf_counter() - train_started
 
+        if hasattr(experiment, "finish"):  # work on the final networks (e.g. control rollouts)
+            experiment.finish(cfg, plan, program.to_host(states), out)
+        write_results(out, plan, metrics)
+        provenance = results.provenance(
+            "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started,
+            resumed_from_chunk=first_chunk if args.resume else None,
+            devices=[str(d) for d in program.devices],
+            strategies={g.name: s for g, s in zip(plan.groups, strategies)},
+            experiments=sum(program.sizes), compile_seconds=round(compile_seconds, 2),
+            run_seconds=round(train_seconds, 2))
+        results.atomic_write_json(out / "provenance.json", provenance)
+        if not args.no_figures:
+            from jaxloc import plots
+
+            plots.plot_sweep(args.name, out)
+    except KeyboardInterrupt:
+        raise Interrupted(interrupted_message(argv, saved, n_chunks)) from None
+    return out
+
+
+def start(args, experiment, cfg, out: Path, program):
+    """Prepare `out` (replacing its results with `--force`, writing `config.json`) and the
+    states to train from: `(states, metrics, first_chunk, checkpoints)`, restored from the
+    newest checkpoint with `--resume`."""
+    plan = program.plan
     if args.force:
         for name in (*result_files(experiment), "checkpoints", "figures"):
             target = out / name
@@ -126,45 +202,24 @@ def run(args, command: str) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     if not args.resume:
         results.atomic_write_json(out / "config.json", config_lib.to_dict(cfg))
-
-    n_chunks = plan.passes // plan.chunk_passes
-    per_chunk = program.evals_per_chunk
     metrics = [np.full((g.size, plan.n_evals, len(plan.metric_names)), np.nan, np.float32)
                for g in plan.groups]
     states = program.init()
     checkpoints = Checkpoints(out / "checkpoints")
-    first_chunk = 0
-    if args.resume:
-        target = {"states": program.to_host(states), "metrics": metrics,
-                  "next_chunk": np.array(0)}
-        try:
-            restored = checkpoints.restore_latest(target)
-        except NoCheckpointError as err:
-            raise UsageError(f"--resume: {err}") from None
-        states = program.to_device(restored["states"])
-        metrics = [np.asarray(m) for m in restored["metrics"]]
-        first_chunk = int(restored["next_chunk"])
+    if not args.resume:
+        return states, metrics, 0, checkpoints
+    target = {"states": program.to_host(states), "metrics": metrics, "next_chunk": np.array(0)}
+    try:
+        restored = checkpoints.restore_latest(target)
+    except NoCheckpointError as err:
+        raise UsageError(f"--resume: {err}") from None
+    metrics = [np.asarray(m) for m in restored["metrics"]]
+    return (program.to_device(restored["states"]), metrics, int(restored["next_chunk"]),
+            checkpoints)
 
-    compile_seconds = program.compile(states)
-    faults_seen: set = set()
-    bar = tqdm(total=plan.passes, initial=first_chunk * plan.chunk_passes, unit=plan.unit,
-               desc=f"{args.name} ({sum(program.sizes)} experiments)", mininterval=5,
-               file=sys.stderr)
-    train_started = time.perf_counter()
-    for chunk in range(first_chunk, n_chunks):
-        states, values = program.chunk(states, chunk * per_chunk)
-        for m, v in zip(metrics, values):
-            m[:, chunk * per_chunk:(chunk + 1) * per_chunk] = v
-        report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
-        checkpoints.save(chunk + 1, {"states": program.to_host(states), "metrics": metrics,
-                                     "next_chunk": np.array(chunk + 1)})
-        bar.update(plan.chunk_passes)
-    bar.close()
-    checkpoints.close()
-    train_seconds = time.perf_counter() - train_started
 
-    if hasattr(experiment, "finish"):  # work on the final networks (e.g. control rollouts)
-        experiment.finish(cfg, plan, program.to_host(states), out)
+def write_results(out: Path, plan, metrics) -> None:
+    """`metrics.npz` and its summary (`summary.json`, `summary.md`)."""
     arrays = results.metrics_arrays(
         np.concatenate(metrics), plan.metric_names,
         plan.eval_every * np.arange(1, plan.n_evals + 1),
@@ -174,19 +229,6 @@ def run(args, command: str) -> Path:
     summary = results.summarize(arrays)
     results.atomic_write_json(out / "summary.json", summary)
     results.atomic_write_bytes(out / "summary.md", results.summary_markdown(summary).encode())
-    provenance = results.provenance(
-        command, time.perf_counter() - started,
-        resumed_from_chunk=first_chunk if args.resume else None,
-        devices=[str(d) for d in program.devices],
-        strategies={g.name: s for g, s in zip(plan.groups, strategies)},
-        experiments=sum(program.sizes), compile_seconds=round(compile_seconds, 2),
-        run_seconds=round(train_seconds, 2))
-    results.atomic_write_json(out / "provenance.json", provenance)
-    if not args.no_figures:
-        from jaxloc import plots
-
-        plots.plot_sweep(args.name, out)
-    return out
 
 
 def report_faults(plan, metrics, filled: int, seen: set, bar) -> None:
@@ -204,12 +246,15 @@ def main(argv=None) -> int:
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
         args = parse_args(argv)
-        out = run(args, "python -m jaxloc.sweep " + shlex.join(argv))
+        out = run(args, argv)
     except (ConfigError, UsageError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted: continue with the same command plus --resume", file=sys.stderr)
+    except KeyboardInterrupt:  # before the run started writing
+        print(interrupted_message(argv, None, 0), file=sys.stderr)
+        return 130
+    except Interrupted as err:
+        print(err, file=sys.stderr)
         return 130
     print(f"results in {out}")
     return 0

@@ -5,6 +5,8 @@ from sweep_helpers import TINY_GRID_WORLD
 
 from jaxloc import sweep
 
+SWEEPS = sweep.SWEEPS
+
 
 def edit(text, old, new):
     assert old in text, old
@@ -18,6 +20,9 @@ CASES = [
     ("resume-and-force", None, ["--resume", "--force"], "exclude each other"),
     ("resume-nothing", None, ["--resume"], "holds no checkpointed run"),
     ("missing-file", None, ["--config", "/nonexistent/sweep.toml"], "does not exist"),
+    ("folder-as-file", None, ["--config", "/"], "sweep file / is a folder"),
+    ("another-sweeps-file", None, ["--config", str(SWEEPS / "sonar.toml")],
+     "unknown key 'abstraction' in the top level"),
     ("unknown-option", None, ["--fast"], "unrecognized arguments: --fast"),
     ("unknown-key", ("seeds = 2", "seeds = 2\nseedz = 3"), [], "unknown key 'seedz' in [sweep]"),
     ("unknown-section", ("[grid]", "[gird]\n[grid]"), [], "unknown key 'gird'"),
@@ -44,6 +49,11 @@ CASES = [
     ("tiny-world", ("[eval]", "[world]\nsize = 8\n[eval]"), [], "leaves a 8x8 grid"),
     ("short-logs", ("[eval]", "[world]\nmax_log_len = 100\n[eval]"), [],
      "world.max_log_len (100) is shorter than the original path"),
+    ("cut-logs", ("[eval]", "[world]\nmax_log_len = 152\n[eval]"), [],
+     "world.max_log_len (152) cuts"),
+    ("quick-without-profile", ("[quick.sweep]\npasses = 20", ""), ["--quick"],
+     "has no [quick] profile"),
+    ("padded-chunk-not-dividing", None, ["--strategy", "chunk3+1"], "chunks of 3 do not divide"),
     ("bad-toml", ("seeds = 2", "seeds = = 2"), [], "is not valid TOML"),
     ("infinite-float", ("lr = 0.01", "lr = inf"), [], "training.lr must be a finite number"),
     ("nan-float", ("[eval]", "[world]\nblur_sigma = nan\n[eval]"), [],
@@ -87,6 +97,16 @@ def test_existing_results_are_never_overwritten(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
 
 
+def test_out_below_a_file_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)
+    (tmp_path / "file").write_text("precious")
+    assert sweep.main(["grid_world", "--config", str(cfg), "--out",
+                       str(tmp_path / "file" / "out")]) == 2
+    assert "file is a file, not a folder" in capsys.readouterr().err
+    assert (tmp_path / "file").read_text() == "precious"
+
+
 def resume_over(tmp_path, config_json: str) -> int:
     """`--resume` of the tiny sweep into a folder with checkpoints and `config_json`."""
     cfg = tmp_path / "sweep.toml"
@@ -116,3 +136,18 @@ def test_resume_with_an_unreadable_config_json_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "config.json is unreadable" in err, err
     assert (tmp_path / "out" / "config.json").read_text() == '{"sweep": '
+
+
+def test_a_sweep_file_given_with_config_writes_to_its_own_folder(tmp_path):
+    """`--config sweeps/sonar_reduced.toml` must not write into (or `--force` away) the
+    paper run in `results/sonar`."""
+    from jaxloc import results
+
+    cfg = tmp_path / "my_sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)
+    # `--force` so that resolve (which writes and deletes nothing) ignores runs already there.
+    for extra, folder in (([], "my_sweep"), (["--quick"], "my_sweep/quick")):
+        args = sweep.parse_args(["grid_world", "--config", str(cfg), "--force", *extra])
+        assert sweep.resolve(args)[2] == (results.REPO / "results" / folder).resolve()
+    _, _, out = sweep.resolve(sweep.parse_args(["grid_world", "--quick", "--force"]))
+    assert out == (results.REPO / "results" / "grid_world" / "quick").resolve()

@@ -50,7 +50,7 @@ def test_points_have_positive_times(result):
     expected = {"batch": s["batches"], "length": s["lengths"], "hidden": s["hiddens"],
                 "devices": [1, 2]}
     for name, sweep in result["sweeps"].items():
-        assert [p[name if name != "devices" else "devices"] for p in sweep["points"]] == \
+        assert [p[name] for p in sweep["points"]] == \
             list(expected[name])
         for p in sweep["points"]:
             for key in ("compile_seconds", "first_run_seconds", "seconds_per_pass",

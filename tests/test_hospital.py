@@ -388,7 +388,7 @@ def test_gymnax_style_reset_and_step():
     assert state.pose.dtype == jnp.float32 and info == {}
 
 
-def test_map_figure_is_written_without_jax(tmp_path, teacher_logs):
+def test_map_figure_is_written_by_a_module_that_needs_no_jax(tmp_path, teacher_logs):
     trajectories = {name: [log[:n, :2] for log, n in zip(logs[2][:2], logs[4][:2])]
                     for name, logs in teacher_logs.items()}
     path = plot_hospital_map(WALLS, ROUTES, trajectories, tmp_path / "sub" / "map.png",

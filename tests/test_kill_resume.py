@@ -1,16 +1,19 @@
-"""A sweep killed with SIGKILL at a random point resumes to bit-identical results."""
+"""A sweep killed with SIGKILL at a random point resumes to bit-identical results; after
+Ctrl-C it prints the command that goes on."""
 
 import os
 import random
+import shlex
 import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
+import pytest
 from sweep_helpers import TINY_GRID_WORLD
 
-from jaxloc import sweep
+from jaxloc import program, sweep
 
 # Six chunks of 400 passes (about a second each): the kill lands well before the end.
 SIX_CHUNKS = TINY_GRID_WORLD.replace("passes = 40", "passes = 2400").replace(
@@ -34,7 +37,9 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     assert sweep.main(sweep_command(cfg, reference)[3:]) == 0
 
     out = tmp_path / "killed"
-    rng = random.Random()
+    seed = random.randrange(2**32)
+    print(f"kill point seed {seed}")  # shown when the test fails, to replay that kill point
+    rng = random.Random(seed)
     wait_for = rng.randint(1, 3)  # checkpoints written before the kill
     process = subprocess.Popen(sweep_command(cfg, out), stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
@@ -52,3 +57,50 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"],
                                   np.load(reference / "metrics.npz")["metrics"])
     assert sorted(int(p.name) for p in checkpoints(out)) == [4, 5, 6]  # old ones pruned
+
+
+def interrupt_at_chunk(monkeypatch, number: int) -> None:
+    """Make the `number`-th chunk of the next run raise KeyboardInterrupt (Ctrl-C)."""
+    real, calls = program.Program.chunk, []
+
+    def chunk(self, states, first_eval):
+        calls.append(first_eval)
+        if len(calls) == number:
+            raise KeyboardInterrupt
+        return real(self, states, first_eval)
+
+    monkeypatch.setattr(program.Program, "chunk", chunk)
+
+
+@pytest.mark.parametrize("force", [False, True])
+def test_ctrl_c_prints_the_command_that_continues(tmp_path, monkeypatch, capsys, force):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)  # two chunks
+    reference = tmp_path / "reference"
+    assert sweep.main(sweep_command(cfg, reference)[3:]) == 0
+    out = tmp_path / "out"
+    first = sweep_command(cfg, out)[3:] + (["--force"] if force else [])
+    with monkeypatch.context() as patch:
+        interrupt_at_chunk(patch, 2)
+        assert sweep.main(first) == 130
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    prefix = "interrupted with 1 of 2 chunks checkpointed: continue with python -m jaxloc.sweep "
+    assert err.startswith(prefix), err
+    again = shlex.split(err[len(prefix):])
+    assert "--resume" in again and "--force" not in again
+    assert sweep.main(again) == 0
+    np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"],
+                                  np.load(reference / "metrics.npz")["metrics"])
+
+
+def test_ctrl_c_before_the_first_checkpoint_says_to_start_over(tmp_path, monkeypatch, capsys):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)
+    command = sweep_command(cfg, tmp_path / "out")[3:]
+    with monkeypatch.context() as patch:
+        interrupt_at_chunk(patch, 1)
+        assert sweep.main(command) == 130
+    err = capsys.readouterr().err
+    assert "nothing to resume; run the same command with --force" in err, err
+    assert sweep.main(command) == 2  # config.json is there: a plain rerun is refused
+    assert sweep.main(command + ["--force"]) == 0

@@ -198,7 +198,7 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path)
         program = Program(grid_world_rl, plan, [strategy] * len(plan.groups))
         states, chunks = program.init(), []
         for chunk in range(3):
-            states, values = program.chunk(states, chunk)
+            states, values = program.chunk(states, chunk * program.evals_per_chunk)
             chunks.append(np.concatenate(values))
         np.testing.assert_allclose(np.concatenate(chunks, axis=1), saved["metrics"],
                                    rtol=1e-6, atol=1e-6)

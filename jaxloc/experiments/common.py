@@ -192,8 +192,7 @@ def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
         words.append(f"--config {shown(sweep_file)}")
     if quick:
         words.append("--quick")
-    default_out = results.REPO / "results" / sweep_name / ("quick" if quick else "")
-    if folder != default_out.resolve():
+    if folder != results.default_folder(sweep_file, quick).resolve():
         words.append(f"--out {shown(folder)}")
     return " ".join(words)
 
