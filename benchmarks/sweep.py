@@ -272,14 +272,14 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
     fused one is the reference for the differences."""
     plan = grid_world.make_plan(cfg)
     platform = jax.devices()[0].platform
-    variants = [prepare("fused", grid_world, [plan], "auto", platform)]
     padded = padded_plan(plan)
     for strategy in [] if args.fused_only else args.padded_strategies:
-        if strategy != "auto":
+        if strategy != "auto":  # before anything compiles
             try:
                 check_strategies(padded, [strategy], len(jax.devices()))
             except ValueError as err:
                 raise SystemExit(f"error: --padded-strategies: {err}") from None
+    variants = [prepare("fused", grid_world, [plan], "auto", platform)]
     if not args.fused_only:
         variants.append(prepare("per_configuration", grid_world,
                                 per_configuration_plans(plan), "auto", platform))

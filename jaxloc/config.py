@@ -87,7 +87,7 @@ def load(path: Path, cls, quick: bool = False):
     if not isinstance(quick_table, dict):
         raise ConfigError(f"[quick] in {path} must be a table")
     if quick and not quick_table:  # else --quick would silently run the full protocol
-        raise ConfigError(f"--quick: {path} has no [quick] profile")
+        raise ConfigError(f"{path} has no [quick] profile")
     config = _build(cls, table, "")  # first: another sweep's file fails on its own keys
     _build(cls, quick_table, "quick")  # reject unknown keys even when not used
     return _build(cls, _merge(table, quick_table), "") if quick else config

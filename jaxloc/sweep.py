@@ -39,6 +39,10 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, **kwargs):
+        # No abbreviations: the command printed after Ctrl-C edits the flags by name.
+        super().__init__(allow_abbrev=False, **kwargs)
+
     def error(self, message):
         raise UsageError(f"{message} (see python -m jaxloc.sweep --help)")
 
@@ -120,8 +124,9 @@ def interrupted_message(argv: list[str], saved_chunks: int | None, n_chunks: int
     if saved_chunks is None:
         return "interrupted: nothing was lost; run the same command again"
     if saved_chunks == 0:
+        force = "" if "--force" in argv else " with --force"
         return ("interrupted before the first chunk was checkpointed: nothing to resume; "
-                "run the same command with --force to start again")
+                f"run the same command{force} to start again")
     again = [a for a in argv if a != "--force"] + ([] if "--resume" in argv else ["--resume"])
     return (f"interrupted with {saved_chunks} of {n_chunks} chunks checkpointed: continue "
             f"with python -m jaxloc.sweep {shlex.join(again)}")
@@ -148,6 +153,7 @@ def run(args, argv: list[str]) -> Path:
     # Chunks the checkpoints in `out` hold for this run: None while a resumed run has not
     # yet restored (its old checkpoints stand), 0 once a new run may have written there.
     saved = None if args.resume else 0
+    checkpoints = None
     try:
         states, metrics, first_chunk, checkpoints = start(args, experiment, cfg, out, program)
         saved = first_chunk
@@ -186,6 +192,8 @@ def run(args, argv: list[str]) -> Path:
 
             plots.plot_sweep(args.name, out)
     except KeyboardInterrupt:
+        if checkpoints is not None:
+            checkpoints.close()  # a save in flight finishes, rather than failing at exit
         raise Interrupted(interrupted_message(argv, saved, n_chunks)) from None
     return out
 

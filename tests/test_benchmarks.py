@@ -220,6 +220,21 @@ def test_a_count_below_one_is_refused_before_any_work(script, option, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+# Smoke batches: train_step 6 experiments a device, sweep's padded group 4.
+@pytest.mark.parametrize("script, option, strategy", [("train_step", "--strategies", "chunk4+1"),
+                                                      ("sweep", "--padded-strategies", "chunk3+1")])
+def test_a_padded_chunk_that_does_not_divide_is_refused_before_compiling(script, option,
+                                                                         strategy, tmp_path):
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke", option,
+                           strategy, "--out", str(tmp_path / "out")], cwd=REPO,
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    k = strategy[len("chunk"):-len("+1")]
+    assert proc.returncode == 1, proc.stderr
+    assert f"error: {option}: {strategy}: chunks of {k} do not divide" in proc.stderr
+    assert "compiled" not in proc.stdout  # sweep.py reports each variant it compiles
+    assert not any((tmp_path / "out").iterdir())
+
+
 def test_smoke_never_writes_into_results(tmp_path):
     common = _load_common()
     with pytest.raises(SystemExit):

@@ -104,3 +104,20 @@ def test_ctrl_c_before_the_first_checkpoint_says_to_start_over(tmp_path, monkeyp
     assert "nothing to resume; run the same command with --force" in err, err
     assert sweep.main(command) == 2  # config.json is there: a plain rerun is refused
     assert sweep.main(command + ["--force"]) == 0
+
+
+def test_the_interrupt_message_in_each_phase():
+    argv = ["grid_world", "--out", "r", "--force"]
+    # A resumed run before it restored, or a run stopped before it changed --out.
+    assert "nothing was lost; run the same command again" in sweep.interrupted_message(
+        argv, None, 4)
+    assert sweep.interrupted_message(["grid_world"], 0, 4).endswith(
+        "run the same command with --force to start again")
+    assert sweep.interrupted_message(argv, 0, 4).endswith("run the same command to start again")
+    assert sweep.interrupted_message(argv, 3, 4) == (
+        "interrupted with 3 of 4 chunks checkpointed: continue with python -m jaxloc.sweep "
+        "grid_world --out r --resume")
+    assert sweep.interrupted_message(["grid_world", "--resume"], 2, 4).endswith(
+        "grid_world --resume")  # not twice
+    with pytest.raises(sweep.UsageError):  # so the printed command can drop --force by name
+        sweep.parse_args(["grid_world", "--forc"])

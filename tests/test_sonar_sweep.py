@@ -144,7 +144,7 @@ def test_a_horizon_longer_than_a_teacher_drive_is_refused(tmp_path, capsys):
     path.write_text(TINY_SONAR.replace("horizons = [1, 4]", "horizons = [1, 5000]"))
     assert sweep.main(["sonar", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "a horizon of 5000 is longer than the shortest teacher drive" in err, err
+    assert "a horizon of 5000 needs teacher drives longer than that" in err, err
     assert not (tmp_path / "o").exists()
 
 

@@ -142,8 +142,8 @@ def drive_routes(cfg: Config):
             out[f"{name}_{field}"] = np.asarray(value)
     shortest = min(int(out[f"{name}_len"]) for name in ROUTES)
     require(max(cfg.grid.horizons) < shortest,
-            f"grid.horizons: a horizon of {max(cfg.grid.horizons)} is longer than the "
-            f"shortest teacher drive ({shortest} steps)")
+            f"grid.horizons: a horizon of {max(cfg.grid.horizons)} needs teacher drives "
+            f"longer than that; the shortest has {shortest} steps")
     return out
 
 
