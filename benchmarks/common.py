@@ -121,6 +121,17 @@ def check_finite(obj, where: str = "result") -> None:
         raise ValueError(f"{where} is {obj}")
 
 
+def refuse_unrunnable(plan, strategy: str, n_devices: int, option: str) -> None:
+    """Exit with one line naming `option` when `strategy` cannot run `plan`'s groups on
+    `n_devices` (`program.check_strategies`); called before anything compiles."""
+    from jaxloc.program import check_strategies
+
+    try:
+        check_strategies(plan, [strategy] * len(plan.groups), n_devices)
+    except ValueError as err:
+        raise SystemExit(f"error: {option}: {err}") from None
+
+
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence]) -> str:
     """A GitHub Markdown table; floats are printed with 3 significant digits or more."""
     def cell(value) -> str:

@@ -49,7 +49,7 @@ from jaxloc import control, elman  # noqa: E402
 from jaxloc.envs import grid_world as env  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world  # noqa: E402
-from jaxloc.program import Program, auto_strategies, check_strategies  # noqa: E402
+from jaxloc.program import Program, auto_strategies  # noqa: E402
 
 SWEEP_FILE = common.REPO / "sweeps" / "grid_world.toml"
 ERROR_METRICS = ("train", "test", "overlapping", "different", "train_loss")
@@ -274,11 +274,8 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
     platform = jax.devices()[0].platform
     padded = padded_plan(plan)
     for strategy in [] if args.fused_only else args.padded_strategies:
-        if strategy != "auto":  # before anything compiles
-            try:
-                check_strategies(padded, [strategy], len(jax.devices()))
-            except ValueError as err:
-                raise SystemExit(f"error: --padded-strategies: {err}") from None
+        if strategy != "auto":
+            common.refuse_unrunnable(padded, strategy, len(jax.devices()), "--padded-strategies")
     variants = [prepare("fused", grid_world, [plan], "auto", platform)]
     if not args.fused_only:
         variants.append(prepare("per_configuration", grid_world,

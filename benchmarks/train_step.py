@@ -50,7 +50,7 @@ import numpy_reference  # noqa: E402
 from jaxloc import elman  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world, sonar  # noqa: E402
-from jaxloc.program import Program, auto_strategies, check_strategies, parse_strategy  # noqa: E402
+from jaxloc.program import Program, auto_strategies, parse_strategy  # noqa: E402
 
 TRAIN_LOGS = (1, 10, 100)
 
@@ -249,10 +249,8 @@ def benchmark(args) -> dict:
     counts, rows = args.devices, []
     for (hidden, horizon), strategy, count in itertools.product(args.shapes, args.strategies,
                                                                 counts):
-        try:  # before anything compiles
-            check_strategies(one_group_plan(plan, groups[(hidden, horizon)]), [strategy], count)
-        except ValueError as err:
-            raise SystemExit(f"error: --strategies: {err}") from None
+        common.refuse_unrunnable(one_group_plan(plan, groups[(hidden, horizon)]), strategy,
+                                 count, "--strategies")
     for hidden, horizon in args.shapes:
         timings = time_shape(world, plan, groups[(hidden, horizon)], args.strategies,
                              args.repeats, counts)

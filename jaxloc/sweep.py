@@ -155,7 +155,7 @@ def run(args, argv: list[str]) -> Path:
     saved = None if args.resume else 0
     checkpoints = None
     try:
-        states, metrics, first_chunk, checkpoints = start(args, experiment, cfg, out, program)
+        states, metrics, first_chunk, checkpoints = start(args, cfg, out, program)
         saved = first_chunk
         compile_seconds = program.compile(states)
         faults_seen: set = set()
@@ -198,13 +198,13 @@ def run(args, argv: list[str]) -> Path:
     return out
 
 
-def start(args, experiment, cfg, out: Path, program):
+def start(args, cfg, out: Path, program):
     """Prepare `out` (replacing its results with `--force`, writing `config.json`) and the
     states to train from: `(states, metrics, first_chunk, checkpoints)`, restored from the
     newest checkpoint with `--resume`."""
     plan = program.plan
     if args.force:
-        for name in (*result_files(experiment), "checkpoints", "figures"):
+        for name in (*result_files(program.experiment), "checkpoints", "figures"):
             target = out / name
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)

@@ -280,13 +280,12 @@ def control_outcomes(cfg: Config, data, params, methods=("replay", "predictive")
         return control.sonar_drive(k, start, walls, sp, first, policy, p_state, goal,
                                    c.arrive_radius, c.max_steps)
 
-    policies = {"replay": lambda: control.replay_policy(commands, data["training_len"]),
-                "predictive": lambda: control.predictive_policy(params, encoder, sp,
-                                                                c.lookahead)}
     keys = jax.random.split(key, c.starts)
     out = {}
     for name in methods:
-        policy, p_init = policies[name]()
+        policy, p_init = (control.replay_policy(commands, data["training_len"])
+                          if name == "replay" else
+                          control.predictive_policy(params, encoder, sp, c.lookahead))
         poses, collided, arrived_at = jax.jit(jax.vmap(
             lambda s, k, policy=policy, p_init=p_init: drive(policy, p_init, s, k)))(starts, keys)
         near_leg = jnp.linalg.norm(poses[..., :2] - second_leg[None, None, :], axis=-1)
