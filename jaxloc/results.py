@@ -10,7 +10,8 @@ Layout of `results/NAME/` (written by `jaxloc.sweep`):
 * `summary.json`    final value of every metric per configuration: mean, std, min, max
                     over seeds; experiments with non-finite values
 * `summary.md`      the same as a table
-* `provenance.json` command, git commit, versions, devices, strategies, timings
+* `provenance.json` command, git commit, versions, devices, strategies, timings, and
+                    `earlier`: the records of the runs a resumed run continued
 * `figures/*.png`   made by `jaxloc.plots`
 * `checkpoints/`    orbax checkpoints of the run (not committed)
 """

@@ -114,6 +114,16 @@ def result_files(experiment) -> tuple[str, ...]:
     return (*results.RESULT_FILES, *getattr(experiment, "EXTRA_FILES", ()))
 
 
+def earlier_runs(out: Path) -> list[dict]:
+    """The provenance records of the runs that made the checkpoints in `out`, oldest first
+    (those `provenance.json` holds; none if it is missing or unreadable)."""
+    try:
+        last = json.loads((out / "provenance.json").read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return []
+    return [*last.pop("earlier", []), last]
+
+
 class Interrupted(Exception):
     """Ctrl-C during a run; the message says how to go on."""
 
@@ -150,13 +160,28 @@ def run(args, argv: list[str]) -> Path:
         raise UsageError(f"--strategy {err}") from None
     program = Program(experiment, plan, strategies)
     n_chunks = plan.passes // plan.chunk_passes
+    earlier = earlier_runs(out) if args.resume else []
     # Chunks the checkpoints in `out` hold for this run: None while a resumed run has not
     # yet restored (its old checkpoints stand), 0 once a new run may have written there.
     saved = None if args.resume else 0
     checkpoints = None
+
+    def record(**fields) -> None:
+        """Write `provenance.json`: this run's command, code, machine and `fields`, and
+        `earlier`, the records of the runs it resumed."""
+        results.atomic_write_json(out / "provenance.json", results.provenance(
+            "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started,
+            resumed_from_chunk=first_chunk if args.resume else None,
+            devices=[str(d) for d in program.devices],
+            strategies={g.name: s for g, s in zip(plan.groups, strategies)},
+            experiments=sum(program.sizes), **fields, **({"earlier": earlier} if earlier else {})))
+
     try:
         states, metrics, first_chunk, checkpoints = start(args, cfg, out, program)
         saved = first_chunk
+        # Until the run finishes, the record says how far it got (a killed run's says
+        # where it started): a run resumed from it keeps it in `earlier`.
+        record(finished=None, checkpointed_chunks=saved)
         compile_seconds = program.compile(states)
         faults_seen: set = set()
         per_chunk = program.evals_per_chunk
@@ -179,14 +204,7 @@ def run(args, argv: list[str]) -> Path:
         if hasattr(experiment, "finish"):  # work on the final networks (e.g. control rollouts)
             experiment.finish(cfg, plan, program.to_host(states), out)
         write_results(out, plan, metrics)
-        provenance = results.provenance(
-            "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started,
-            resumed_from_chunk=first_chunk if args.resume else None,
-            devices=[str(d) for d in program.devices],
-            strategies={g.name: s for g, s in zip(plan.groups, strategies)},
-            experiments=sum(program.sizes), compile_seconds=round(compile_seconds, 2),
-            run_seconds=round(train_seconds, 2))
-        results.atomic_write_json(out / "provenance.json", provenance)
+        record(compile_seconds=round(compile_seconds, 2), run_seconds=round(train_seconds, 2))
         if not args.no_figures:
             from jaxloc import plots
 
@@ -194,6 +212,7 @@ def run(args, argv: list[str]) -> Path:
     except KeyboardInterrupt:
         if checkpoints is not None:
             checkpoints.close()  # a save in flight finishes, rather than failing at exit
+            record(finished=None, checkpointed_chunks=saved, interrupted=True)
         raise Interrupted(interrupted_message(argv, saved, n_chunks)) from None
     return out
 

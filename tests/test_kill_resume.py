@@ -1,6 +1,7 @@
 """A sweep killed with SIGKILL at a random point resumes to bit-identical results; after
 Ctrl-C it prints the command that goes on."""
 
+import json
 import os
 import random
 import shlex
@@ -57,6 +58,11 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"],
                                   np.load(reference / "metrics.npz")["metrics"])
     assert sorted(int(p.name) for p in checkpoints(out)) == [4, 5, 6]  # old ones pruned
+    # The killed run's record (where it started) stays beside the one that finished.
+    provenance = json.loads((out / "provenance.json").read_text())
+    (killed,) = provenance["earlier"]
+    assert killed["finished"] is None and killed["checkpointed_chunks"] == 0
+    assert provenance["finished"] and provenance["resumed_from_chunk"] >= wait_for
 
 
 def interrupt_at_chunk(monkeypatch, number: int) -> None:
@@ -91,6 +97,13 @@ def test_ctrl_c_prints_the_command_that_continues(tmp_path, monkeypatch, capsys,
     assert sweep.main(again) == 0
     np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"],
                                   np.load(reference / "metrics.npz")["metrics"])
+    # The provenance keeps the interrupted run's record beside the one that finished it.
+    provenance = json.loads((out / "provenance.json").read_text())
+    assert provenance["resumed_from_chunk"] == 1 and provenance["run_seconds"] > 0
+    (interrupted,) = provenance["earlier"]
+    assert interrupted["command"] == "python -m jaxloc.sweep " + shlex.join(first)
+    assert interrupted["interrupted"] and interrupted["finished"] is None
+    assert interrupted["checkpointed_chunks"] == 1 and interrupted["resumed_from_chunk"] is None
 
 
 def test_ctrl_c_before_the_first_checkpoint_says_to_start_over(tmp_path, monkeypatch, capsys):

@@ -97,6 +97,11 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch):
         assert not unreported, (damaged, unreported)
         np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"], first)
         assert json.loads((out / "provenance.json").read_text())["resumed_from_chunk"] == 1
+    # Each resume keeps the records of the runs before it, oldest first.
+    earlier = json.loads((out / "provenance.json").read_text())["earlier"]
+    assert [run["resumed_from_chunk"] for run in earlier] == [None, 1]
+    assert earlier[0]["experiments"] == 16 and earlier[0]["run_seconds"] > 0
+    assert all("earlier" not in run for run in earlier)
 
 
 def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
