@@ -70,15 +70,16 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def provenance(command: str, wall_seconds: float, **fields) -> dict:
-    """What produced a results folder: command, commit, machine, JAX and its devices, time."""
+def provenance(command: str, wall_seconds: float, commit: str | None = None, **fields) -> dict:
+    """What produced a results folder: command, commit (default: `git_commit()` now; pass
+    the one read as the run started), machine, JAX and its devices, time."""
     import datetime
 
     import jax
 
     return {
         "command": command,
-        "git_commit": git_commit(),
+        "git_commit": commit or git_commit(),
         "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "machine": {"node": platform.node(), "cpu": cpu_model(), "cpus": os.cpu_count(),
                     "python": platform.python_version()},

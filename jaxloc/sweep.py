@@ -161,6 +161,7 @@ def run(args, argv: list[str]) -> Path:
     program = Program(experiment, plan, strategies)
     n_chunks = plan.passes // plan.chunk_passes
     earlier = earlier_runs(out) if args.resume else []
+    commit = results.git_commit()  # the code this run imported, whatever is committed later
     # Chunks the checkpoints in `out` hold for this run: None while a resumed run has not
     # yet restored (its old checkpoints stand), 0 once a new run may have written there.
     saved = None if args.resume else 0
@@ -170,7 +171,7 @@ def run(args, argv: list[str]) -> Path:
         """Write `provenance.json`: this run's command, code, machine and `fields`, and
         `earlier`, the records of the runs it resumed."""
         results.atomic_write_json(out / "provenance.json", results.provenance(
-            "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started,
+            "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started, commit,
             resumed_from_chunk=first_chunk if args.resume else None,
             devices=[str(d) for d in program.devices],
             strategies={g.name: s for g, s in zip(plan.groups, strategies)},

@@ -3,6 +3,7 @@ count; the CLI writes its results and resumes bit-identically."""
 
 import dataclasses
 import gc
+import itertools
 import json
 import sys
 
@@ -69,6 +70,9 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch):
     cfg_path.write_text(TINY_GRID_WORLD)
     out = tmp_path / "out"
     args = ["grid_world", "--config", str(cfg_path), "--out", str(out), "--no-figures"]
+    # The commit recorded is the one of the code the run started with.
+    commits = itertools.chain(["as started"], itertools.repeat("committed later"))
+    monkeypatch.setattr(results, "git_commit", lambda: next(commits))
     assert sweep.main(args) == 0
     for name in ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json"):
         assert (out / name).is_file(), name
@@ -76,6 +80,7 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch):
     assert len(summary["configurations"]) == 8 and summary["passes"] == 40
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["experiments"] == 16 and provenance["compile_seconds"] > 0
+    assert provenance["git_commit"] == "as started"
     first = np.load(out / "metrics.npz")["metrics"]
     # Damage the newest checkpoint, its arrays only and then every file: each time resume
     # warns, falls back to the one before it and recomputes the last chunk. Nothing else
