@@ -130,19 +130,27 @@ def hidden_layer_params(matrix: jax.Array, n_in: int) -> Params:
     return {"w_in": matrix[:n_in], "w_ctx": matrix[n_in:-1], "b_hidden": matrix[-1]}
 
 
-def _step_deltas(w_hidden, w_out, b_out, x_t, h_prev, target, mask, hidden_mask):
+def _step_input(x_t: jax.Array, h_prev: jax.Array) -> jax.Array:
+    """`z = [x_t, h_prev, 1]`, the input of `hidden_matrix`."""
+    return jnp.concatenate([x_t, h_prev, jnp.ones((1,), x_t.dtype)])
+
+
+def _step_deltas(w_hidden, w_out, b_out, z, target, mask, hidden_mask):
     """Forward and hand-written backprop of one step's loss `0.5 * sum mask * (out -
-    target)^2`, the hidden layer as `hidden_matrix`, the outputs flat (`target`, `mask`:
-    `[n_out]`). Returns `(z, hidden, delta_hidden, delta_out, loss)`; the gradients are
-    `outer(z, delta_hidden)` (hidden matrix), `outer(hidden, delta_out)` (`w_out`) and
-    `delta_out` (`b_out`)."""
-    z = jnp.concatenate([x_t, h_prev, jnp.ones((1,), x_t.dtype)])
-    hidden = jax.nn.sigmoid(z @ w_hidden) * hidden_mask
+    target)^2`, the hidden layer as `hidden_matrix` with input `z = _step_input(x_t,
+    h_prev)`, the outputs flat (`target`, `mask`: `[n_out]`). Returns `(hidden,
+    delta_hidden, delta_out, loss)`; the gradients are `outer(z, delta_hidden)` (hidden
+    matrix), `outer(hidden, delta_out)` (`w_out`) and `delta_out` (`b_out`).
+
+    A switched-off unit gets -inf added to its input sum, so that the sigmoid gives exactly
+    0 and the masking costs no kernel of its own; its delta is then 0 too (`hidden * (1 -
+    hidden)`). For the units that are on this computes exactly `sigmoid(...) * mask`."""
+    hidden = jax.nn.sigmoid(z @ w_hidden + jnp.where(hidden_mask > 0, 0.0, -jnp.inf))
     out = jax.nn.sigmoid(hidden @ w_out + b_out)
     err = (out - target) * mask
     delta_out = err * out * (1.0 - out)
-    delta_hidden = (w_out @ delta_out) * hidden * (1.0 - hidden) * hidden_mask
-    return z, hidden, delta_hidden, delta_out, 0.5 * jnp.sum(err * err)
+    delta_hidden = (w_out @ delta_out) * hidden * (1.0 - hidden)
+    return hidden, delta_hidden, delta_out, 0.5 * jnp.sum(err * err)
 
 
 def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
@@ -151,9 +159,10 @@ def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
     Returns `(grads, hidden, loss)`; the context `h_prev` is a constant input.
     """
     n_in = params["w_in"].shape[0]
-    z, hidden, delta_hidden, delta_out, loss = _step_deltas(
-        hidden_matrix(params), params["w_out"], params["b_out"], x_t, h_prev,
-        target.reshape(-1), jnp.repeat(mask, n_in), hidden_mask)
+    z = _step_input(x_t, h_prev)
+    hidden, delta_hidden, delta_out, loss = _step_deltas(
+        hidden_matrix(params), params["w_out"], params["b_out"], z, target.reshape(-1),
+        jnp.repeat(mask, n_in), hidden_mask)
     grads = dict(hidden_layer_params(jnp.outer(z, delta_hidden), n_in),
                  w_out=jnp.outer(hidden, delta_out), b_out=delta_out)
     return grads, hidden, loss
@@ -226,6 +235,10 @@ def train_pass(
       step, from the `delta_out` the loop carries (the last one after the loop). Done
       within the step, XLA fused the making of `delta_out` into the outer product, redoing
       it for every weight.
+    * Every kernel of the step costs about 0.1 us on the CPU, so the loop carries as little
+      as it can, made where it is cheapest: the next step's input `[x_t, h_prev, 1]`
+      (made once, with the layer it holds, instead of once per use in the next step), and
+      not whether a step trains (a compare, fused where it is used).
     * The hidden layer and the (flat) outputs train zero-padded to whole `LANES`, the extra
       units switched off (`_lane_padded`): on the CPU, kernels over widths such as 7, 20
       or 70 compile to slower code than over 8, 24 or 72.
@@ -288,44 +301,54 @@ def _padded_pass(params, velocity, x, length, n_in, horizon, lr, momentum, hidde
                                         momentum)
                 for name in grads}
 
-    def step(t, w_hidden, w_hidden_previous, output_layer, h_prev, loss_sum):
-        """Step `t` with hidden weights `w_hidden`; returns the hidden layer's update,
-        written over `w_hidden_previous`."""
-        z, hidden, delta_hidden, delta_out, loss = _step_deltas(
-            w_hidden, output_layer["w_out"], output_layer["b_out"], x[t], h_prev, targets[t],
-            mask[t], hidden_mask)
-        # Past the log (no target) the gradient is exactly 0: the update is switched off.
-        on = (t < n_updates).astype(jnp.float32)
+    def trains(t):
+        """1 where step `t` updates, else 0: past the log (no target) the gradient is
+        exactly 0, and before step 0 there is no step."""
+        return ((t >= 0) & (t < n_updates)).astype(jnp.float32)
+
+    def step(t, w_hidden, w_hidden_previous, output_layer, z, loss_sum):
+        """Step `t` with hidden weights `w_hidden` and input `z`; returns the hidden
+        layer's update, written over `w_hidden_previous`, and the next step's input."""
+        hidden, delta_hidden, delta_out, loss = _step_deltas(
+            w_hidden, output_layer["w_out"], output_layer["b_out"], z, targets[t], mask[t],
+            hidden_mask)
         w_hidden_previous = heavy_ball_update(w_hidden, w_hidden_previous,
-                                              jnp.outer(z, delta_hidden), on, lr, momentum)
-        return w_hidden_previous, hidden, loss_sum + loss, delta_out, on
+                                              jnp.outer(z, delta_hidden), trains(t), lr,
+                                              momentum)
+        # Past the end of the log `x[t + 1]` is its last row (a dynamic slice clamps): that
+        # step is switched off, and only the input's context is used.
+        return w_hidden_previous, _step_input(x[t + 1], hidden), loss_sum + loss, delta_out
 
     # Step t uses the hidden weights in buffer `ha` (t even) or `hb` (t odd) and writes
     # its update into the other one. The output layer's update at the start of step t
     # (step t - 1's) writes buffer `a` (t even) or `b` (t odd) from the other one. Only
     # steps 0 .. n_updates - 1 train, so every later update leaves its buffer as it is.
-    # Each `a` buffer starts with the current weights, each `b` with the previous.
+    # Each `a` buffer starts with the current weights, each `b` with the previous. The
+    # step's input `z` carries the context: its `hidden` slice is the last step's layer.
+    def context(z):
+        return z[n_in:-1]
+
     def two_steps(i, carry):
-        ha, hb, a, b, h_prev, loss_sum, delta_out, on = carry
-        a = output_update(b, a, h_prev, delta_out, on)
-        hb, h_prev, loss_sum, delta_out, on = step(LOOP_STEPS * i, ha, hb, a, h_prev, loss_sum)
-        b = output_update(a, b, h_prev, _kept_apart(delta_out, i >= 0), on)
-        ha, h_prev, loss_sum, delta_out, on = step(LOOP_STEPS * i + 1, hb, ha, b, h_prev,
-                                                   loss_sum)
-        return ha, hb, a, b, h_prev, loss_sum, delta_out, on
+        ha, hb, a, b, z, loss_sum, delta_out = carry
+        t = LOOP_STEPS * i
+        a = output_update(b, a, context(z), delta_out, trains(t - 1))
+        hb, z, loss_sum, delta_out = step(t, ha, hb, a, z, loss_sum)
+        b = output_update(a, b, context(z), _kept_apart(delta_out, i >= 0), trains(t))
+        ha, z, loss_sum, delta_out = step(t + 1, hb, ha, b, z, loss_sum)
+        return ha, hb, a, b, z, loss_sum, delta_out
 
     w_hidden = hidden_matrix(params)
     current = {name: params[name] for name in ("w_out", "b_out")}
     previous = {name: params[name] - velocity[name] for name in current}
     init = (w_hidden, w_hidden - hidden_matrix(velocity), current, previous,
-            jnp.zeros_like(params["b_hidden"]), jnp.float32(0.0),
-            jnp.zeros_like(params["b_out"]), jnp.float32(0.0))
+            _step_input(x[0], jnp.zeros_like(params["b_hidden"])), jnp.float32(0.0),
+            jnp.zeros_like(params["b_out"]))
     trips = n_updates if steps is None else steps
     # An odd trip count runs one more step, switched off (t >= n_updates).
     iterations = (trips + LOOP_STEPS - 1) // LOOP_STEPS
-    ha, hb, a, b, hidden, loss_sum, delta_out, on = jax.lax.fori_loop(
-        0, iterations, two_steps, init)
-    a = output_update(b, a, hidden, delta_out, on)  # at the start of step LOOP_STEPS * iterations
+    ha, hb, a, b, z, loss_sum, delta_out = jax.lax.fori_loop(0, iterations, two_steps, init)
+    # The update at the start of step LOOP_STEPS * iterations.
+    a = output_update(b, a, context(z), delta_out, trains(LOOP_STEPS * iterations - 1))
     # The last update (step n_updates - 1's) wrote `ha` and `a` when n_updates is even.
     in_a = n_updates % 2 == 0
 
