@@ -296,6 +296,27 @@ def benchmark(args) -> dict:
     }
 
 
+# A one-device program that keeps at most this many cores busy counts as a one-core one;
+# XLA splits the large kernels of others over the cores.
+ONE_CORE_BUSY = 1.3
+
+
+def one_core_split(shape_rows: list[dict], best_1: float, best_2: float) -> dict | None:
+    """The whole machine's two-device efficiency `best_1 / (2 best_2)` as the product of
+    `scaling / threads_gain`, from the fastest one-device program that keeps about one core
+    busy (`ONE_CORE_BUSY`; None if none does): *threads gain*, how much faster the best
+    one-device program is than that one-core one (XLA's threads on one device), and
+    *scaling*, the two-device time against half the one-core one's. With two devices at
+    exactly twice the one-core program (scaling 1) the efficiency is `1 / threads_gain`."""
+    one_core = [r for r in shape_rows if r["devices"]["1"]["cores_busy"] <= ONE_CORE_BUSY]
+    if not one_core:
+        return None
+    fastest = min(one_core, key=lambda r: r["devices"]["1"]["us_per_step"])
+    us = fastest["devices"]["1"]["us_per_step"]
+    return {"strategy": fastest["strategy"], "us_per_step": us,
+            "threads_gain": us / best_1, "scaling": us / (2 * best_2)}
+
+
 def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str],
               counts: tuple[int, ...]) -> list[dict]:
     """Per shape: the best strategy on each device count, the speed-up over NumPy, the
@@ -320,6 +341,7 @@ def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str],
         best = [entry[f"best_{c}_device"]["us_per_step"] for c in counts]
         if counts == (1, 2):
             entry["best_two_device_efficiency"] = best[0] / (2 * best[1])
+            entry["one_core"] = one_core_split(shape_rows, *best)
         picked = auto[f"{ref['hidden']}x{ref['horizon']}"]
         timed = [r for r in shape_rows if r["strategy"] == picked]
         entry["auto"] = {"strategy": picked, "devices": counts[-1], "us_per_step": None,
@@ -379,9 +401,24 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
                  f"HLO differs only in names and in the order of independent instructions), "
                  f"for at least one shape: {', '.join(same)}. Their timings differ only by "
                  f"the machine's noise.\n" if same else "")
+    split_rows = [[e["hidden"], e["horizon"]] + (
+        ["none"] * 5 if e["one_core"] is None else [
+            e["one_core"]["strategy"], e["one_core"]["us_per_step"],
+            e["one_core"]["threads_gain"], e["one_core"]["scaling"],
+            1 / e["one_core"]["threads_gain"]]) + [e["best_two_device_efficiency"]]
+        for e in result["summary"]] if both else []
     efficiency = [
         "## Two-device efficiency t1 / (2 t2)\n",
         common.markdown_table(["hidden", "horizon", *strategies], eff_rows),
+        "## The whole machine's efficiency, taken apart\n",
+        "Against the fastest one-device program that keeps about one core busy (at most "
+        f"{ONE_CORE_BUSY} cores): *threads gain* = its time over the best one-device "
+        "time (how much XLA's threads speed up one device); *scaling* = its time over twice "
+        "the best two-device time. The efficiency (best on 1 device against best on 2) is "
+        "scaling / threads gain, so with two devices exactly twice as fast as the one-core "
+        "program it would be 1 / threads gain.\n",
+        common.markdown_table(["hidden", "horizon", "one-core 1d", "us", "threads gain",
+                               "scaling", "1 / threads gain", "efficiency"], split_rows),
     ] if both else []
     return "\n".join([
         "# Training step: microseconds per experiment-step\n",

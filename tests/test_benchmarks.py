@@ -115,6 +115,15 @@ def test_train_step_smoke(smoke_results, name):
         assert math.isclose(entry["best_two_device_efficiency"],
                             entry["best_1_device"]["us_per_step"]
                             / (2 * entry["best_2_device"]["us_per_step"]))
+        one_core = entry["one_core"]
+        busy = {r["strategy"]: r["devices"]["1"]["cores_busy"] for r in result["results"]
+                if (r["hidden"], r["horizon"]) == (entry["hidden"], entry["horizon"])}
+        if one_core is None:
+            assert min(busy.values()) > 1.3
+        else:  # the efficiency taken apart: scaling / threads gain
+            assert busy[one_core["strategy"]] <= 1.3 and one_core["threads_gain"] >= 1.0
+            assert math.isclose(entry["best_two_device_efficiency"],
+                                one_core["scaling"] / one_core["threads_gain"])
         auto = entry["auto"]
         assert auto["devices"] == 2
         assert auto["strategy"] == result["settings"]["auto_strategy"][
