@@ -235,10 +235,11 @@ def train_pass(
       step, from the `delta_out` the loop carries (the last one after the loop). Done
       within the step, XLA fused the making of `delta_out` into the outer product, redoing
       it for every weight.
-    * Every kernel of the step costs about 0.1 us on the CPU, so the loop carries as little
-      as it can, made where it is cheapest: the next step's input `[x_t, h_prev, 1]`
-      (made once, with the layer it holds, instead of once per use in the next step), and
-      not whether a step trains (a compare, fused where it is used).
+    * Every kernel of a step costs 0.06-0.1 us on the CPUs measured (*What bounds a step*
+      in results/benchmarks/REPORT.md), so the loop carries the next step's input
+      `[x_t, h_prev, 1]` (made once, with the layer it holds, rather than once for each of
+      its two uses in the next step) and not whether a step trains (a compare, fused
+      where it is used), and switched-off hidden units cost no kernel (`_step_deltas`).
     * The hidden layer and the (flat) outputs train zero-padded to whole `LANES`, the extra
       units switched off (`_lane_padded`): on the CPU, kernels over widths such as 7, 20
       or 70 compile to slower code than over 8, 24 or 72.

@@ -121,6 +121,8 @@ def earlier_runs(out: Path) -> list[dict]:
         last = json.loads((out / "provenance.json").read_text())
     except (OSError, ValueError, UnicodeDecodeError):
         return []
+    if not isinstance(last, dict):
+        return []
     return [*last.pop("earlier", []), last]
 
 
