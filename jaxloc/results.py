@@ -72,7 +72,8 @@ def cpu_model() -> str:
 
 def provenance(command: str, wall_seconds: float, commit: str | None = None, **fields) -> dict:
     """What produced a results folder: command, commit (default: `git_commit()` now; pass
-    the one read as the run started), machine, JAX and its devices, time."""
+    the one read as the run started), machine, JAX and its devices, time; `fields` are
+    added, and may replace `finished` (a run still going has none)."""
     import datetime
 
     import jax

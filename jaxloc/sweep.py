@@ -149,18 +149,17 @@ def run(args, argv: list[str]) -> Path:
     import jax
     from tqdm import tqdm
 
-    from jaxloc.program import Program, auto_strategies, check_strategies
+    from jaxloc.program import Program, auto_strategies
 
     started = time.perf_counter()
     plan = experiment.make_plan(cfg)
     platform_name = jax.devices()[0].platform
     strategies = (auto_strategies(experiment, plan, platform_name) if args.strategy == "auto"
                   else [args.strategy] * len(plan.groups))
-    try:
-        check_strategies(plan, strategies, len(jax.devices()))
+    try:  # Program checks each strategy against its group (`program.check_strategies`)
+        program = Program(experiment, plan, strategies)
     except ValueError as err:
         raise UsageError(f"--strategy {err}") from None
-    program = Program(experiment, plan, strategies)
     n_chunks = plan.passes // plan.chunk_passes
     earlier = earlier_runs(out) if args.resume else []
     commit = results.git_commit()  # the code this run imported, whatever is committed later
@@ -170,8 +169,8 @@ def run(args, argv: list[str]) -> Path:
     checkpoints = None
 
     def record(**fields) -> None:
-        """Write `provenance.json`: this run's command, code, machine and `fields`, and
-        `earlier`, the records of the runs it resumed."""
+        """Write `provenance.json`: this run's command, code, machine and `fields` (which
+        may set `finished` to None), and `earlier`, the records of the runs it resumed."""
         results.atomic_write_json(out / "provenance.json", results.provenance(
             "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started, commit,
             resumed_from_chunk=first_chunk if args.resume else None,
