@@ -77,7 +77,9 @@ def td_target(reward, next_q_values, discount, terminal):
 
 
 def prediction_reward(error, agent: Agent):
-    """Thresholded online error -> `(reward, ends)`; elementwise."""
+    """Thresholded online error -> `(reward, ends)`; elementwise. An error exactly at
+    `end_above` does not end the episode (SPEC §3's `e > 0.2`; §4 ends at `e >= 0.1875`,
+    which differs only at that one value)."""
     ends = error > agent.end_above
     reward = jnp.where(error < agent.good_below, agent.good,
                        jnp.where(ends, agent.end_reward, agent.middle))
@@ -87,7 +89,8 @@ def prediction_reward(error, agent: Agent):
 def epsilon(step, best, agent: Agent):
     """Exploration rate: `epsilon_min` at the start of an episode, rising log-linearly to
     `epsilon_max` as `step` reaches `best`, the furthest any episode has followed the path
-    so far, and capped there [ours]."""
+    so far, and capped there [ours]. While no episode has moved along the path (`best` is
+    0), the rate is `epsilon_max` from the second step on [ours]."""
     progress = jnp.clip(step / jnp.maximum(best, 1), 0.0, 1.0)
     log_eps = (jnp.log(agent.epsilon_min)
                + progress * (jnp.log(agent.epsilon_max) - jnp.log(agent.epsilon_min)))
@@ -133,6 +136,7 @@ def q_episode(key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_o
         action = choose(k_choose, q_values(c["q"], c["state"]), eps_of(c["t"]))
         x_t = jnp.concatenate([c["state"][:n_sensors], task.motor(c["env"], action)])
         hidden, preds = elman.forward(net, x_t, c["h_prev"])
+        # e_0 = 0 (SPEC §1), so an episode's first step always earns `agent.good`.
         error = jnp.where(c["t"] == 0, 0.0, metrics.online_step_error(c["preds"], preds, x_t))
         reward, ends = prediction_reward(error, agent)
 

@@ -1,4 +1,5 @@
-"""Grid-world predictive control against a plain step-by-step reference (SPEC §1, §3)."""
+"""Predictive control (SPEC §1, §3, §4): the grid-world attempt against a plain
+step-by-step reference, and the lookahead rule against its formula."""
 
 import jax
 import jax.numpy as jnp
@@ -7,6 +8,7 @@ import pytest
 
 from jaxloc import control, elman
 from jaxloc.envs import grid_world as gw
+from jaxloc.envs import sonar
 
 GP = gw.GridWorldParams()
 
@@ -75,3 +77,52 @@ def test_grid_attempt_matches_the_step_by_step_reference():
         assert bool(completed) == (int(best) == len(path) - 1)
         distances.append(int(best))
     assert len(set(distances)) >= 3, distances  # attempts that ended in different ways
+
+
+def literal_command_average(P, i, lookahead, commands):
+    """SPEC §1: the average of the command parts of `P[i, 0], P[i-1, 1], ...,
+    P[i-L+1, L-1]` (those that exist), divided by `min(i + 1, L)`."""
+    terms = [P[i - k, k, commands] for k in range(lookahead) if i - k >= 0]
+    return np.sum(terms, axis=0) / min(i + 1, lookahead)
+
+
+@pytest.mark.parametrize("lookahead", [1, 4])
+def test_running_sums_follow_the_lookahead_formula(lookahead):
+    rng = np.random.default_rng(3)
+    steps, horizon, n_in = 12, 6, 7
+    commands = slice(3, n_in)
+    P = rng.uniform(size=(steps, horizon, n_in)).astype(np.float32)
+    pending = jnp.zeros((lookahead, n_in - 3))
+    for i in range(steps):
+        pending = control.shift_and_add(pending, jnp.asarray(P[i, :lookahead, commands]))
+        want = literal_command_average(P, i, lookahead, commands)
+        np.testing.assert_allclose(pending[0] / min(i + 1, lookahead), want, rtol=1e-6)
+
+
+def test_sonar_policy_picks_the_command_of_the_lookahead_formula():
+    """`predictive_policy` with lookahead 3 on a random 5-step network, against the
+    formula applied to the predictions of a plain forward pass over the same inputs."""
+    sp = sonar.SonarParams()
+    n_sensors, lookahead, steps = 4, 3, 10
+    n_in = n_sensors + sonar.N_MOTOR
+    params = elman.init_params(jax.random.key(5), n_in, 9, 5)
+    # Larger weights than the initial U(-0.1, 0.1), so that the commands differ.
+    params = jax.tree.map(lambda w: 30 * w, params)
+    params["b_out"] = jax.random.normal(jax.random.key(6), params["b_out"].shape)
+    encoder = lambda readings: readings[:n_sensors]  # noqa: E731
+    policy, p_state = control.predictive_policy(params, encoder, sp, lookahead)
+    rng = np.random.default_rng(7)
+    h, P, chosen, want = jnp.zeros(9), [], [], []
+    for i in range(steps):
+        readings = jnp.asarray(rng.uniform(size=sonar.N_SONARS), jnp.float32)
+        velocity = jnp.asarray(rng.uniform(0, 0.5, size=2), jnp.float32)
+        command = jnp.int32(rng.integers(sonar.N_COMMANDS))
+        action, p_state = policy(p_state, i, readings, velocity, command)
+        x = jnp.concatenate([encoder(readings), sonar.motor_vector(velocity, command, sp)])
+        h, out = elman.forward(params, x, h)
+        P.append(np.asarray(out).reshape(5, n_in))
+        chosen.append(int(action))
+        want.append(int(np.argmax(literal_command_average(
+            np.stack(P), i, lookahead, slice(n_in - sonar.N_COMMANDS, n_in)))))
+    assert chosen == want
+    assert len(set(chosen)) >= 2, chosen  # the commands differ, so the check has teeth

@@ -81,8 +81,9 @@ def test_cli_writes_scores_traces_and_figures(tiny_run, tmp_path, capsys):
     probe = json.loads((out / "probe.json").read_text())
     assert len(probe["configurations"]) == 8 and len(probe["networks"]) == 16
     for entry in probe["networks"]:
-        assert entry["probe_r2"] <= 1.0 and entry["input_probe_r2"] <= 1.0
-        assert entry["online_overlap_left"] >= 0 and np.isfinite(entry["online_different"])
+        # The probe's numbers are checked in test_probe_matches_weighted_least_squares;
+        # here, that every network has them.
+        assert all(np.isfinite(entry[k]) for k in localization.SCORES)
     for name in ("offline_per_step", "online_per_step", "hidden_units", "probe"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 10_000
     with np.load(out / "steps.npz") as steps:

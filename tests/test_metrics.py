@@ -39,6 +39,19 @@ def test_errors_match_literal_definitions(horizon):
                                literal_online(P, x, length), rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.parametrize("horizon", [1, 3, 5])
+def test_one_step_online_error_matches_the_literal_definition(horizon):
+    # What an RL episode computes at each step, from P[i-1], P[i] and x_i alone; the
+    # predictions are padded to 5, so `horizon=` must drop the extra ones.
+    rng = np.random.default_rng(2)
+    x = rng.uniform(size=(9, 3)).astype(np.float32)
+    P = rng.uniform(size=(9, 5, 3)).astype(np.float32)
+    want = literal_online(P[:, :horizon], x, 9)
+    for i in range(1, 9):
+        got = metrics.online_step_error(P[i - 1], P[i], x[i], horizon=horizon)
+        np.testing.assert_allclose(got, want[i], rtol=1e-5)
+
+
 def test_hand_computed_offline_error():
     # x = [0, 1, 1]; a 1-step model predicting 0.5 everywhere: e = [0, 0.25, 0.25].
     x = np.array([[0.0], [1.0], [1.0]], np.float32)

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import elman, metrics, rl, sweep
+from jaxloc import elman, rl, sweep
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import grid_world, grid_world_rl
 from jaxloc.program import Program
@@ -72,16 +72,6 @@ def test_exploration_rises_log_linearly_to_the_best_distance():
     np.testing.assert_allclose(eps[20], np.sqrt(1e-4 * 0.2), rtol=1e-4)  # halfway: geometric
     np.testing.assert_allclose(eps[40:], 0.2, rtol=1e-5)
     assert np.all(np.diff(np.asarray(eps)) >= 0)
-
-
-def test_online_step_error_matches_the_log_formula():
-    key = jax.random.key(2)
-    params = elman.init_params(key, 7, 6, 4)
-    x = jax.random.uniform(jax.random.fold_in(key, 1), (12, 7))
-    preds, _ = elman.predict_log(params, x, 12)
-    whole = metrics.online_prediction_error(preds, x, 12)
-    steps = [metrics.online_step_error(preds[i - 1], preds[i], x[i]) for i in range(1, 12)]
-    np.testing.assert_allclose(whole[1:], steps, rtol=1e-6)
 
 
 def test_an_episode_with_a_known_outcome():

@@ -100,6 +100,23 @@ def test_perturbed_starts_follow_the_spec(tiny):
     np.testing.assert_array_equal(starts, sonar_sweep.control_starts(cfg))  # always the same
 
 
+def test_perturbed_starts_move_along_the_nominal_heading(tiny):
+    """Around a pose facing 120 degrees: the offsets along and across that heading stay
+    in their ranges and reach both ends of them."""
+    _, cfg, _ = tiny
+    c = cfg.control
+    nominal = np.array([3.0, -1.0, np.deg2rad(120.0)])
+    starts = np.asarray(sonar_sweep.perturbed_starts(c, jax.random.key(3), 2000, nominal))
+    d = starts[:, :2] - nominal[:2]
+    heading = np.array([np.cos(nominal[2]), np.sin(nominal[2])])
+    along, across = d @ heading, d @ np.array([-heading[1], heading[0]])
+    assert along.min() >= -c.back - 1e-5 and along.max() <= c.forward + 1e-5
+    assert along.min() < -0.9 * c.back and along.max() > 0.9 * c.forward
+    assert np.abs(across).max() <= c.sideways + 1e-5 and np.abs(across).max() > 0.9 * c.sideways
+    turn = starts[:, 2] - nominal[2]
+    assert np.abs(turn).max() <= np.deg2rad(c.heading_deg) + 1e-6
+
+
 def test_cli_writes_control_outcomes_and_figures(tiny, tmp_path):
     path, cfg, _ = tiny
     out = tmp_path / "out"

@@ -77,7 +77,10 @@ def _blur_axis(image: jax.Array, kernel: np.ndarray, axis: int) -> jax.Array:
 
 
 def make_world(key: jax.Array, params: GridWorldParams) -> jax.Array:
-    """Random smooth colour image `[size, size, 3]`, each channel stretched to [0, 1]."""
+    """Random smooth colour image `[size, size, 3]`, each channel stretched to [0, 1].
+
+    [ours] Uniform noise blurred by a Gaussian of `blur_sigma` cells, reflected at the
+    edges."""
     noise = jax.random.uniform(key, (params.size, params.size, N_SENSORS))
     kernel = _gaussian_kernel(params.blur_sigma)
     smooth = _blur_axis(_blur_axis(noise, kernel, 0), kernel, 1)
@@ -115,7 +118,8 @@ def sense_draw(key: jax.Array) -> jax.Array:
 
 
 def sense_given(draw: jax.Array, world: jax.Array, pos: jax.Array, params: GridWorldParams):
-    """`sense` with its random draws given (drawn ahead, in bulk)."""
+    """`sense` with its random draws given (drawn ahead, in bulk). [ours] Noisy readings
+    are clipped to [0, 1], where SPEC §1 keeps every value."""
     return jnp.clip(world[pos[0], pos[1]] + params.sensor_noise * draw, 0.0, 1.0)
 
 

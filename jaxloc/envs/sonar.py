@@ -52,17 +52,17 @@ class SonarParams:
 
     max_log_len: int = struct.field(pytree_node=False, default=600)
     dt: float = 0.1
-    forward_speed: float = 0.5  # m/s; also v_max of the motor vector
-    turn_rate: float = 0.5  # rad/s; also w_max of the motor vector
-    arc_speed: float = 0.5
-    arc_turn_rate: float = 0.5
-    max_accel: float = 0.3  # m/s^2
-    max_angular_accel: float = 1.74  # rad/s^2
+    forward_speed: float = 0.5  # m/s [ours]; also v_max of the motor vector
+    turn_rate: float = 0.5  # rad/s [ours]; also w_max of the motor vector
+    arc_speed: float = 0.5  # [ours]
+    arc_turn_rate: float = 0.5  # [ours]
+    max_accel: float = 0.3  # m/s^2 [ours]
+    max_angular_accel: float = 1.74  # rad/s^2 [ours]
     velocity_noise: float = 0.01  # m/s [ours]
     angular_velocity_noise: float = 0.01  # rad/s [ours]
-    radius: float = 0.3
+    radius: float = 0.3  # m [ours]
     max_range: float = MAX_RANGE
-    range_noise: float = 0.02
+    range_noise: float = 0.02  # m [ours]
     # [ours] Teacher (waypoint pursuit): turn in place above `teacher_turn` rad of heading
     # error, drive straight below `teacher_straight`, arc in between; steer to a point
     # `teacher_lookahead` m ahead on the current route segment; advance to the next
@@ -164,7 +164,7 @@ def cast(pose: jax.Array, walls: jax.Array, max_range: float = MAX_RANGE) -> jax
 
 def sense(key: jax.Array, pose: jax.Array, walls: jax.Array, params: SonarParams) -> jax.Array:
     """Sonar readings `[16]` in [0, 1]: ranges plus Gaussian noise, clipped to
-    [0, max_range], divided by max_range."""
+    [0, max_range] [ours], divided by max_range."""
     ranges = cast(pose, walls, params.max_range)
     noisy = ranges + params.range_noise * jax.random.normal(key, (N_SONARS,))
     return jnp.clip(noisy, 0.0, params.max_range) / params.max_range

@@ -2,8 +2,9 @@
 many seeds, faithful online training, evaluation every `eval_every` passes.
 
 Each seed draws its world and its logs once; every configuration of that seed trains
-on the same data (its training logs are the first `train_logs` of one pool), so
-configurations are compared on paired data. Network initialisation and evaluation
+on the same data (its training logs are the first `train_logs` of one pool, so the
+1-log set is inside the 10-log set) [ours], so configurations are compared on paired
+data. Network initialisation and evaluation
 noise come from `fold_in(fold_in(root, config_id), seed)`.
 """
 

@@ -237,11 +237,12 @@ def block(spec: GroupSpec, state, row, data, eval_index):
 
 # --- after training: online error and control -------------------------------------------
 
-def perturbed_starts(c: ControlSection, key, n: int) -> jax.Array:
-    """`[n, 3]` poses around the training route's start (SPEC §4): heading
-    +-`heading_deg`, forward up to `forward` m or back up to `back`, sideways up to
-    `sideways` (uniform)."""
-    nominal = hospital.start_pose(hospital.routes()["training"])
+def perturbed_starts(c: ControlSection, key, n: int, nominal=None) -> jax.Array:
+    """`[n, 3]` poses around `nominal` (default: the training route's start; SPEC §4):
+    heading +-`heading_deg`, forward up to `forward` m or back up to `back`, sideways up
+    to `sideways` (uniform), forward and sideways taken along the nominal heading."""
+    if nominal is None:
+        nominal = hospital.start_pose(hospital.routes()["training"])
     k1, k2, k3 = jax.random.split(key, 3)
     turn = np.deg2rad(c.heading_deg) * jax.random.uniform(k1, (n,), minval=-1, maxval=1)
     along = jax.random.uniform(k2, (n,), minval=-c.back, maxval=c.forward)
