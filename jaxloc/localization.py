@@ -18,7 +18,6 @@ data (same seeds, same keys) and writes to `DIR` (default `SOURCE/localization`)
 
 from __future__ import annotations
 
-import argparse
 import shlex
 import sys
 import time
@@ -29,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloc import elman, metrics, results
+from jaxloc.cli import Parser, UsageError, check_out_folder
 from jaxloc.config import ConfigError
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
@@ -251,8 +251,7 @@ def markdown(table) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m jaxloc.localization",
-                                     description=__doc__.split("\n\n")[0])
+    parser = Parser(prog="python -m jaxloc.localization", description=__doc__.split("\n\n")[0])
     parser.add_argument("--source", type=Path, default=results.REPO / "results/grid_world",
                         help="a finished grid-world run (default: results/grid_world of the "
                              "repository)")
@@ -264,23 +263,26 @@ def main(argv=None) -> int:
                         help="training logs of the pictured networks (default %(default)s)")
     parser.add_argument("--seed", type=int, default=PICTURE["seed"],
                         help="seed of the pictured networks (default %(default)s)")
-    args = parser.parse_args(argv)
-    out = (args.out or args.source / "localization").resolve()
     from tqdm import tqdm
 
     started = time.perf_counter()
-    try:
+    try:  # every check before the analysis, which takes seconds per network
+        args = parser.parse_args(argv)
+        out = (args.out or args.source / "localization").resolve()
+        check_out_folder(out)
+        if out == args.source.resolve():  # its provenance.json is the sweep's
+            raise UsageError(f"--out {out} is the run analysed; write elsewhere")
         cfg = sweep_module.check_finished_run(args.source)
         if (out / "probe.json").exists() and not args.force:
-            raise ConfigError(f"{out} already holds results; use --force to replace them")
-        bar = tqdm(total=len(sweep_module.configurations(cfg)) * cfg.sweep.seeds,
-                   unit="network", desc="localization", file=sys.stderr, mininterval=5)
+            raise UsageError(f"{out} already holds results; use --force to replace them")
         picture = {"hidden": args.hidden, "train_logs": args.train_logs, "seed": args.seed}
-        _, confs, rows, traces = analyse(args.source, picture, progress=lambda: bar.update())
-        bar.close()
-    except ConfigError as err:
+        check_picture(cfg, picture)
+    except (ConfigError, UsageError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    with tqdm(total=len(sweep_module.configurations(cfg)) * cfg.sweep.seeds, unit="network",
+              desc="localization", file=sys.stderr, mininterval=5) as bar:
+        _, confs, rows, traces = analyse(args.source, picture, progress=lambda: bar.update())
     table = summarize(confs, rows)
     results.atomic_write_json(out / "probe.json", {"configurations": table, "networks": rows})
     results.atomic_write_bytes(out / "probe.md", markdown(table).encode())

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import json
+import shlex
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -450,21 +451,33 @@ def plot_sweep(name: str, folder) -> list[Path]:
     return save_figures(make(results.load_metrics(folder), folder), folder / "figures")
 
 
-def main(argv=None) -> int:
-    import argparse
+def swept_by(folder: Path) -> str | None:
+    """The sweep whose run is in `folder`, from its `provenance.json` (None if unknown)."""
+    try:
+        words = shlex.split(json.loads((folder / "provenance.json").read_text())["command"])
+        return words[words.index("jaxloc.sweep") + 1]
+    except (OSError, ValueError, UnicodeDecodeError, KeyError, IndexError, TypeError):
+        return None
 
-    parser = argparse.ArgumentParser(prog="python -m jaxloc.plots",
-                                     description="Regenerate the figures of a finished sweep.")
+
+def main(argv=None) -> int:
+    from jaxloc.cli import Parser, UsageError
+
+    parser = Parser(prog="python -m jaxloc.plots",
+                    description="Regenerate the figures of a finished sweep.")
     parser.add_argument("name", help=f"sweep: {', '.join(PLOTTERS)}")
     parser.add_argument("folder", type=Path, help="results folder holding metrics.npz")
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
         plotter(args.name)
-    except ValueError as err:
+        if not (args.folder / "metrics.npz").is_file():
+            raise UsageError(f"{args.folder} holds no metrics.npz")
+        ran = swept_by(args.folder)
+        if ran not in (None, args.name):
+            raise UsageError(f"{args.folder} holds a run of the {ran} sweep, not {args.name}: "
+                             f"python -m jaxloc.plots {ran} {args.folder}")
+    except (UsageError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
-    if not (args.folder / "metrics.npz").is_file():
-        print(f"error: {args.folder} holds no metrics.npz", file=sys.stderr)
         return 2
     for path in plot_sweep(args.name, args.folder):
         print(path)

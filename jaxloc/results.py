@@ -10,7 +10,8 @@ Layout of `results/NAME/` (written by `jaxloc.sweep`):
 * `summary.json`    final value of every metric per configuration: mean, std, min, max
                     over seeds; experiments with non-finite values
 * `summary.md`      the same as a table
-* `provenance.json` command, git commit, versions, devices, strategies, timings, and
+* `provenance.json` command, git commit, versions, devices, strategies, timings,
+                    `source` (for a sweep that reads another run: which one), and
                     `earlier`: the records of the runs a resumed run continued
 * `figures/*.png`   made by `jaxloc.plots`
 * `checkpoints/`    orbax checkpoints of the run (not committed)
@@ -42,6 +43,18 @@ def source_folder(folder: str | Path) -> Path:
     repository, where the sweeps write by default."""
     folder = Path(folder)
     return folder if folder.is_absolute() else REPO / folder
+
+
+def source_run(folder: Path) -> dict:
+    """The run another sweep reads, as that sweep records it: its folder, and the commit and
+    finish time from its `provenance.json` (None where unreadable)."""
+    try:
+        record = json.loads((Path(folder) / "provenance.json").read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        record = {}
+    record = record if isinstance(record, dict) else {}
+    return {"folder": str(folder), "git_commit": record.get("git_commit"),
+            "finished": record.get("finished")}
 
 
 def git_commit(repo: Path = REPO) -> str:

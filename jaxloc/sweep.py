@@ -9,6 +9,7 @@ bit-identical results. Bad input exits with code 2 and one line, writing nothing
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 
@@ -20,6 +21,8 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
 import json  # noqa: E402
 import shlex  # noqa: E402
 import shutil  # noqa: E402
+import signal  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -28,27 +31,15 @@ import numpy as np  # noqa: E402
 from jaxloc import config as config_lib  # noqa: E402
 from jaxloc import results  # noqa: E402
 from jaxloc.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
+from jaxloc.cli import Parser, UsageError, check_out_folder  # noqa: E402
 from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 
 SWEEPS = results.REPO / "sweeps"
 
 
-class UsageError(Exception):
-    """Bad command-line use: reported as one line, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def __init__(self, **kwargs):
-        # No abbreviations: the command printed after Ctrl-C edits the flags by name.
-        super().__init__(allow_abbrev=False, **kwargs)
-
-    def error(self, message):
-        raise UsageError(f"{message} (see python -m jaxloc.sweep --help)")
-
-
 def parse_args(argv):
-    parser = _Parser(prog="python -m jaxloc.sweep", description=__doc__,
+    parser = Parser(prog="python -m jaxloc.sweep", description=__doc__,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("name", help=f"sweep to run: {', '.join(EXPERIMENTS)}")
     parser.add_argument("--quick", action="store_true",
@@ -72,7 +63,8 @@ def parse_args(argv):
 def resolve(args):
     """Validate everything before anything is written. Returns (experiment, cfg, out)."""
     if args.name not in EXPERIMENTS:
-        raise UsageError(f"unknown sweep {args.name!r} (known: {', '.join(EXPERIMENTS)})")
+        raise UsageError(f"unknown sweep {args.name!r} (known: {', '.join(EXPERIMENTS)})"
+                         f"{file_hint(args.name)}")
     if args.resume and args.force:
         raise UsageError("--resume and --force exclude each other")
     from jaxloc.program import parse_strategy
@@ -88,11 +80,11 @@ def resolve(args):
     experiment.validate(cfg)
     out = args.out or results.default_folder(path, args.quick)
     out = out.resolve()
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a folder")
-    blocking = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
-    if blocking is not None:
-        raise UsageError(f"--out {out}: {blocking} is a file, not a folder")
+    check_out_folder(out)
+    source = source_folder(cfg)
+    if source == out:
+        raise UsageError(f"--out {out} is the run this sweep reads (source.results); "
+                         "write elsewhere")
     held = [f for f in (*result_files(experiment), "checkpoints") if (out / f).exists()]
     if args.resume:
         if not (out / "checkpoints").is_dir() or not (out / "config.json").is_file():
@@ -103,10 +95,36 @@ def resolve(args):
             raise UsageError(f"--resume: {out / 'config.json'} is unreadable ({err})") from None
         if saved != config_lib.as_saved(cfg):
             raise UsageError(f"--resume: the configuration differs from the run in {out}")
+        began_on = (earlier_runs(out) or [{}])[-1].get("source")
+        if source is not None and isinstance(began_on, dict):
+            now = results.source_run(source)
+            if any(began_on.get(k) != now[k] for k in ("git_commit", "finished")):
+                raise UsageError(f"--resume: {source} holds another run than the one this "
+                                 f"run started from (that one finished "
+                                 f"{began_on.get('finished')}); start again with --force")
     elif held and not args.force:
         raise UsageError(f"{out} already holds results ({', '.join(held)}); "
                          "use --resume to continue that run or --force to replace it")
     return experiment, cfg, out
+
+
+def source_folder(cfg) -> Path | None:
+    """The run a sweep reads (`source.results`), for the sweeps that read one."""
+    source = getattr(getattr(cfg, "source", None), "results", None)
+    return None if source is None else results.source_folder(source).resolve()
+
+
+def file_hint(name: str) -> str:
+    """How to run `sweeps/NAME.toml` when NAME is a sweep file rather than a sweep."""
+    path = SWEEPS / f"{name}.toml"
+    for sweep_name, experiment in EXPERIMENTS.items():
+        try:
+            config_lib.load(path, experiment.Config)
+        except ConfigError:
+            continue
+        return (f"; sweeps/{name}.toml is a {sweep_name} sweep file: python -m jaxloc.sweep "
+                f"{sweep_name} --config sweeps/{name}.toml")
+    return ""
 
 
 def result_files(experiment) -> tuple[str, ...]:
@@ -124,6 +142,23 @@ def earlier_runs(out: Path) -> list[dict]:
     if not isinstance(last, dict):
         return []
     return [*last.pop("earlier", []), last]
+
+
+@contextlib.contextmanager
+def interrupts_held():
+    """Hold Ctrl-C back until the block is done, then raise it (main thread only, where
+    Python handles signals)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
 
 
 class Interrupted(Exception):
@@ -163,6 +198,8 @@ def run(args, argv: list[str]) -> Path:
     n_chunks = plan.passes // plan.chunk_passes
     earlier = earlier_runs(out) if args.resume else []
     commit = results.git_commit()  # the code this run imported, whatever is committed later
+    source = source_folder(cfg)
+    read = {} if source is None else {"source": results.source_run(source)}
     # Chunks the checkpoints in `out` hold for this run: None while a resumed run has not
     # yet restored (its old checkpoints stand), 0 once a new run may have written there.
     saved = None if args.resume else 0
@@ -176,7 +213,8 @@ def run(args, argv: list[str]) -> Path:
             resumed_from_chunk=first_chunk if args.resume else None,
             devices=[str(d) for d in program.devices],
             strategies={g.name: s for g, s in zip(plan.groups, strategies)},
-            experiments=sum(program.sizes), **fields, **({"earlier": earlier} if earlier else {})))
+            experiments=sum(program.sizes), **read, **fields,
+            **({"earlier": earlier} if earlier else {})))
 
     try:
         states, metrics, first_chunk, checkpoints = start(args, cfg, out, program)
@@ -196,9 +234,10 @@ def run(args, argv: list[str]) -> Path:
                 for m, v in zip(metrics, values):
                     m[:, chunk * per_chunk:(chunk + 1) * per_chunk] = v
                 report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
-                checkpoints.save(chunk + 1, {"states": program.to_host(states),
-                                             "metrics": metrics, "next_chunk": np.array(chunk + 1)})
-                saved = chunk + 1
+                with interrupts_held():  # a checkpoint is written whole, and counted
+                    checkpoints.save(chunk + 1, {"states": program.to_host(states), "metrics":
+                                                 metrics, "next_chunk": np.array(chunk + 1)})
+                    saved = chunk + 1
                 bar.update(plan.chunk_passes)
         checkpoints.close()
         train_seconds = time.perf_counter() - train_started
@@ -225,9 +264,14 @@ def start(args, cfg, out: Path, program):
     newest checkpoint with `--resume`."""
     plan = program.plan
     if args.force:
-        for name in (*result_files(program.experiment), "checkpoints", "figures"):
+        replaced = (*result_files(program.experiment), "checkpoints", "figures")
+        for name in replaced:
             target = out / name
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
+        kept = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+        if kept:  # e.g. an analysis of the replaced run, which no longer matches it
+            print(f"note: --force kept what this sweep does not write in {out}: "
+                  f"{', '.join(kept)}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     if not args.resume:
         results.atomic_write_json(out / "config.json", config_lib.to_dict(cfg))

@@ -34,8 +34,8 @@ CASES = [
     ("zero-hidden", ("hidden = [3, 5]", "hidden = [0, 5]"), [], "grid.hidden must all be > 0"),
     ("empty-hidden", ("hidden = [3, 5]", "hidden = []"), [], "grid.hidden must be a non-empty"),
     ("duplicate-horizon", ("horizons = [1, 3]", "horizons = [3, 3]"), [], "duplicates"),
-    ("horizon-too-long", ("horizons = [1, 3]", "horizons = [1, 60]"), [],
-     "longer than the shortest log"),
+    ("horizon-too-long", ("horizons = [1, 3]", "horizons = [1, 79]"), [],
+     "longer than the shortest logs (the overlapping path: 79 cells)"),
     ("zero-train-logs", ("train_logs = [1, 2]", "train_logs = [0, 2]"), [],
      "grid.train_logs must all be > 0"),
     ("chunk-not-multiple", ("chunk_passes = 20", "chunk_passes = 15"), [],
@@ -151,3 +151,13 @@ def test_a_sweep_file_given_with_config_writes_to_its_own_folder(tmp_path):
         assert sweep.resolve(args)[2] == (results.REPO / "results" / folder).resolve()
     _, _, out = sweep.resolve(sweep.parse_args(["grid_world", "--quick", "--force"]))
     assert out == (results.REPO / "results" / "grid_world" / "quick").resolve()
+
+
+def test_the_longest_horizon_the_logs_allow_is_accepted(tmp_path):
+    # The overlapping path (79 cells) is the shortest one the sweep logs; shorter paths
+    # are only pictured.
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(edit(TINY_GRID_WORLD, "horizons = [1, 3]", "horizons = [1, 78]"))
+    sweep.resolve(sweep.parse_args(["grid_world", "--config", str(cfg),
+                                    "--out", str(tmp_path / "out")]))
+    assert not (tmp_path / "out").exists()

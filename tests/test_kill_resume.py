@@ -106,6 +106,30 @@ def test_ctrl_c_prints_the_command_that_continues(tmp_path, monkeypatch, capsys,
     assert interrupted["checkpointed_chunks"] == 1 and interrupted["resumed_from_chunk"] is None
 
 
+def test_ctrl_c_during_a_save_waits_for_it(tmp_path, monkeypatch, capsys):
+    """Ctrl-C while the first checkpoint is written: the save completes, is counted in the
+    message and the record, and the run resumes from it."""
+    from jaxloc import checkpoints as checkpoints_module
+
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(TINY_GRID_WORLD)  # two chunks
+    out = tmp_path / "out"
+    real = checkpoints_module.Checkpoints.save
+
+    def save(self, step, tree):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the save is under way
+        real(self, step, tree)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoints_module.Checkpoints, "save", save)
+        assert sweep.main(sweep_command(cfg, out)[3:]) == 130
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("interrupted with 1 of 2 chunks checkpointed"), err
+    assert [p.name for p in checkpoints(out)] == ["1"]
+    assert json.loads((out / "provenance.json").read_text())["checkpointed_chunks"] == 1
+    assert sweep.main(sweep_command(cfg, out, "--resume")[3:]) == 0
+
+
 def test_ctrl_c_before_the_first_checkpoint_says_to_start_over(tmp_path, monkeypatch, capsys):
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(TINY_GRID_WORLD)

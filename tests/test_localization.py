@@ -100,6 +100,19 @@ def test_cli_refuses_what_it_cannot_do(tiny_run, tmp_path, capsys):
     assert localization.main(["--source", str(tmp_path / "none"), "--out",
                               str(tmp_path / "a")]) == 2
     assert "python -m jaxloc.sweep grid_world" in capsys.readouterr().err
-    assert localization.main(["--source", str(tiny_run), "--out", str(tmp_path / "b")]) == 2
-    assert "nothing to picture" in capsys.readouterr().err
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert not (tmp_path / "a").exists()
+
+
+def test_cli_checks_everything_before_analysing(tiny_run, tmp_path, capsys):
+    (tmp_path / "file").write_text("precious")
+    src = ["--source", str(tiny_run), "--hidden", "5", "--train-logs", "2"]
+    for args, words in (
+            ([*src, "--out", str(tmp_path / "file")], "exists and is not a folder"),
+            ([*src, "--out", str(tiny_run)], "is the run analysed"),
+            ([*src, "--hid", "5"], "unrecognized arguments: --hid"),  # no abbreviations
+            (["--source", str(tiny_run), "--out", str(tmp_path / "b")], "nothing to picture")):
+        assert localization.main(args) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and words in err, err
+    assert (tmp_path / "file").read_text() == "precious"
+    assert not (tmp_path / "b").exists() and not (tiny_run / "probe.json").exists()

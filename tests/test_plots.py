@@ -177,6 +177,18 @@ def test_cli_regenerates_figures(tmp_path, capsys):
     assert_png(tmp_path / "figures" / "curves.png")
 
 
+def test_cli_refuses_the_figures_of_another_sweep(tmp_path, capsys):
+    write_folder(tmp_path, fake_arrays(ALT_CONFIGURATIONS, ALT_NAMES, seeds=2))
+    (tmp_path / "provenance.json").write_text(
+        '{"command": "python -m jaxloc.sweep alternating --out run"}')
+    assert plots.main(["grid_world", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "holds a run of the alternating sweep" in err, err
+    assert f"python -m jaxloc.plots alternating {tmp_path}" in err
+    assert not (tmp_path / "figures").exists()
+    assert plots.main(["alternating", str(tmp_path)]) == 0
+
+
 def test_plots_does_not_import_jax():
     code = "import sys, jaxloc.plots; sys.exit('jax' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

@@ -170,7 +170,7 @@ def test_checkpoint_loading_round_trip(source_run):
             np.testing.assert_allclose(error, saved["metrics"][row, -1, test], rtol=1e-5)
 
 
-def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path):
+def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path, capsys):
     cfg_path = tiny_rl_file(source_run, tmp_path)
     out = tmp_path / "rl"
     assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out),
@@ -180,6 +180,18 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path)
     assert [c["horizon"] for c in summary["configurations"]] == [3] * 4
     saved = np.load(out / "metrics.npz")
     assert saved["metrics"].shape == (8, 3, len(grid_world_rl.METRICS))
+    # The record names the grid-world run the networks came from ...
+    provenance = json.loads((out / "provenance.json").read_text())
+    source = json.loads((source_run / "provenance.json").read_text())
+    assert provenance["source"] == {"folder": str(source_run.resolve()),
+                                    "git_commit": source["git_commit"],
+                                    "finished": source["finished"]}
+    # ... and a resume refuses to go on from another one.
+    provenance["source"]["finished"] = "2000-01-01T00:00:00+00:00"
+    (out / "provenance.json").write_text(json.dumps(provenance))
+    assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out),
+                       "--resume", "--no-figures"]) == 2
+    assert "holds another run than the one this run started from" in capsys.readouterr().err
 
     from jaxloc import config
 
@@ -201,6 +213,32 @@ def test_missing_grid_world_results_name_the_command(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "python -m jaxloc.sweep grid_world" in err, err
     assert not out.exists()
+
+
+def test_the_source_run_is_never_the_output(source_run, tmp_path, capsys):
+    cfg_path = tiny_rl_file(source_run, tmp_path)
+    before = {p: p.read_bytes() for p in source_run.glob("*") if p.is_file()}
+    assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(source_run),
+                       "--force"]) == 2
+    assert "is the run this sweep reads" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in source_run.glob("*") if p.is_file()} == before
+
+
+def test_another_sweeps_run_as_source_is_named_and_not_offered_for_replacing(tmp_path,
+                                                                            capsys):
+    from jaxloc import config
+    from jaxloc.experiments import alternating
+
+    other = tmp_path / "alternating_run"
+    other.mkdir()
+    cfg = config.load(sweep.SWEEPS / "alternating.toml", alternating.Config)
+    (other / "config.json").write_text(json.dumps(config.to_dict(cfg)))
+    (other / "metrics.npz").write_bytes(b"")
+    cfg_path = tiny_rl_file(other, tmp_path)
+    assert sweep.main(["grid_world_rl", "--config", str(cfg_path),
+                       "--out", str(tmp_path / "rl")]) == 2
+    err = capsys.readouterr().err
+    assert "holds a run that is not a grid_world run" in err and "--force" not in err, err
 
 
 def test_a_horizon_the_source_lacks_is_refused(source_run, tmp_path, capsys):

@@ -65,7 +65,7 @@ def test_training_reduces_the_error(reference):
     assert np.all((completion >= 0) & (completion <= 1))
 
 
-def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch):
+def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch, capsys):
     cfg_path = tmp_path / "tiny.toml"
     cfg_path.write_text(TINY_GRID_WORLD)
     out = tmp_path / "out"
@@ -107,6 +107,15 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch):
     assert [run["resumed_from_chunk"] for run in earlier] == [None, 1]
     assert earlier[0]["experiments"] == 16 and earlier[0]["run_seconds"] > 0
     assert all("earlier" not in run for run in earlier)
+    # --force replaces the run and names what it keeps, such as an analysis of the old one.
+    (out / "localization").mkdir()
+    (out / "localization" / "probe.json").write_text("{}")
+    (out / "metrics.npz").write_bytes(b"old")
+    assert sweep.main(args + ["--force"]) == 0
+    assert "--force kept what this sweep does not write" in capsys.readouterr().err
+    assert (out / "localization" / "probe.json").read_text() == "{}"
+    np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"], first)
+    assert "earlier" not in json.loads((out / "provenance.json").read_text())
 
 
 def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):

@@ -152,23 +152,26 @@ def finished_run_config(folder: Path, sweep_name: str, cls):
             saved = json.loads((folder / "config.json").read_text())
         except (ValueError, UnicodeDecodeError) as err:
             raise ConfigError(f"{folder / 'config.json'} is unreadable ({err})") from None
-        if not isinstance(saved, dict):
-            raise ConfigError(f"{folder / 'config.json'} is not a {sweep_name} configuration")
+        try:  # first: the command suggested below must not replace another sweep's run
+            if not isinstance(saved, dict):
+                raise ConfigError("not a table")
+            cfg = config_lib.from_dict(cls, saved)
+        except ConfigError as err:
+            raise ConfigError(f"{folder} holds a run that is not a {sweep_name} run "
+                              f"({folder / 'config.json'}: {err})") from None
     make = make_command(folder, sweep_name, cls, saved)
     if saved is None or not (folder / "checkpoints").is_dir():
         missing = "checkpoints/ is" if saved is not None else "config.json and checkpoints/ are"
-        # Committed results come without their checkpoints: rerunning replaces them.
-        force = " --force" if any((folder / f).exists() for f in results.RESULT_FILES) else ""
+        # Committed results come without their checkpoints: rerunning replaces them. A
+        # folder without config.json may hold anything: no --force is suggested there.
+        force = (" --force" if saved is not None
+                 and any((folder / f).exists() for f in results.RESULT_FILES) else "")
         raise ConfigError(f"no {sweep_name} run with checkpoints in {folder} ({missing} "
                           f"missing); make it with: {make}{force}")
     if not (folder / "metrics.npz").is_file():
         raise ConfigError(f"the {sweep_name} run in {folder} is unfinished; finish it with: "
                           f"{make} --resume")
-    try:
-        return config_lib.from_dict(cls, saved)
-    except ConfigError as err:
-        raise ConfigError(f"{folder / 'config.json'} is not a {sweep_name} configuration: "
-                          f"{err}") from None
+    return cfg
 
 
 def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:

@@ -95,13 +95,14 @@ def validate(cfg: Config) -> None:
         paths = grid_world.make_paths(world_params(w))
     except ValueError as err:
         raise ConfigError(f"world.size {w.size}: {err}") from None
-    shortest = min(len(p) for p in paths.values())
+    logged = ("original", "overlapping", "different")  # the others are only pictured
+    shortest = min(logged, key=lambda name: len(paths[name]))
     require(w.max_log_len >= len(paths["original"]),
             f"world.max_log_len ({w.max_log_len}) is shorter than the original path "
             f"({len(paths['original'])} cells)")
-    require(max(g.horizons) < shortest,
+    require(max(g.horizons) < len(paths[shortest]),
             f"grid.horizons: a horizon of {max(g.horizons)} is longer than the shortest "
-            f"log ({shortest} steps)")
+            f"logs (the {shortest} path: {len(paths[shortest])} cells)")
     for name in ("test_logs", "overlapping_logs", "different_logs", "control_attempts",
                  "control_max_steps", "control_lookahead"):
         require(getattr(e, name) > 0, f"eval.{name} must be > 0, got {getattr(e, name)}")
