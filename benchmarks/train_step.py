@@ -21,9 +21,9 @@ each round, so that a slow spell of the machine falls on all of them alike. The 
 round of each program counts. A time per experiment-step is the chunk's
 wall time divided by the number of updating steps it performs (sum over experiments and
 passes of `length - 1` of the log trained on), so with 2 devices it is the combined
-throughput of both. Cores busy is the process's CPU time over the wall time of a run:
-how many cores a program kept working. The NumPy reference trains on the same kind of log
-(for the sonar, the first experiment's training drive).
+throughput of both. Cores busy is the process's CPU time over the wall time of a run
+(the median of the rounds): how many cores a program kept working. The NumPy reference
+trains on the same kind of log (for the sonar, the first experiment's training drive).
 """
 
 from __future__ import annotations

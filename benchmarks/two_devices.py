@@ -24,10 +24,11 @@ finish), the efficiency `t_whole / (2 t_sharded)` is exactly the product of thre
   core (what two busy cores, and any imbalance of the halves, cost each other);
 * sharding `t_at_once / t_sharded`: one program on two devices against two processes.
 
-The factors mean this only where a one-device program keeps about one core busy (the grid
-world's, `train_step.md`'s cores busy). Where XLA splits a one-device program's large
-fusions over both cores (most sonar programs), two such processes at once contend for the
-cores, which lowers *cores* and raises *sharding* by as much.
+The factors mean this only where a one-device program keeps about one core busy
+(`train_step.md`'s cores busy: the grid world's programs on the Xeon, not its `vmap` ones
+on the EPYC). Where XLA splits a one-device program's large fusions over both cores (most
+sonar programs), two such processes at once contend for the cores, which lowers *cores*
+and raises *sharding* by as much.
 """
 
 from __future__ import annotations

@@ -235,7 +235,7 @@ def train_pass(
       step, from the `delta_out` the loop carries (the last one after the loop). Done
       within the step, XLA fused the making of `delta_out` into the outer product, redoing
       it for every weight.
-    * Every kernel of a step costs 0.06-0.1 us on the CPUs measured (*What bounds a step*
+    * Every kernel of a step costs 0.045-0.11 us on the CPUs measured (*What bounds a step*
       in results/benchmarks/REPORT.md), so the loop carries the next step's input
       `[x_t, h_prev, 1]` (made once, with the layer it holds, rather than once for each of
       its two uses in the next step) and not whether a step trains (a compare, fused
