@@ -75,6 +75,10 @@ def resolve(args):
         except ValueError as err:
             raise UsageError(str(err)) from None
     experiment = EXPERIMENTS[args.name]
+    if args.config is None and not SWEEPS.is_dir():
+        raise UsageError(f"no sweep files in {SWEEPS}: jaxloc runs its sweeps from the "
+                         "repository it is installed from (pip install -e .), or give "
+                         "--config FILE")
     path = args.config or SWEEPS / f"{args.name}.toml"
     cfg = config_lib.load(path, experiment.Config, quick=args.quick)
     experiment.validate(cfg)

@@ -161,3 +161,11 @@ def test_the_longest_horizon_the_logs_allow_is_accepted(tmp_path):
     sweep.resolve(sweep.parse_args(["grid_world", "--config", str(cfg),
                                     "--out", str(tmp_path / "out")]))
     assert not (tmp_path / "out").exists()
+
+
+def test_an_install_without_the_sweep_files_says_so(tmp_path, monkeypatch, capsys):
+    # A non-editable install: the package's parent folder holds no sweeps/.
+    monkeypatch.setattr(sweep, "SWEEPS", tmp_path / "sweeps")
+    assert sweep.main(["grid_world", "--out", str(tmp_path / "out")]) == 2
+    assert "pip install -e ." in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
