@@ -20,6 +20,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from jaxloc.results import cpu_model, git_commit  # no JAX import: safe before force_cpu_devices
 
@@ -94,17 +95,25 @@ def fill_defaults(args: argparse.Namespace, defaults: dict) -> None:
             setattr(args, name, value)
 
 
+def fail(message: str) -> NoReturn:
+    """Bad use of a benchmark: one line, exit code 2 (as for a bad option)."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def output_folder(out: Path | None, smoke: bool) -> Path:
     """`--out`, else results/benchmarks (full runs) or a fresh temporary folder (smoke).
 
-    A smoke run never writes into results/: asking for that raises `SystemExit(2)`.
+    A smoke run never writes into results/: asking for that `fail`s, as does a file.
     """
     if out is None:
         out = Path(tempfile.mkdtemp(prefix="jaxloc-bench-smoke-")) if smoke else RESULTS
     out = out.resolve()
     if smoke and out.is_relative_to(REPO / "results"):
-        print(f"error: --smoke must not write into results/ (got --out {out})", file=sys.stderr)
-        raise SystemExit(2)
+        fail(f"--smoke must not write into results/ (got --out {out})")
+    blocking = next((p for p in (out, *out.parents) if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        fail(f"--out {out}: {blocking} is a file, not a folder")
     out.mkdir(parents=True, exist_ok=True)
     return out
 
@@ -129,7 +138,7 @@ def refuse_unrunnable(plan, strategy: str, n_devices: int, option: str) -> None:
     try:
         check_strategies(plan, [strategy] * len(plan.groups), n_devices)
     except ValueError as err:
-        raise SystemExit(f"error: {option}: {err}") from None
+        fail(f"{option}: {err}")
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence]) -> str:

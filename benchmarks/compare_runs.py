@@ -40,11 +40,11 @@ KEYS = ("metrics", "metric_names", "passes", "config_id")
 def load(run: Path) -> dict:
     path = run / "metrics.npz"
     if not path.is_file():
-        raise SystemExit(f"error: {path} does not exist (is {run} a sweep output folder?)")
+        common.fail(f"{path} does not exist (is {run} a sweep output folder?)")
     with np.load(path) as data:
         missing = [k for k in KEYS if k not in data.files]
         if missing:
-            raise SystemExit(f"error: {path} lacks {', '.join(missing)}")
+            common.fail(f"{path} lacks {', '.join(missing)}")
         return {k: data[k] for k in KEYS}
 
 
@@ -61,7 +61,7 @@ def compare_control(a: dict, b: dict) -> list[dict]:
     """One row per numeric per-seed value of two `control.json`."""
     seeds_a, seeds_b = a["per_seed"], b["per_seed"]
     if [s["seed"] for s in seeds_a] != [s["seed"] for s in seeds_b]:
-        raise SystemExit("error: the runs' control.json hold different seeds")
+        common.fail("the runs' control.json hold different seeds")
     rows = []
     for key, value in seeds_a[0].items():
         if key == "seed" or not isinstance(value, int | float):
@@ -78,10 +78,9 @@ def compare(a: dict, b: dict) -> list[dict]:
     """One row per metric (see the module docstring)."""
     for key in ("metric_names", "passes", "config_id"):
         if a[key].shape != b[key].shape or not np.array_equal(a[key], b[key]):
-            raise SystemExit(f"error: the runs differ in {key}: not the same sweep")
+            common.fail(f"the runs differ in {key}: not the same sweep")
     if a["metrics"].shape != b["metrics"].shape:
-        raise SystemExit(f"error: metrics shapes differ: {a['metrics'].shape} and "
-                         f"{b['metrics'].shape}")
+        common.fail(f"metrics shapes differ: {a['metrics'].shape} and {b['metrics'].shape}")
     configs = np.unique(a["config_id"])
     rows = []
     for m, name in enumerate(a["metric_names"]):

@@ -238,7 +238,7 @@ def test_a_padded_chunk_that_does_not_divide_is_refused_before_compiling(script,
                            strategy, "--out", str(tmp_path / "out")], cwd=REPO,
                           capture_output=True, text=True, timeout=TIMEOUT_S)
     k = strategy[len("chunk"):-len("+1")]
-    assert proc.returncode == 1, proc.stderr
+    assert proc.returncode == 2, proc.stderr
     assert f"error: {option}: {strategy}: chunks of {k} do not divide" in proc.stderr
     assert "compiled" not in proc.stdout  # sweep.py reports each variant it compiles
     assert not any((tmp_path / "out").iterdir())
@@ -249,6 +249,10 @@ def test_smoke_never_writes_into_results(tmp_path):
     with pytest.raises(SystemExit):
         common.output_folder(REPO / "results" / "benchmarks", smoke=True)
     assert common.output_folder(tmp_path / "bench", smoke=True) == (tmp_path / "bench").resolve()
+    (tmp_path / "file").write_text("precious")
+    with pytest.raises(SystemExit) as refused:
+        common.output_folder(tmp_path / "file" / "out", smoke=False)
+    assert refused.value.code == 2 and (tmp_path / "file").read_text() == "precious"
 
 
 def test_the_device_count_is_fixed_once_jax_is_imported():

@@ -71,7 +71,7 @@ def test_runs_of_different_sweeps_are_refused(tmp_path, base):
     a = write_run(tmp_path / "a", base)
     b = write_run(tmp_path / "b", base[:, :2])  # one evaluation fewer
     proc, report = compare(a, b, tmp_path / "out")
-    assert proc.returncode != 0 and report is None
+    assert proc.returncode == 2 and report is None
     assert "passes" in proc.stderr
 
 
@@ -79,7 +79,7 @@ def test_a_folder_without_metrics_is_named(tmp_path, base):
     a = write_run(tmp_path / "a", base)
     (tmp_path / "empty").mkdir()
     proc, report = compare(a, tmp_path / "empty", tmp_path / "out")
-    assert proc.returncode != 0 and report is None
+    assert proc.returncode == 2 and report is None
     assert "empty/metrics.npz does not exist" in proc.stderr
 
 
