@@ -144,15 +144,18 @@ def main(argv=None) -> int:
     parser.add_argument("--name", default="compare_runs", help="file name of the report")
     args = parser.parse_args(argv)
     a, b = load(args.run_a), load(args.run_b)
+    compared = compare(a, b)  # runs that cannot be compared are refused before --out is made
+    controls = [run / "control.json" for run in (args.run_a, args.run_b)]
+    control = (compare_control(*(json.loads(p.read_text()) for p in controls))
+               if all(path.is_file() for path in controls) else None)
     out = common.output_folder(args.out, smoke=False)
 
     def benchmark() -> dict:
         result = {"run_a": str(args.run_a), "run_b": str(args.run_b),
                   "commit_a": run_commit(args.run_a), "commit_b": run_commit(args.run_b),
-                  "results": compare(a, b)}
-        controls = [run / "control.json" for run in (args.run_a, args.run_b)]
-        if all(path.is_file() for path in controls):
-            result["control"] = compare_control(*(json.loads(p.read_text()) for p in controls))
+                  "results": compared}
+        if control is not None:
+            result["control"] = control
         return result
 
     return common.run_and_write(args.name, out, benchmark, to_markdown)

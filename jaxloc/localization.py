@@ -270,8 +270,9 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
         out = (args.out or args.source / "localization").resolve()
         check_out_folder(out)
-        if out == args.source.resolve():  # its provenance.json is the sweep's
-            raise UsageError(f"--out {out} is the run analysed; write elsewhere")
+        if any((out / f).exists() for f in ("metrics.npz", "config.json")):
+            raise UsageError(f"--out {out} holds a sweep's run, whose provenance.json this "
+                             "would replace; write elsewhere")
         cfg = sweep_module.check_finished_run(args.source)
         if (out / "probe.json").exists() and not args.force:
             raise UsageError(f"{out} already holds results; use --force to replace them")
@@ -289,7 +290,7 @@ def main(argv=None) -> int:
     results.atomic_write_npz(out / "steps.npz", **traces)
     results.atomic_write_json(out / "provenance.json", results.provenance(
         "python -m jaxloc.localization " + shlex.join(argv if argv is not None else sys.argv[1:]),
-        time.perf_counter() - started, source=str(args.source)))
+        time.perf_counter() - started, source=results.source_run(args.source.resolve())))
     from jaxloc.localization_figures import plot_localization
 
     plot_localization(out)

@@ -452,12 +452,17 @@ def plot_sweep(name: str, folder) -> list[Path]:
 
 
 def swept_by(folder: Path) -> str | None:
-    """The sweep whose run is in `folder`, from its `provenance.json` (None if unknown)."""
+    """The sweep whose run is in `folder`, from its `provenance.json`: its `sweep`, or for
+    older records the sweep named in its command (None if unknown)."""
     try:
-        words = shlex.split(json.loads((folder / "provenance.json").read_text())["command"])
-        return words[words.index("jaxloc.sweep") + 1]
-    except (OSError, ValueError, UnicodeDecodeError, KeyError, IndexError, TypeError):
+        record = json.loads((folder / "provenance.json").read_text())
+        if "sweep" in record:
+            return record["sweep"] if record["sweep"] in PLOTTERS else None
+        words = shlex.split(record["command"])
+        names = [w for w in words[words.index("jaxloc.sweep") + 1:] if w in PLOTTERS]
+    except (OSError, ValueError, UnicodeDecodeError, KeyError, TypeError, AttributeError):
         return None
+    return names[0] if len(names) == 1 else None
 
 
 def main(argv=None) -> int:

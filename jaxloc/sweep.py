@@ -34,6 +34,7 @@ from jaxloc.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
 from jaxloc.cli import Parser, UsageError, check_out_folder  # noqa: E402
 from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
+from jaxloc.experiments.common import shown  # noqa: E402
 
 SWEEPS = results.REPO / "sweeps"
 
@@ -101,10 +102,13 @@ def resolve(args):
             raise UsageError(f"--resume: the configuration differs from the run in {out}")
         began_on = (earlier_runs(out) or [{}])[-1].get("source")
         if source is not None and isinstance(began_on, dict):
-            now = results.source_run(source)
-            if any(began_on.get(k) != now[k] for k in ("git_commit", "finished")):
-                raise UsageError(f"--resume: {source} holds another run than the one this "
-                                 f"run started from (that one finished "
+            # A resume of the source (which trains nothing once it is finished) keeps the
+            # record this run started from among its earlier ones; a new run does not.
+            same = [(r.get("git_commit"), r.get("finished")) for r in earlier_runs(source)
+                    if isinstance(r, dict)]
+            if (began_on.get("git_commit"), began_on.get("finished")) not in same:
+                raise UsageError(f"--resume: {source} no longer holds the run this run "
+                                 f"started from (that one finished "
                                  f"{began_on.get('finished')}); start again with --force")
     elif held and not args.force:
         raise UsageError(f"{out} already holds results ({', '.join(held)}); "
@@ -126,8 +130,8 @@ def file_hint(name: str) -> str:
             config_lib.load(path, experiment.Config)
         except ConfigError:
             continue
-        return (f"; sweeps/{name}.toml is a {sweep_name} sweep file: python -m jaxloc.sweep "
-                f"{sweep_name} --config sweeps/{name}.toml")
+        return (f"; {shown(path)} is a {sweep_name} sweep file: python -m jaxloc.sweep "
+                f"{sweep_name} --config {shown(path)}")
     return ""
 
 
@@ -149,18 +153,27 @@ def earlier_runs(out: Path) -> list[dict]:
 
 
 @contextlib.contextmanager
-def interrupts_held():
-    """Hold Ctrl-C back until the block is done, then raise it (main thread only, where
-    Python handles signals)."""
-    if threading.current_thread() is not threading.main_thread():
+def interrupts_held(what: str):
+    """Hold a first Ctrl-C back until the block (doing `what`) is done, then raise it; a
+    second one raises at once. Only where Ctrl-C would raise KeyboardInterrupt (Python's
+    own handler, in the main thread): an ignored or otherwise handled SIGINT stays so."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
         yield
         return
     caught = []
-    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+
+    def hold(signum, frame):
+        if caught:
+            raise KeyboardInterrupt
+        caught.append(True)
+        print(f"\nCtrl-C: {what} first (Ctrl-C again to stop at once)", file=sys.stderr)
+
+    signal.signal(signal.SIGINT, hold)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if caught:
         raise KeyboardInterrupt
 
@@ -214,7 +227,7 @@ def run(args, argv: list[str]) -> Path:
         may set `finished` to None), and `earlier`, the records of the runs it resumed."""
         results.atomic_write_json(out / "provenance.json", results.provenance(
             "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started, commit,
-            resumed_from_chunk=first_chunk if args.resume else None,
+            sweep=args.name, resumed_from_chunk=first_chunk if args.resume else None,
             devices=[str(d) for d in program.devices],
             strategies={g.name: s for g, s in zip(plan.groups, strategies)},
             experiments=sum(program.sizes), **read, **fields,
@@ -238,7 +251,7 @@ def run(args, argv: list[str]) -> Path:
                 for m, v in zip(metrics, values):
                     m[:, chunk * per_chunk:(chunk + 1) * per_chunk] = v
                 report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
-                with interrupts_held():  # a checkpoint is written whole, and counted
+                with interrupts_held(f"finishing checkpoint {chunk + 1}"):  # whole, and counted
                     checkpoints.save(chunk + 1, {"states": program.to_host(states), "metrics":
                                                  metrics, "next_chunk": np.array(chunk + 1)})
                     saved = chunk + 1

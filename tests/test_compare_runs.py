@@ -71,7 +71,7 @@ def test_runs_of_different_sweeps_are_refused(tmp_path, base):
     a = write_run(tmp_path / "a", base)
     b = write_run(tmp_path / "b", base[:, :2])  # one evaluation fewer
     proc, report = compare(a, b, tmp_path / "out")
-    assert proc.returncode == 2 and report is None
+    assert proc.returncode == 2 and report is None and not (tmp_path / "out").exists()
     assert "passes" in proc.stderr
 
 

@@ -122,12 +122,38 @@ def test_ctrl_c_during_a_save_waits_for_it(tmp_path, monkeypatch, capsys):
 
     with monkeypatch.context() as patch:
         patch.setattr(checkpoints_module.Checkpoints, "save", save)
-        assert sweep.main(sweep_command(cfg, out)[3:]) == 130
-    err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("interrupted with 1 of 2 chunks checkpointed"), err
+        # Python's own handler, which a test worker may have replaced.
+        previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            assert sweep.main(sweep_command(cfg, out)[3:]) == 130
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert "Ctrl-C: finishing checkpoint 1 first" in "\n".join(lines)
+    assert lines[-1].startswith("interrupted with 1 of 2 chunks checkpointed"), lines[-1]
     assert [p.name for p in checkpoints(out)] == ["1"]
     assert json.loads((out / "provenance.json").read_text())["checkpointed_chunks"] == 1
     assert sweep.main(sweep_command(cfg, out, "--resume")[3:]) == 0
+
+
+def test_a_second_ctrl_c_stops_at_once_and_an_ignored_one_stays_ignored(capsys):
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        reached = []
+        with pytest.raises(KeyboardInterrupt), sweep.interrupts_held("saving"):
+            os.kill(os.getpid(), signal.SIGINT)
+            reached.append("after the first")
+            os.kill(os.getpid(), signal.SIGINT)
+            reached.append("after the second")
+        assert reached == ["after the first"]
+        assert "Ctrl-C: saving first (Ctrl-C again to stop at once)" in capsys.readouterr().err
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with sweep.interrupts_held("saving"):
+            os.kill(os.getpid(), signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_ctrl_c_before_the_first_checkpoint_says_to_start_over(tmp_path, monkeypatch, capsys):

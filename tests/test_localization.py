@@ -108,7 +108,7 @@ def test_cli_checks_everything_before_analysing(tiny_run, tmp_path, capsys):
     src = ["--source", str(tiny_run), "--hidden", "5", "--train-logs", "2"]
     for args, words in (
             ([*src, "--out", str(tmp_path / "file")], "exists and is not a folder"),
-            ([*src, "--out", str(tiny_run)], "is the run analysed"),
+            ([*src, "--out", str(tiny_run)], "holds a sweep's run"),
             ([*src, "--hid", "5"], "unrecognized arguments: --hid"),  # no abbreviations
             (["--source", str(tiny_run), "--out", str(tmp_path / "b")], "nothing to picture")):
         assert localization.main(args) == 2

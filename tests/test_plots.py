@@ -189,6 +189,17 @@ def test_cli_refuses_the_figures_of_another_sweep(tmp_path, capsys):
     assert plots.main(["alternating", str(tmp_path)]) == 0
 
 
+@pytest.mark.parametrize("record, sweep", [
+    ('{"sweep": "sonar", "command": "python -m jaxloc.sweep sonar"}', "sonar"),
+    ('{"command": "python -m jaxloc.sweep --quick alternating --out r"}', "alternating"),
+    ('{"command": "python -m jaxloc.sweep sonar --out grid_world"}', None),  # ambiguous
+    ('{"command": "python -m jaxloc.localization"}', None),
+    ("[]", None)])
+def test_the_sweep_of_a_folder_comes_from_its_provenance(tmp_path, record, sweep):
+    (tmp_path / "provenance.json").write_text(record)
+    assert plots.swept_by(tmp_path) == sweep
+
+
 def test_plots_does_not_import_jax():
     code = "import sys, jaxloc.plots; sys.exit('jax' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

@@ -2,6 +2,7 @@
 an episode with a known outcome, loading the grid-world checkpoints, the CLI."""
 
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -171,6 +172,8 @@ def test_checkpoint_loading_round_trip(source_run):
 
 
 def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path, capsys):
+    shutil.copytree(source_run.parent, tmp_path / "grid")  # its sweep file and run
+    source_run = tmp_path / "grid" / "run"  # a copy: this test resumes it
     cfg_path = tiny_rl_file(source_run, tmp_path)
     out = tmp_path / "rl"
     assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out),
@@ -186,12 +189,17 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path,
     assert provenance["source"] == {"folder": str(source_run.resolve()),
                                     "git_commit": source["git_commit"],
                                     "finished": source["finished"]}
-    # ... and a resume refuses to go on from another one.
+    # ... a resume goes on after the source was only resumed (its networks unchanged) ...
+    resume = ["--config", str(cfg_path), "--out", str(out), "--resume", "--no-figures"]
+    assert sweep.main(["grid_world", "--config", str(tmp_path / "grid" / "sweep.toml"),
+                       "--out", str(source_run), "--resume", "--no-figures"]) == 0
+    assert sweep.main(["grid_world_rl", *resume]) == 0
+    # ... and refuses to go on from another run.
+    provenance = json.loads((out / "provenance.json").read_text())
     provenance["source"]["finished"] = "2000-01-01T00:00:00+00:00"
     (out / "provenance.json").write_text(json.dumps(provenance))
-    assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out),
-                       "--resume", "--no-figures"]) == 2
-    assert "holds another run than the one this run started from" in capsys.readouterr().err
+    assert sweep.main(["grid_world_rl", *resume]) == 2
+    assert "no longer holds the run this run started from" in capsys.readouterr().err
 
     from jaxloc import config
 

@@ -80,7 +80,7 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch, capsy
     assert len(summary["configurations"]) == 8 and summary["passes"] == 40
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["experiments"] == 16 and provenance["compile_seconds"] > 0
-    assert provenance["git_commit"] == "as started"
+    assert provenance["git_commit"] == "as started" and provenance["sweep"] == "grid_world"
     first = np.load(out / "metrics.npz")["metrics"]
     # Damage the newest checkpoint, its arrays only and then every file: each time resume
     # warns, falls back to the one before it and recomputes the last chunk. Nothing else

@@ -164,8 +164,7 @@ def finished_run_config(folder: Path, sweep_name: str, cls):
         missing = "checkpoints/ is" if saved is not None else "config.json and checkpoints/ are"
         # Committed results come without their checkpoints: rerunning replaces them. A
         # folder without config.json may hold anything: no --force is suggested there.
-        force = (" --force" if saved is not None
-                 and any((folder / f).exists() for f in results.RESULT_FILES) else "")
+        force = " --force" if saved is not None else ""
         raise ConfigError(f"no {sweep_name} run with checkpoints in {folder} ({missing} "
                           f"missing); make it with: {make}{force}")
     if not (folder / "metrics.npz").is_file():
