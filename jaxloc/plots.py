@@ -454,13 +454,14 @@ def plot_sweep(name: str, folder) -> list[Path]:
 def swept_by(folder: Path) -> str | None:
     """The sweep whose run is in `folder`, from its `provenance.json`: its `sweep`, or for
     older records the sweep named in its command (None if unknown)."""
+    record = results.read_provenance(folder)
+    if "sweep" in record:
+        sweep = record["sweep"]
+        return sweep if isinstance(sweep, str) and sweep in PLOTTERS else None
     try:
-        record = json.loads((folder / "provenance.json").read_text())
-        if "sweep" in record:
-            return record["sweep"] if record["sweep"] in PLOTTERS else None
         words = shlex.split(record["command"])
         names = [w for w in words[words.index("jaxloc.sweep") + 1:] if w in PLOTTERS]
-    except (OSError, ValueError, UnicodeDecodeError, KeyError, TypeError, AttributeError):
+    except (ValueError, KeyError, TypeError, AttributeError):
         return None
     return names[0] if len(names) == 1 else None
 

@@ -45,14 +45,19 @@ def source_folder(folder: str | Path) -> Path:
     return folder if folder.is_absolute() else REPO / folder
 
 
-def source_run(folder: Path) -> dict:
-    """The run another sweep reads, as that sweep records it: its folder, and the commit and
-    finish time from its `provenance.json` (None where unreadable)."""
+def read_provenance(folder: Path) -> dict:
+    """`folder/provenance.json`, or {} where it is missing, unreadable or not a record."""
     try:
         record = json.loads((Path(folder) / "provenance.json").read_text())
     except (OSError, ValueError, UnicodeDecodeError):
-        record = {}
-    record = record if isinstance(record, dict) else {}
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
+def source_run(folder: Path) -> dict:
+    """The run another sweep reads, as that sweep records it: its folder, and the commit and
+    finish time from its `provenance.json` (None where unreadable)."""
+    record = read_provenance(folder)
     return {"folder": str(folder), "git_commit": record.get("git_commit"),
             "finished": record.get("finished")}
 

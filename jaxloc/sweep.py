@@ -143,13 +143,8 @@ def result_files(experiment) -> tuple[str, ...]:
 def earlier_runs(out: Path) -> list[dict]:
     """The provenance records of the runs that made the checkpoints in `out`, oldest first
     (those `provenance.json` holds; none if it is missing or unreadable)."""
-    try:
-        last = json.loads((out / "provenance.json").read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
-        return []
-    if not isinstance(last, dict):
-        return []
-    return [*last.pop("earlier", []), last]
+    last = results.read_provenance(out)
+    return [*last.pop("earlier", []), last] if last else []
 
 
 @contextlib.contextmanager
@@ -281,8 +276,7 @@ def start(args, cfg, out: Path, program):
     newest checkpoint with `--resume`."""
     plan = program.plan
     if args.force:
-        replaced = (*result_files(program.experiment), "checkpoints", "figures")
-        for name in replaced:
+        for name in (*result_files(program.experiment), "checkpoints", "figures"):
             target = out / name
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
         kept = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
