@@ -1,4 +1,4 @@
-"""Plain-NumPy reference of the faithful Elman rule and the grid-world teacher (SPEC.md §1, §3).
+"""Plain-NumPy reference of the faithful Elman rule and the grid-world teacher (protocol §1, §3).
 
 Written the way a researcher would write it: a Python loop over steps, one update per
 step, no JAX and no jaxloc code. It serves two purposes:
@@ -29,7 +29,7 @@ DTypeLike = type[np.floating] | np.dtype
 
 PARAM_KEYS = ("w_in", "w_ctx", "b_hidden", "w_out", "b_out")
 
-# Grid world (SPEC §3). Copies of the constants of jaxloc.envs.grid_world, kept here so
+# Grid world (protocol §3). Copies of the constants of jaxloc.envs.grid_world, kept here so
 # that this file depends on NumPy only; the tests check that the copies agree.
 N_SENSORS = 3
 N_ACTIONS = 4
@@ -171,7 +171,7 @@ def predict_log(
 
 
 # --------------------------------------------------------------------------------------
-# Prediction errors (SPEC §1), literal loops
+# Prediction errors (protocol §1), literal loops
 # --------------------------------------------------------------------------------------
 
 
@@ -206,7 +206,7 @@ def online_prediction_error(preds: np.ndarray, x: np.ndarray, length: int) -> np
 
 
 # --------------------------------------------------------------------------------------
-# Grid world (SPEC §3)
+# Grid world (protocol §3)
 # --------------------------------------------------------------------------------------
 
 

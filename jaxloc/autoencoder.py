@@ -1,4 +1,4 @@
-"""Abstraction network (SPEC.md §4): an autoencoder `n_in -> n_code (sigmoid) -> n_in
+"""Abstraction network (protocol §4): an autoencoder `n_in -> n_code (sigmoid) -> n_in
 (linear)` trained online, one update per sample, on a log's sonar readings. Its code is
 the sensor part `r_t` of the sonar sensorimotor vector.
 

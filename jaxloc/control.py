@@ -1,4 +1,4 @@
-"""Predictive control: an anticipation network drives the robot (SPEC.md §1, §3, §4),
+"""Predictive control: an anticipation network drives the robot (protocol §1, §3, §4),
 and open-loop replay of a logged drive for comparison.
 
 At step `i` the network sees `x_i = (r_i, c_i)`; the next command `c_{i+1}` is the
@@ -147,7 +147,7 @@ def replay_policy(commands, length):
 
 
 def predictive_policy(params, encoder, sp: sonar.SonarParams, lookahead: int):
-    """Predictive control (SPEC §1) for the sonar robot: the network sees
+    """Predictive control (protocol §1) for the sonar robot: the network sees
     `x_t = (encoder(readings), motor_vector(velocity, command))`; the next command is
     the argmax of the summed command parts of the predictions of `x_{t+1}` within the
     lookahead. `encoder` maps readings `[16]` to the sensor part `r_t`."""

@@ -1,4 +1,4 @@
-"""Elman anticipation network and its faithful online training rule (SPEC.md §1).
+"""Elman anticipation network and its faithful online training rule (protocol §1).
 
     hidden = sigmoid(x_t @ w_in + h_{t-1} @ w_ctx + b_hidden)
     out    = sigmoid(hidden @ w_out + b_out).reshape(horizon, n_in)
@@ -205,7 +205,7 @@ def train_pass(
     active_horizon=None,
     steps=None,
 ):
-    """One TRAINANTICIPATION pass over a log (SPEC §1).
+    """One TRAINANTICIPATION pass over a log (protocol §1).
 
     At every step with at least one target: forward from the context, backprop the masked
     multi-step loss, and update, `v = -lr * g + momentum * v; w = w + v`, before the next

@@ -1,4 +1,4 @@
-"""Figure of the simulated hospital (SPEC §4): walls, routes and driven trajectories.
+"""Figure of the simulated hospital (protocol §4): walls, routes and driven trajectories.
 
 NumPy arrays in, PNG out; a plain `matplotlib.figure.Figure` on the Agg canvas (no pyplot,
 no JAX), like `jaxloc.plots`, so it runs on headless machines without the simulator.

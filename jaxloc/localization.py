@@ -1,4 +1,4 @@
-"""How much a trained grid-world network knows where it is (SPEC.md §3, "Per-step pictures",
+"""How much a trained grid-world network knows where it is (protocol §3, "Per-step pictures",
 and beyond the thesis: a linear probe).
 
 `python -m jaxloc.localization [--source results/grid_world] [--out DIR] [--force]` reads
@@ -35,7 +35,7 @@ from jaxloc.experiments import common
 from jaxloc.experiments import grid_world as sweep_module
 
 RIDGE = 1e-3  # [ours]: per sample, on standardised features; keeps the 1-log fits stable
-PICTURE = {"hidden": 40, "train_logs": 10, "seed": 0}  # SPEC §3: the pictured networks
+PICTURE = {"hidden": 40, "train_logs": 10, "seed": 0}  # protocol §3: the pictured networks
 PICTURE_PATHS = ("original", "overlapping", "different", "cross", "long_down", "comb")
 N_UNITS = 4  # hidden units shown per path
 

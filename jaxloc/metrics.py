@@ -1,4 +1,4 @@
-"""Offline and online prediction error (SPEC.md §1) with masks for padded logs.
+"""Offline and online prediction error (protocol §1) with masks for padded logs.
 
 `preds[t, j - 1]` is the prediction made at step `t` of `x_{t+j}`.
 """

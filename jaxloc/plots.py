@@ -342,7 +342,7 @@ def source_control(folder: Path) -> dict | None:
 
 
 def rl_figure(arrays: dict, folder: Path) -> Figure:
-    """Per epoch: distance along the path (top), cells moved (SPEC §3's "distance
+    """Per epoch: distance along the path (top), cells moved (protocol §3's "distance
     travelled", middle) and completion % (bottom); one column per hidden size, one curve
     per training-log count; dashed: predictive control of the same networks."""
     confs = configs(arrays)

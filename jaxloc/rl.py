@@ -1,5 +1,5 @@
 """Q-learning whose only reward is the anticipation network's online prediction error
-(SPEC.md §3): the robot is rewarded for staying where its predictions come true.
+(protocol §3): the robot is rewarded for staying where its predictions come true.
 
 The Q function is an MLP (sigmoid hidden layer, linear outputs) over the agent's state:
 the current sensorimotor vector and the anticipation network's hidden layer. One-step
@@ -78,7 +78,7 @@ def td_target(reward, next_q_values, discount, terminal):
 
 def prediction_reward(error, agent: Agent):
     """Thresholded online error -> `(reward, ends)`; elementwise. An error exactly at
-    `end_above` does not end the episode (SPEC §3's `e > 0.2`; §4 ends at `e >= 0.1875`,
+    `end_above` does not end the episode (protocol §3's `e > 0.2`; §4 ends at `e >= 0.1875`,
     which differs only at that one value)."""
     ends = error > agent.end_above
     reward = jnp.where(error < agent.good_below, agent.good,
@@ -136,7 +136,7 @@ def q_episode(key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_o
         action = choose(k_choose, q_values(c["q"], c["state"]), eps_of(c["t"]))
         x_t = jnp.concatenate([c["state"][:n_sensors], task.motor(c["env"], action)])
         hidden, preds = elman.forward(net, x_t, c["h_prev"])
-        # e_0 = 0 (SPEC §1), so an episode's first step always earns `agent.good`.
+        # e_0 = 0 (protocol §1), so an episode's first step always earns `agent.good`.
         error = jnp.where(c["t"] == 0, 0.0, metrics.online_step_error(c["preds"], preds, x_t))
         reward, ends = prediction_reward(error, agent)
 
@@ -165,7 +165,7 @@ def q_episode(key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_o
 
 def grid_episode(key, q, velocity, net, world, path, gp: grid_world.GridWorldParams,
                  agent: Agent, best, explore, learn, max_steps: int):
-    """One episode from the path's first cell in the grid world (SPEC §3).
+    """One episode from the path's first cell in the grid world (protocol §3).
 
     Exploration (`explore`) follows `epsilon(step, best)`. The episode does not end on
     leaving or finishing the path. Returns `(q, velocity, stats)`: `stats` holds
@@ -200,7 +200,7 @@ def grid_episode(key, q, velocity, net, world, path, gp: grid_world.GridWorldPar
 
 def sonar_task(walls, sp: sonar.SonarParams, encoder, goal, arrive_radius: float,
                record_steps: int = 0) -> Task:
-    """The sonar robot in the hospital (SPEC §4). `env` is `(SonarState, collided)`;
+    """The sonar robot in the hospital (protocol §4). `env` is `(SonarState, collided)`;
     `encoder` maps readings `[16]` to the sensor part of `x_t`. Stats: `collisions`
     (steps that hit a wall), `arrived_at` (first step within `arrive_radius` of `goal`,
     -1 if never) and, with `record_steps`, the positions `[record_steps, 2]` and collision

@@ -1,4 +1,4 @@
-"""Figures of the sonar sweep (SPEC.md §4) from its `metrics.npz` and `control.npz`
+"""Figures of the sonar sweep (protocol §4) from its `metrics.npz` and `control.npz`
 (matplotlib on the Agg canvas, no JAX). Registered in `jaxloc.plots.PLOTTERS`."""
 
 from __future__ import annotations

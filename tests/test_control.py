@@ -1,4 +1,4 @@
-"""Predictive control (SPEC §1, §3, §4): the grid-world attempt against a plain
+"""Predictive control (protocol §1, §3, §4): the grid-world attempt against a plain
 step-by-step reference, and the lookahead rule against its formula."""
 
 import jax
@@ -80,7 +80,7 @@ def test_grid_attempt_matches_the_step_by_step_reference():
 
 
 def literal_command_average(P, i, lookahead, commands):
-    """SPEC §1: the average of the command parts of `P[i, 0], P[i-1, 1], ...,
+    """protocol §1: the average of the command parts of `P[i, 0], P[i-1, 1], ...,
     P[i-L+1, L-1]` (those that exist), divided by `min(i + 1, L)`."""
     terms = [P[i - k, k, commands] for k in range(lookahead) if i - k >= 0]
     return np.sum(terms, axis=0) / min(i + 1, lookahead)

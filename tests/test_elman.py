@@ -11,7 +11,7 @@ from jaxloc import elman
 
 
 def reference_pass(params, velocity, x, length, lr, momentum):
-    """SPEC §1 written step by step in Python with jax.grad (no shared code but forward)."""
+    """protocol §1 written step by step in Python with jax.grad (no shared code but forward)."""
     n_in, _, horizon = elman.shapes(params)
 
     def loss_fn(p, x_t, h_prev, t):

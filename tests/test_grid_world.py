@@ -1,4 +1,4 @@
-"""Grid world: paths, world image, moves and teacher logs (SPEC §3)."""
+"""Grid world: paths, world image, moves and teacher logs (protocol §3)."""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""Hospital map, sonar ray casting, robot dynamics, teacher logs and the map figure (SPEC §4)."""
+"""Hospital map, sonar ray casting, robot dynamics, teacher logs, map figure (protocol §4)."""
 
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""metrics: offline and online prediction error against literal loops over SPEC §1."""
+"""metrics: offline and online prediction error against literal loops over protocol §1."""
 
 import numpy as np
 import pytest

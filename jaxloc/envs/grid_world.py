@@ -1,4 +1,4 @@
-"""Grid world of the thesis "Implicit Robot Localization through Prediction" (SPEC.md §3).
+"""Grid world of the thesis "Implicit Robot Localization through Prediction" (protocol §3).
 
 A square grid whose cells carry three smooth random colour values (R, G, B). A robot
 moves one cell per step (UP, DOWN, LEFT, RIGHT); a move succeeds with probability
@@ -43,7 +43,7 @@ PATH_RUNS: dict[str, tuple[tuple[int, int], ...]] = {
 
 @struct.dataclass
 class GridWorldParams:
-    """World and robot parameters (SPEC §3). Shape-defining fields are static."""
+    """World and robot parameters (protocol §3). Shape-defining fields are static."""
 
     size: int = struct.field(pytree_node=False, default=32)
     max_log_len: int = struct.field(pytree_node=False, default=200)
@@ -119,7 +119,7 @@ def sense_draw(key: jax.Array) -> jax.Array:
 
 def sense_given(draw: jax.Array, world: jax.Array, pos: jax.Array, params: GridWorldParams):
     """`sense` with its random draws given (drawn ahead, in bulk). [ours] Noisy readings
-    are clipped to [0, 1], where SPEC §1 keeps every value."""
+    are clipped to [0, 1], where protocol §1 keeps every value."""
     return jnp.clip(world[pos[0], pos[1]] + params.sensor_noise * draw, 0.0, 1.0)
 
 

@@ -1,4 +1,4 @@
-"""Simulated hospital floor of SPEC.md §4: wall segments and the three routes.
+"""Simulated hospital floor of protocol §4: wall segments and the three routes.
 
 [ours] The thesis shows its map only as a picture, so this floor plan is our own design:
 40 m x 18 m (x to the east, y to the north, metres), two east-west corridors 2.2 m wide

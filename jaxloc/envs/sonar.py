@@ -1,4 +1,4 @@
-"""Pioneer-like differential-drive robot with a 16-transducer sonar ring (SPEC.md §4).
+"""Pioneer-like differential-drive robot with a 16-transducer sonar ring (protocol §4).
 
 The robot is a circle of radius 0.3 m [ours] driven every `dt` = 100 ms by one of six
 commands, each a target (linear, rotational) velocity reached within acceleration limits.
@@ -25,7 +25,7 @@ N_SONARS = 16
 N_MOTOR = 2 + N_COMMANDS
 MAX_RANGE = 5.0
 
-# Pioneer sonar ring (SPEC §4): (x m, y m, heading deg) in the robot frame, x forward.
+# Pioneer sonar ring (protocol §4): (x m, y m, heading deg) in the robot frame, x forward.
 _SONAR_DEG = np.array([
     (0.147, 0.136, 90), (0.193, 0.119, 50), (0.227, 0.079, 30), (0.245, 0.027, 10),
     (0.245, -0.027, -10), (0.227, -0.079, -30), (0.193, -0.119, -50), (0.147, -0.136, -90),
@@ -43,7 +43,7 @@ ENDPOINT_TOLERANCE = 1e-4
 
 @struct.dataclass
 class SonarParams:
-    """Robot, sonar and teacher parameters (SPEC §4). Shape-defining fields are static.
+    """Robot, sonar and teacher parameters (protocol §4). Shape-defining fields are static.
 
     [ours] FORWARD_LEFT / FORWARD_RIGHT drive at `arc_speed` while turning at
     `arc_turn_rate` (defaults: the full 0.5 m/s and 0.5 rad/s, a 1 m turning radius).
@@ -303,7 +303,7 @@ def teacher_log(key: jax.Array, route: jax.Array, walls: jax.Array, params: Sona
 
     Returns `(readings [T, 16], motor [T, 8], poses [T, 3], collisions [T] bool, length)`
     with `T = max_log_len`. Row t holds what is sensed at pose t and the command executed
-    from t to t+1 (SPEC §1). The last row is the first STOP, issued once the final
+    from t to t+1 (protocol §1). The last row is the first STOP, issued once the final
     waypoint is reached [ours]; rows past `length` are zero; a log that does not finish
     is cut at `max_log_len`.
     """

@@ -1,4 +1,4 @@
-"""The alternating sequence (SPEC.md §2): blocks of zeros and ones, one input unit.
+"""The alternating sequence (protocol §2): blocks of zeros and ones, one input unit.
 
 A 1-step network can only learn "same as now" and so errs at every block edge; a
 network that must predict 9 steps ahead has to count its way through a block, which

@@ -1,4 +1,4 @@
-"""The grid-world anticipation sweep (SPEC.md §3): horizon x hidden x training logs,
+"""The grid-world anticipation sweep (protocol §3): horizon x hidden x training logs,
 many seeds, faithful online training, evaluation every `eval_every` passes.
 
 Each seed draws its world and its logs once; every configuration of that seed trains

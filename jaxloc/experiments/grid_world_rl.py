@@ -1,4 +1,4 @@
-"""Q-learning from prediction error in the grid world (SPEC.md §3), on the trained
+"""Q-learning from prediction error in the grid world (protocol §3), on the trained
 networks of a finished grid-world sweep (read from its checkpoints).
 
 Every network of the chosen horizons (the 10-step ones: 9 configurations x 30 seeds)
@@ -43,7 +43,7 @@ class ScheduleSection:
 
 @dataclasses.dataclass(frozen=True)
 class QAgentSection:
-    """The Q-network, its learning and the reward from the online error (SPEC §3)."""
+    """The Q-network, its learning and the reward from the online error (protocol §3)."""
 
     q_hidden: int = 30
     lr: float = 0.01
@@ -58,7 +58,7 @@ class QAgentSection:
 
 @dataclasses.dataclass(frozen=True)
 class AgentSection(QAgentSection):
-    """Exploration rises from `epsilon_min` to `epsilon_max` along an episode (SPEC §3)."""
+    """Exploration rises from `epsilon_min` to `epsilon_max` along an episode (protocol §3)."""
 
     epsilon_min: float = 1e-4
     epsilon_max: float = 0.2

@@ -1,4 +1,4 @@
-"""The simulated-hospital sonar experiments (SPEC.md §4): abstraction, anticipation,
+"""The simulated-hospital sonar experiments (protocol §4): abstraction, anticipation,
 online error and control.
 
 Data: one teacher drive of each route (training, overlapping, different) from the
@@ -238,7 +238,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
 # --- after training: online error and control -------------------------------------------
 
 def perturbed_starts(c: ControlSection, key, n: int, nominal=None) -> jax.Array:
-    """`[n, 3]` poses around `nominal` (default: the training route's start; SPEC §4):
+    """`[n, 3]` poses around `nominal` (default: the training route's start; protocol §4):
     heading +-`heading_deg`, forward up to `forward` m or back up to `back`, sideways up
     to `sideways` (uniform), forward and sideways taken along the nominal heading."""
     if nominal is None:

@@ -1,4 +1,4 @@
-"""Q-learning from prediction error for the sonar robot (SPEC.md §4), on the trained
+"""Q-learning from prediction error for the sonar robot (protocol §4), on the trained
 networks of a finished sonar run (read from its checkpoints).
 
 One agent per longest-horizon, largest network of the run (10 runs at the paper scale)
@@ -43,7 +43,7 @@ class ScheduleSection:
 
 @dataclasses.dataclass(frozen=True)
 class AgentSection(grid_world_rl.QAgentSection):
-    """SPEC §4: discount 0.96, constant exploration epsilon 0.01, reward 1 / 0.1 / end at
+    """protocol §4: discount 0.96, constant exploration epsilon 0.01, reward 1 / 0.1 / end at
     0.03 / 0.1875."""
 
     discount: float = 0.96
