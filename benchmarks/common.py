@@ -39,8 +39,9 @@ def force_cpu_devices(count: int = 2) -> None:
         if flag in os.environ.get("XLA_FLAGS", "").split():
             return
         raise RuntimeError("force_cpu_devices must run before jax is imported")
-    flags = re.sub(r"--xla_force_host_platform_device_count=\S*", "",
-                   os.environ.get("XLA_FLAGS", ""))
+    flags = re.sub(
+        r"--xla_force_host_platform_device_count=\S*", "", os.environ.get("XLA_FLAGS", "")
+    )
     os.environ["XLA_FLAGS"] = f"{flags.strip()} {flag}"
 
 
@@ -143,6 +144,7 @@ def refuse_unrunnable(plan, strategy: str, n_devices: int, option: str) -> None:
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence]) -> str:
     """A GitHub Markdown table; floats are printed with 3 significant digits or more."""
+
     def cell(value) -> str:
         if isinstance(value, float):
             return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
@@ -155,12 +157,14 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence]) -> str:
 
 def machine_markdown(info: dict, command: str) -> str:
     """A short Markdown paragraph naming the machine and the command."""
-    return (f"Command: `{command}`\n\n"
-            f"Machine: {info['cpu']}, {info['cores']} cores (1-min load "
-            f"{info['load_average_1min_at_start']} at start); JAX {info['jax']}, NumPy "
-            f"{info['numpy']}, devices {', '.join(info['devices'])} "
-            f"({info['device_kind']}); {info['date']}; "
-            f"commit {info['git_commit']}.\n")
+    return (
+        f"Command: `{command}`\n\n"
+        f"Machine: {info['cpu']}, {info['cores']} cores (1-min load "
+        f"{info['load_average_1min_at_start']} at start); JAX {info['jax']}, NumPy "
+        f"{info['numpy']}, devices {', '.join(info['devices'])} "
+        f"({info['device_kind']}); {info['date']}; "
+        f"commit {info['git_commit']}.\n"
+    )
 
 
 def write_result(out: Path, name: str, result: dict, markdown: str) -> tuple[Path, Path]:
@@ -197,8 +201,9 @@ def time_runs(fn, args, repeats: int) -> tuple[float, list[float], object]:
     return first, times, out
 
 
-def run_and_write(name: str, out: Path, benchmark: Callable[[], dict],
-                  markdown: Callable[[dict, dict, str], str]) -> int:
+def run_and_write(
+    name: str, out: Path, benchmark: Callable[[], dict], markdown: Callable[[dict, dict, str], str]
+) -> int:
     """Note the command and the machine (before the run, so the load is the load at the
     start), run `benchmark()`, write `out/NAME.json` and `.md`. Returns exit code 0."""
     command, info = command_line(), machine_info()

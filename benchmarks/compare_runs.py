@@ -69,8 +69,14 @@ def compare_control(a: dict, b: dict) -> list[dict]:
         va = np.array([s[key] for s in seeds_a], np.float64)
         vb = np.array([s[key] for s in seeds_b], np.float64)
         z = z_score(va, vb)
-        rows.append({"value": key, "total_a": float(va.sum()), "total_b": float(vb.sum()),
-                     "abs_z": 0.0 if z is None and np.array_equal(va, vb) else z})
+        rows.append(
+            {
+                "value": key,
+                "total_a": float(va.sum()),
+                "total_b": float(vb.sum()),
+                "abs_z": 0.0 if z is None and np.array_equal(va, vb) else z,
+            }
+        )
     return rows
 
 
@@ -88,45 +94,73 @@ def compare(a: dict, b: dict) -> list[dict]:
         both_nan = np.isnan(va) & np.isnan(vb)
         equal = (va == vb) | both_nan
         diff = np.where(both_nan, 0.0, np.abs(va.astype(np.float64) - vb))
-        z = [z_score(va[a["config_id"] == c, -1].astype(np.float64),
-                     vb[b["config_id"] == c, -1].astype(np.float64)) for c in configs]
+        z = [
+            z_score(
+                va[a["config_id"] == c, -1].astype(np.float64),
+                vb[b["config_id"] == c, -1].astype(np.float64),
+            )
+            for c in configs
+        ]
         no_spread = sum(v is None for v in z)
         z = [v for v in z if v is not None]
-        rows.append({"metric": str(name), "bit_equal_share": float(equal.mean()),
-                     "max_abs_difference": float(np.nanmax(diff)),
-                     "max_abs_z_last_evaluation": float(max(z)) if z else 0.0,
-                     "configs_with_z_above_2": int(sum(v > 2 for v in z)),
-                     "configs_without_spread": no_spread,
-                     "configs": len(configs)})
+        rows.append(
+            {
+                "metric": str(name),
+                "bit_equal_share": float(equal.mean()),
+                "max_abs_difference": float(np.nanmax(diff)),
+                "max_abs_z_last_evaluation": float(max(z)) if z else 0.0,
+                "configs_with_z_above_2": int(sum(v > 2 for v in z)),
+                "configs_without_spread": no_spread,
+                "configs": len(configs),
+            }
+        )
     return rows
 
 
 def to_markdown(result: dict, info: dict, command: str) -> str:
-    headers = ["metric", "bit-equal share", "max abs difference",
-               "max abs z (last evaluation)", "configs with abs z > 2",
-               "configs without spread"]
-    rows = [[r["metric"], r["bit_equal_share"], r["max_abs_difference"],
-             r["max_abs_z_last_evaluation"], f"{r['configs_with_z_above_2']} of {r['configs']}",
-             r["configs_without_spread"]] for r in result["results"]]
-    return "\n".join([
-        "# Two runs of a sweep compared\n",
-        common.machine_markdown(info, command),
-        f"Runs: A = `{result['run_a']}` (commit {result['commit_a']}), B = `{result['run_b']}`"
-        f" (commit {result['commit_b']}).\n",
-        f"Method: {' '.join(__doc__.split(chr(10) * 2, 2)[2].split())}\n",
-        common.markdown_table(headers, rows),
-        *control_markdown(result.get("control")),
-    ])
+    headers = [
+        "metric",
+        "bit-equal share",
+        "max abs difference",
+        "max abs z (last evaluation)",
+        "configs with abs z > 2",
+        "configs without spread",
+    ]
+    rows = [
+        [
+            r["metric"],
+            r["bit_equal_share"],
+            r["max_abs_difference"],
+            r["max_abs_z_last_evaluation"],
+            f"{r['configs_with_z_above_2']} of {r['configs']}",
+            r["configs_without_spread"],
+        ]
+        for r in result["results"]
+    ]
+    return "\n".join(
+        [
+            "# Two runs of a sweep compared\n",
+            common.machine_markdown(info, command),
+            f"Runs: A = `{result['run_a']}` (commit {result['commit_a']}), B = `{result['run_b']}`"
+            f" (commit {result['commit_b']}).\n",
+            f"Method: {' '.join(__doc__.split(chr(10) * 2, 2)[2].split())}\n",
+            common.markdown_table(headers, rows),
+            *control_markdown(result.get("control")),
+        ]
+    )
 
 
 def control_markdown(rows: list[dict] | None) -> list[str]:
     if rows is None:
         return []
-    table = [[r["value"], r["total_a"], r["total_b"],
-              "no spread" if r["abs_z"] is None else r["abs_z"]] for r in rows]
-    return ["Control (`control.json`), per-seed values:\n",
-            common.markdown_table(["value", "total A", "total B", "abs z of the seeds' means"],
-                                  table)]
+    table = [
+        [r["value"], r["total_a"], r["total_b"], "no spread" if r["abs_z"] is None else r["abs_z"]]
+        for r in rows
+    ]
+    return [
+        "Control (`control.json`), per-seed values:\n",
+        common.markdown_table(["value", "total A", "total B", "abs z of the seeds' means"], table),
+    ]
 
 
 def run_commit(run: Path) -> str:
@@ -146,14 +180,21 @@ def main(argv=None) -> int:
     a, b = load(args.run_a), load(args.run_b)
     compared = compare(a, b)  # runs that cannot be compared are refused before --out is made
     controls = [run / "control.json" for run in (args.run_a, args.run_b)]
-    control = (compare_control(*(json.loads(p.read_text()) for p in controls))
-               if all(path.is_file() for path in controls) else None)
+    control = (
+        compare_control(*(json.loads(p.read_text()) for p in controls))
+        if all(path.is_file() for path in controls)
+        else None
+    )
     out = common.output_folder(args.out, smoke=False)
 
     def benchmark() -> dict:
-        result = {"run_a": str(args.run_a), "run_b": str(args.run_b),
-                  "commit_a": run_commit(args.run_a), "commit_b": run_commit(args.run_b),
-                  "results": compared}
+        result = {
+            "run_a": str(args.run_a),
+            "run_b": str(args.run_b),
+            "commit_a": run_commit(args.run_a),
+            "commit_b": run_commit(args.run_b),
+            "results": compared,
+        }
         if control is not None:
             result["control"] = control
         return result

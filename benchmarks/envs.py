@@ -40,11 +40,24 @@ import numpy as np
 from jaxloc.envs import grid_world, hospital, sonar
 
 NUMPY_BATCH = 1024
-DEFAULTS = {"batch_sizes": (1, 16, 256, 4096, 65536), "repeats": 5, "grid_work": 1 << 22,
-            "sonar_work": 1 << 18, "max_steps": 4096, "numpy_batch": NUMPY_BATCH,
-            "numpy_steps": 3}
-QUICK = {"batch_sizes": (1, 16), "repeats": 1, "grid_work": 1 << 10, "sonar_work": 1 << 8,
-         "max_steps": 64, "numpy_batch": 16, "numpy_steps": 1}
+DEFAULTS = {
+    "batch_sizes": (1, 16, 256, 4096, 65536),
+    "repeats": 5,
+    "grid_work": 1 << 22,
+    "sonar_work": 1 << 18,
+    "max_steps": 4096,
+    "numpy_batch": NUMPY_BATCH,
+    "numpy_steps": 3,
+}
+QUICK = {
+    "batch_sizes": (1, 16),
+    "repeats": 1,
+    "grid_work": 1 << 10,
+    "sonar_work": 1 << 8,
+    "max_steps": 64,
+    "numpy_batch": 16,
+    "numpy_steps": 1,
+}
 
 
 # --------------------------------------------------------------------------------------
@@ -91,11 +104,17 @@ def numpy_clearance(p0: np.ndarray, p1: np.ndarray, walls: np.ndarray) -> float:
         d, q = s1 - s0, p - s0
         return d[..., 0] * q[..., 1] - d[..., 1] * q[..., 0]
 
-    crosses = ((orient(p0, p1, a) * orient(p0, p1, b) < 0)
-               & (orient(a, b, p0) * orient(a, b, p1) < 0))
-    d = np.minimum.reduce([point_to_segments(p0, a, b), point_to_segments(p1, a, b),
-                           point_to_segments(a, p0[None], p1[None]),
-                           point_to_segments(b, p0[None], p1[None])])
+    crosses = (orient(p0, p1, a) * orient(p0, p1, b) < 0) & (
+        orient(a, b, p0) * orient(a, b, p1) < 0
+    )
+    d = np.minimum.reduce(
+        [
+            point_to_segments(p0, a, b),
+            point_to_segments(p1, a, b),
+            point_to_segments(a, p0[None], p1[None]),
+            point_to_segments(b, p0[None], p1[None]),
+        ]
+    )
     return float(np.where(crosses, 0.0, d).min())
 
 
@@ -103,13 +122,20 @@ def numpy_step(rng, pose, velocity, command, walls, params: sonar.SonarParams, t
     """One sonar step of one robot: `(pose, velocity, readings [16], collided)`."""
     limit = np.array([params.max_accel, params.max_angular_accel]) * params.dt
     noise = np.array([params.velocity_noise, params.angular_velocity_noise])
-    new_velocity = (velocity + np.clip(targets[command] - velocity, -limit, limit)
-                    + noise * rng.standard_normal(2))
+    new_velocity = (
+        velocity
+        + np.clip(targets[command] - velocity, -limit, limit)
+        + noise * rng.standard_normal(2)
+    )
     v, w = new_velocity
     mid = pose[2] + 0.5 * w * params.dt
-    new_pose = np.array([pose[0] + v * params.dt * np.cos(mid),
-                         pose[1] + v * params.dt * np.sin(mid),
-                         (pose[2] + w * params.dt + np.pi) % (2 * np.pi) - np.pi])
+    new_pose = np.array(
+        [
+            pose[0] + v * params.dt * np.cos(mid),
+            pose[1] + v * params.dt * np.sin(mid),
+            (pose[2] + w * params.dt + np.pi) % (2 * np.pi) - np.pi,
+        ]
+    )
     collided = numpy_clearance(pose[:2], new_pose[:2], walls) < params.radius
     if collided:
         new_pose, new_velocity = pose, np.zeros(2)
@@ -119,8 +145,9 @@ def numpy_step(rng, pose, velocity, command, walls, params: sonar.SonarParams, t
     return new_pose, new_velocity, readings, collided
 
 
-def time_numpy(poses: np.ndarray, commands: np.ndarray, walls: np.ndarray,
-               params: sonar.SonarParams) -> dict:
+def time_numpy(
+    poses: np.ndarray, commands: np.ndarray, walls: np.ndarray, params: sonar.SonarParams
+) -> dict:
     """Time `numpy_step` over a batch `[B, 3]` for `commands` `[steps, B]`."""
     rng = np.random.default_rng(0)
     targets = np.asarray(sonar.command_targets(params), np.float64)
@@ -130,13 +157,18 @@ def time_numpy(poses: np.ndarray, commands: np.ndarray, walls: np.ndarray,
     for step_commands in commands:
         start = time.perf_counter()
         for i, command in enumerate(step_commands):
-            poses[i], velocities[i], _, _ = numpy_step(rng, poses[i], velocities[i], command,
-                                                       walls, params, targets)
+            poses[i], velocities[i], _, _ = numpy_step(
+                rng, poses[i], velocities[i], command, walls, params, targets
+            )
         times.append(time.perf_counter() - start)
     best = min(times)
-    return {"batch": len(poses), "steps": len(commands), "step_seconds": times,
-            "steps_per_second": len(poses) / best,
-            "steps_per_second_median": len(poses) / statistics.median(times)}
+    return {
+        "batch": len(poses),
+        "steps": len(commands),
+        "step_seconds": times,
+        "steps_per_second": len(poses) / best,
+        "steps_per_second_median": len(poses) / statistics.median(times),
+    }
 
 
 # --------------------------------------------------------------------------------------
@@ -146,9 +178,9 @@ def time_numpy(poses: np.ndarray, commands: np.ndarray, walls: np.ndarray,
 
 def grid_program(world, params):
     """`(key, pos [B, 2], actions [steps, B]) -> (pos, checksum)`: a scan of vmapped steps."""
+
     def one(key, pos, action):
-        obs, state, *_ = grid_world.step(key, grid_world.GridWorldState(world, pos), action,
-                                         params)
+        obs, state, *_ = grid_world.step(key, grid_world.GridWorldState(world, pos), action, params)
         return state.pos, obs.sum()
 
     def run(key, pos, actions):
@@ -167,6 +199,7 @@ def grid_program(world, params):
 def sonar_program(walls, params):
     """`(key, state [B], commands [steps, B]) -> (state, checksum)`: a scan of vmapped
     `sonar.step` (including `sense`)."""
+
     def one(key, state, command):
         obs, state, collided, _ = sonar.step(key, state, command, walls, params)
         return state, obs.sum() + collided
@@ -191,8 +224,7 @@ def time_jax(run, args, repeats: int) -> dict:
     first, times, out = common.time_runs(compiled, args, repeats)
     if not np.isfinite(float(out[1])):
         raise FloatingPointError("non-finite checksum")
-    return {"compile_seconds": compile_seconds, "first_run_seconds": first,
-            "run_seconds": times}
+    return {"compile_seconds": compile_seconds, "first_run_seconds": first, "run_seconds": times}
 
 
 def steps_for(batch: int, work: int, max_steps: int) -> int:
@@ -209,15 +241,18 @@ def start_poses(batch: int, rng: np.random.Generator) -> np.ndarray:
             points.append(a[None] + np.linspace(0, 1, n, endpoint=False)[:, None] * (b - a))
     points = np.concatenate(points)
     chosen = points[rng.integers(0, len(points), batch)]
-    return np.concatenate([chosen, rng.uniform(-np.pi, np.pi, (batch, 1))], 1).astype(
-        np.float32)
+    return np.concatenate([chosen, rng.uniform(-np.pi, np.pi, (batch, 1))], 1).astype(np.float32)
 
 
 def with_rate(timing: dict, batch: int, steps: int) -> dict:
     best = min(timing["run_seconds"])
-    return {"batch": batch, "steps": steps, **timing,
-            "steps_per_second": batch * steps / best,
-            "steps_per_second_median": batch * steps / statistics.median(timing["run_seconds"])}
+    return {
+        "batch": batch,
+        "steps": steps,
+        **timing,
+        "steps_per_second": batch * steps / best,
+        "steps_per_second_median": batch * steps / statistics.median(timing["run_seconds"]),
+    }
 
 
 def benchmark(args) -> dict:
@@ -230,48 +265,74 @@ def benchmark(args) -> dict:
         steps = steps_for(batch, args.grid_work, args.max_steps)
         pos = jnp.asarray(rng.integers(0, gp.size, (batch, 2)), jnp.int32)
         actions = jnp.asarray(rng.integers(0, grid_world.N_ACTIONS, (steps, batch)), jnp.int32)
-        row = with_rate(time_jax(grid_program(world, gp), (jax.random.key(1), pos, actions),
-                                 args.repeats), batch, steps)
+        row = with_rate(
+            time_jax(grid_program(world, gp), (jax.random.key(1), pos, actions), args.repeats),
+            batch,
+            steps,
+        )
         grid_rows.append(row)
-        print(f"grid world batch {batch:>6}: {row['steps_per_second']:12.0f} steps/s "
-              f"(compile {row['compile_seconds']:.2f} s)", flush=True)
+        print(
+            f"grid world batch {batch:>6}: {row['steps_per_second']:12.0f} steps/s "
+            f"(compile {row['compile_seconds']:.2f} s)",
+            flush=True,
+        )
     for batch in args.batch_sizes:
         steps = steps_for(batch, args.sonar_work, args.max_steps)
-        state = sonar.SonarState(pose=jnp.asarray(start_poses(batch, rng)),
-                                 velocity=jnp.zeros((batch, 2), jnp.float32))
+        state = sonar.SonarState(
+            pose=jnp.asarray(start_poses(batch, rng)), velocity=jnp.zeros((batch, 2), jnp.float32)
+        )
         commands = jnp.asarray(rng.integers(0, sonar.N_COMMANDS, (steps, batch)), jnp.int32)
-        row = with_rate(time_jax(sonar_program(walls, sp), (jax.random.key(2), state, commands),
-                                 args.repeats), batch, steps)
+        row = with_rate(
+            time_jax(sonar_program(walls, sp), (jax.random.key(2), state, commands), args.repeats),
+            batch,
+            steps,
+        )
         sonar_rows.append(row)
-        print(f"sonar      batch {batch:>6}: {row['steps_per_second']:12.0f} steps/s "
-              f"(compile {row['compile_seconds']:.2f} s)", flush=True)
+        print(
+            f"sonar      batch {batch:>6}: {row['steps_per_second']:12.0f} steps/s "
+            f"(compile {row['compile_seconds']:.2f} s)",
+            flush=True,
+        )
     # NumPy reference at its batch, and jaxloc at the same batch in the same run.
     poses = start_poses(args.numpy_batch, rng)
     commands = rng.integers(0, sonar.N_COMMANDS, (args.numpy_steps, args.numpy_batch))
     reference = time_numpy(poses, commands, hospital.walls(), sp)
-    print(f"numpy      batch {args.numpy_batch:>6}: {reference['steps_per_second']:12.0f} "
-          "steps/s", flush=True)
+    print(
+        f"numpy      batch {args.numpy_batch:>6}: {reference['steps_per_second']:12.0f} steps/s",
+        flush=True,
+    )
     same = next((r for r in sonar_rows if r["batch"] == args.numpy_batch), None)
     if same is None:
         steps = steps_for(args.numpy_batch, args.sonar_work, args.max_steps)
-        state = sonar.SonarState(pose=jnp.asarray(poses),
-                                 velocity=jnp.zeros((args.numpy_batch, 2), jnp.float32))
-        cmds = jnp.asarray(rng.integers(0, sonar.N_COMMANDS, (steps, args.numpy_batch)),
-                           jnp.int32)
-        same = with_rate(time_jax(sonar_program(walls, sp), (jax.random.key(3), state, cmds),
-                                  args.repeats), args.numpy_batch, steps)
+        state = sonar.SonarState(
+            pose=jnp.asarray(poses), velocity=jnp.zeros((args.numpy_batch, 2), jnp.float32)
+        )
+        cmds = jnp.asarray(rng.integers(0, sonar.N_COMMANDS, (steps, args.numpy_batch)), jnp.int32)
+        same = with_rate(
+            time_jax(sonar_program(walls, sp), (jax.random.key(3), state, cmds), args.repeats),
+            args.numpy_batch,
+            steps,
+        )
     check = poses[:64]
-    jax_ranges = np.asarray(jax.jit(jax.vmap(sonar.cast, in_axes=(0, None)))(
-        jnp.asarray(check), walls))
+    jax_ranges = np.asarray(
+        jax.jit(jax.vmap(sonar.cast, in_axes=(0, None)))(jnp.asarray(check), walls)
+    )
     np_ranges = np.stack([numpy_cast(p, hospital.walls()) for p in check])
     return {
         "benchmark": "envs",
         "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
-        "settings": {"quick": args.quick, "batch_sizes": list(args.batch_sizes),
-                     "repeats": args.repeats, "grid_work": args.grid_work,
-                     "sonar_work": args.sonar_work, "max_steps": args.max_steps,
-                     "numpy_batch": args.numpy_batch, "numpy_steps": args.numpy_steps,
-                     "walls": int(walls.shape[0]), "rays_per_robot": 48},
+        "settings": {
+            "quick": args.quick,
+            "batch_sizes": list(args.batch_sizes),
+            "repeats": args.repeats,
+            "grid_work": args.grid_work,
+            "sonar_work": args.sonar_work,
+            "max_steps": args.max_steps,
+            "numpy_batch": args.numpy_batch,
+            "numpy_steps": args.numpy_steps,
+            "walls": int(walls.shape[0]),
+            "rays_per_robot": 48,
+        },
         "grid_world": grid_rows,
         "sonar": sonar_rows,
         "numpy_reference": reference,
@@ -285,43 +346,79 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
     s = result["settings"]
     rows = []
     for g, so in zip(result["grid_world"], result["sonar"]):
-        rows.append([g["batch"], g["steps"], g["steps_per_second"], g["compile_seconds"],
-                     so["steps"], so["steps_per_second"], so["compile_seconds"]])
+        rows.append(
+            [
+                g["batch"],
+                g["steps"],
+                g["steps_per_second"],
+                g["compile_seconds"],
+                so["steps"],
+                so["steps_per_second"],
+                so["compile_seconds"],
+            ]
+        )
     ref, same = result["numpy_reference"], result["sonar_at_numpy_batch"]
-    return "\n".join([
-        "# Simulators: robot-steps per second\n",
-        common.machine_markdown(info, command),
-        f"Method: {result['method']}\n",
-        f"Best of {s['repeats']} timed runs; {s['walls']} wall segments, "
-        f"{s['rays_per_robot']} rays per sonar reading.\n",
-        "## jaxloc, vmapped (robot-steps per second; compile seconds separately)\n",
-        common.markdown_table(["batch", "grid steps/run", "grid steps/s", "grid compile s",
-                               "sonar steps/run", "sonar steps/s", "sonar compile s"], rows),
-        f"## Sonar step against NumPy at batch {ref['batch']}\n",
-        common.markdown_table(
-            ["implementation", "robot-steps/s", "median robot-steps/s"],
-            [["jaxloc (vmap, jit)", same["steps_per_second"], same["steps_per_second_median"]],
-             [f"NumPy reference ({ref['steps']} steps)", ref["steps_per_second"],
-              ref["steps_per_second_median"]]]),
-        f"Ratio jaxloc / NumPy at batch {ref['batch']}: "
-        f"**{result['ratio_at_numpy_batch']:.1f}x**. Max |range difference| between "
-        f"`sonar.cast` and the NumPy caster on 64 poses: "
-        f"{result['max_abs_range_difference_vs_numpy']:.2g} m.\n",
-    ])
+    return "\n".join(
+        [
+            "# Simulators: robot-steps per second\n",
+            common.machine_markdown(info, command),
+            f"Method: {result['method']}\n",
+            f"Best of {s['repeats']} timed runs; {s['walls']} wall segments, "
+            f"{s['rays_per_robot']} rays per sonar reading.\n",
+            "## jaxloc, vmapped (robot-steps per second; compile seconds separately)\n",
+            common.markdown_table(
+                [
+                    "batch",
+                    "grid steps/run",
+                    "grid steps/s",
+                    "grid compile s",
+                    "sonar steps/run",
+                    "sonar steps/s",
+                    "sonar compile s",
+                ],
+                rows,
+            ),
+            f"## Sonar step against NumPy at batch {ref['batch']}\n",
+            common.markdown_table(
+                ["implementation", "robot-steps/s", "median robot-steps/s"],
+                [
+                    [
+                        "jaxloc (vmap, jit)",
+                        same["steps_per_second"],
+                        same["steps_per_second_median"],
+                    ],
+                    [
+                        f"NumPy reference ({ref['steps']} steps)",
+                        ref["steps_per_second"],
+                        ref["steps_per_second_median"],
+                    ],
+                ],
+            ),
+            f"Ratio jaxloc / NumPy at batch {ref['batch']}: "
+            f"**{result['ratio_at_numpy_batch']:.1f}x**. Max |range difference| between "
+            f"`sonar.cast` and the NumPy caster on 64 poses: "
+            f"{result['max_abs_range_difference_vs_numpy']:.2g} m.\n",
+        ]
+    )
 
 
 def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="seconds: batch sizes 1 and 16, NumPy at batch 16, 1 repeat "
-                             "(writes to a temporary folder unless --out)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="seconds: batch sizes 1 and 16, NumPy at batch 16, 1 repeat "
+        "(writes to a temporary folder unless --out)",
+    )
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
     count = common.positive_int
     parser.add_argument("--repeats", type=count, help="timed runs (default 5)")
-    parser.add_argument("--grid-work", type=count,
-                        help="robot-steps per timed grid-world run (default 2**22)")
-    parser.add_argument("--sonar-work", type=count,
-                        help="robot-steps per timed sonar run (default 2**18)")
+    parser.add_argument(
+        "--grid-work", type=count, help="robot-steps per timed grid-world run (default 2**22)"
+    )
+    parser.add_argument(
+        "--sonar-work", type=count, help="robot-steps per timed sonar run (default 2**18)"
+    )
     parser.add_argument("--max-steps", type=count, help="longest scan (default 4096)")
     parser.add_argument("--numpy-batch", type=count, help=f"default {NUMPY_BATCH}")
     parser.add_argument("--numpy-steps", type=count, help="default 3")
@@ -332,8 +429,9 @@ def parse_args(argv) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    return common.run_and_write("envs", common.output_folder(args.out, args.quick),
-                                lambda: benchmark(args), to_markdown)
+    return common.run_and_write(
+        "envs", common.output_folder(args.out, args.quick), lambda: benchmark(args), to_markdown
+    )
 
 
 if __name__ == "__main__":

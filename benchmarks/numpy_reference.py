@@ -39,8 +39,16 @@ MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
 UP, DOWN, LEFT, RIGHT = range(4)
 START = (1, 1)
 # The "original" path: 150 cells, seven turns, as runs of (action, cells moved).
-ORIGINAL_RUNS = ((RIGHT, 29), (DOWN, 29), (LEFT, 25), (UP, 20), (RIGHT, 19), (DOWN, 14),
-                 (LEFT, 10), (UP, 3))
+ORIGINAL_RUNS = (
+    (RIGHT, 29),
+    (DOWN, 29),
+    (LEFT, 25),
+    (UP, 20),
+    (RIGHT, 19),
+    (DOWN, 14),
+    (LEFT, 10),
+    (UP, 3),
+)
 
 
 # --------------------------------------------------------------------------------------
@@ -54,7 +62,10 @@ def sigmoid(z: np.ndarray) -> np.ndarray:
 
 
 def init_params(
-    rng: np.random.Generator, n_in: int, n_hidden: int, horizon: int,
+    rng: np.random.Generator,
+    n_in: int,
+    n_hidden: int,
+    horizon: int,
     dtype: DTypeLike = np.float64,
 ) -> Params:
     """Weights U(-0.1, 0.1) [ours], biases zero.
@@ -78,7 +89,9 @@ def as_dtype(params: dict, dtype: DTypeLike) -> Params:
 
 
 def forward(
-    params: Params, x_t: np.ndarray, h_prev: np.ndarray,
+    params: Params,
+    x_t: np.ndarray,
+    h_prev: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One step: `x_t [n_in]`, `h_prev [H]` -> `(hidden [H], out [horizon, n_in])`."""
     n_in = params["w_in"].shape[0]
@@ -100,8 +113,12 @@ def step_error(out: np.ndarray, x: np.ndarray, t: int, length: int) -> np.ndarra
 
 
 def backprop(
-    params: Params, x_t: np.ndarray, h_prev: np.ndarray, hidden: np.ndarray,
-    out: np.ndarray, err: np.ndarray,
+    params: Params,
+    x_t: np.ndarray,
+    h_prev: np.ndarray,
+    hidden: np.ndarray,
+    out: np.ndarray,
+    err: np.ndarray,
 ) -> Params:
     """Gradient of `0.5 * sum(err^2)` w.r.t. the weights; the context is a constant input.
 
@@ -119,8 +136,13 @@ def backprop(
 
 
 def train_pass(
-    params: dict, velocity: dict, x: np.ndarray, length: int,
-    lr: float = 1e-3, momentum: float = 0.5, dtype: DTypeLike = np.float64,
+    params: dict,
+    velocity: dict,
+    x: np.ndarray,
+    length: int,
+    lr: float = 1e-3,
+    momentum: float = 0.5,
+    dtype: DTypeLike = np.float64,
 ) -> tuple[Params, Params, float]:
     """One TRAINANTICIPATION pass over a log `x [T, n_in]` of `length` valid steps.
 
@@ -151,7 +173,10 @@ def train_pass(
 
 
 def predict_log(
-    params: dict, x: np.ndarray, length: int, dtype: DTypeLike = np.float64,
+    params: dict,
+    x: np.ndarray,
+    length: int,
+    dtype: DTypeLike = np.float64,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run a log `x [T, n_in]` from a zero context, no learning.
 
@@ -220,7 +245,9 @@ def path_from_runs(runs: Sequence[tuple[int, int]], start=START) -> np.ndarray:
 
 
 def make_world(
-    rng: np.random.Generator, size: int = 32, blur_sigma: float = 2.0,
+    rng: np.random.Generator,
+    size: int = 32,
+    blur_sigma: float = 2.0,
     dtype: DTypeLike = np.float64,
 ) -> np.ndarray:
     """Smooth random colours `[size, size, 3]`: uniform noise, separable Gaussian blur
@@ -234,14 +261,18 @@ def make_world(
         pad = [(0, 0)] * 3
         pad[axis] = (radius, radius)
         padded = np.pad(image, pad, mode="reflect")
-        image = sum(w * np.take(padded, np.arange(i, i + size), axis=axis)
-                    for i, w in enumerate(kernel))
+        image = sum(
+            w * np.take(padded, np.arange(i, i + size), axis=axis) for i, w in enumerate(kernel)
+        )
     low, high = image.min(axis=(0, 1)), image.max(axis=(0, 1))
     return ((image - low) / (high - low)).astype(dtype)
 
 
 def sense(
-    pos: np.ndarray, world: np.ndarray, rng: np.random.Generator, sensor_noise: float,
+    pos: np.ndarray,
+    world: np.ndarray,
+    rng: np.random.Generator,
+    sensor_noise: float,
 ) -> np.ndarray:
     """Colour `[3]` of the cell at `pos` plus Gaussian noise, clipped to [0, 1]."""
     noisy = world[pos[0], pos[1]] + sensor_noise * rng.standard_normal(N_SENSORS)
@@ -249,7 +280,11 @@ def sense(
 
 
 def move(
-    pos: np.ndarray, action: int, rng: np.random.Generator, move_prob: float, size: int,
+    pos: np.ndarray,
+    action: int,
+    rng: np.random.Generator,
+    move_prob: float,
+    size: int,
 ) -> np.ndarray:
     """Attempt `action`: succeeds with `move_prob`; a move off the grid is refused."""
     target = pos + MOVES[action]
@@ -260,8 +295,13 @@ def move(
 
 
 def grid_step(
-    pos: np.ndarray, action: int, world: np.ndarray, rng: np.random.Generator,
-    move_prob: float = 0.95, sensor_noise: float = 0.05, size: int | None = None,
+    pos: np.ndarray,
+    action: int,
+    world: np.ndarray,
+    rng: np.random.Generator,
+    move_prob: float = 0.95,
+    sensor_noise: float = 0.05,
+    size: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Attempt `action` from `pos [2]`, then sense: returns `(new_pos [2], observation [3])`."""
     size = world.shape[0] if size is None else size
@@ -275,8 +315,12 @@ def direction(pos: np.ndarray, target: np.ndarray) -> int:
 
 
 def teacher_walk(
-    world: np.ndarray, path: np.ndarray, rng: np.random.Generator,
-    move_prob: float = 0.95, sensor_noise: float = 0.05, max_log_len: int = 200,
+    world: np.ndarray,
+    path: np.ndarray,
+    rng: np.random.Generator,
+    move_prob: float = 0.95,
+    sensor_noise: float = 0.05,
+    max_log_len: int = 200,
     size: int | None = None,
 ) -> tuple[np.ndarray, int]:
     """Teacher traversal of `path [N, 2]`: returns `(x [max_log_len, 7], length)`.
@@ -318,8 +362,12 @@ def make_teacher_log(seed: int = 0, max_log_len: int = 200) -> tuple[np.ndarray,
 
 
 def time_train_step(
-    n_hidden: int, horizon: int, dtype: DTypeLike = np.float32, passes: int = 3,
-    seed: int = 0, log: tuple[np.ndarray, int] | None = None,
+    n_hidden: int,
+    horizon: int,
+    dtype: DTypeLike = np.float32,
+    passes: int = 3,
+    seed: int = 0,
+    log: tuple[np.ndarray, int] | None = None,
 ) -> float:
     """Seconds per training step of the NumPy reference on `log = (x [T, n_in], length)`
     (default: a grid-world teacher log, n_in 7).
@@ -350,12 +398,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.passes < 1:
         parser.error(f"--passes must be at least 1, got {args.passes}")
     x, length = make_teacher_log()
-    print(f"NumPy {np.__version__} reference, grid-world log of {length} steps, "
-          f"{args.passes} timed passes; microseconds per training step")
+    print(
+        f"NumPy {np.__version__} reference, grid-world log of {length} steps, "
+        f"{args.passes} timed passes; microseconds per training step"
+    )
     print(f"{'hidden':>6} {'horizon':>7} {'float32':>9} {'float64':>9}")
     for n_hidden, horizon in GRID_SHAPES:
-        us = [1e6 * time_train_step(n_hidden, horizon, dtype, args.passes)
-              for dtype in (np.float32, np.float64)]
+        us = [
+            1e6 * time_train_step(n_hidden, horizon, dtype, args.passes)
+            for dtype in (np.float32, np.float64)
+        ]
         print(f"{n_hidden:>6} {horizon:>7} {us[0]:>9.1f} {us[1]:>9.1f}")
 
 

@@ -54,10 +54,22 @@ from jaxloc.program import Program, auto_strategies  # noqa: E402
 SWEEP_FILE = common.REPO / "sweeps" / "grid_world.toml"
 ERROR_METRICS = ("train", "test", "overlapping", "different", "train_loss")
 CONTROL_METRICS = ("control_distance", "control_completion")
-DEFAULTS = {"seeds": 4, "passes": 400, "eval_every": 100, "chunk_passes": 200, "repeats": 3,
-            "padded_strategies": ["vmap", "auto"]}
-SMOKE = {"seeds": 2, "passes": 20, "eval_every": 10, "chunk_passes": 10, "repeats": 1,
-         "padded_strategies": ["vmap"]}
+DEFAULTS = {
+    "seeds": 4,
+    "passes": 400,
+    "eval_every": 100,
+    "chunk_passes": 200,
+    "repeats": 3,
+    "padded_strategies": ["vmap", "auto"],
+}
+SMOKE = {
+    "seeds": 2,
+    "passes": 20,
+    "eval_every": 10,
+    "chunk_passes": 10,
+    "repeats": 1,
+    "padded_strategies": ["vmap"],
+}
 
 
 # --------------------------------------------------------------------------------------
@@ -86,11 +98,13 @@ class PaddedGridWorld:
         key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
 
         def branch(hidden: int, horizon: int):
-            return lambda k: elman.pad_params(elman.init_params(k, env.N_IN, hidden, horizon),
-                                              base.hidden, base.horizon)
+            return lambda k: elman.pad_params(
+                elman.init_params(k, env.N_IN, hidden, horizon), base.hidden, base.horizon
+            )
 
-        params = jax.lax.switch(row["shape"], [branch(h, n) for h, n in spec.shapes],
-                                jax.random.fold_in(key, 0))
+        params = jax.lax.switch(
+            row["shape"], [branch(h, n) for h, n in spec.shapes], jax.random.fold_in(key, 0)
+        )
         return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
 
     @staticmethod
@@ -101,16 +115,30 @@ class PaddedGridWorld:
         n_logs, hidden, horizon = row["train_logs"], row["hidden"], row["horizon"]
 
         params, velocity, losses = elman.train_passes(
-            state["params"], state["velocity"], seed_data["train_x"], seed_data["train_len"],
-            base.eval_every, first_pass=state["passes"], n_logs=n_logs, lr=row["lr"],
-            momentum=row["momentum"], active_hidden=hidden, active_horizon=horizon,
-            steps=grid_world.longest_log(data) - 1)
+            state["params"],
+            state["velocity"],
+            seed_data["train_x"],
+            seed_data["train_len"],
+            base.eval_every,
+            first_pass=state["passes"],
+            n_logs=n_logs,
+            lr=row["lr"],
+            momentum=row["momentum"],
+            active_hidden=hidden,
+            active_horizon=horizon,
+            steps=grid_world.longest_log(data) - 1,
+        )
         passes = state["passes"] + base.eval_every
 
         def error(name: str, count=None):
-            return grid_world.mean_offline_error(params, seed_data[f"{name}_x"],
-                                                 seed_data[f"{name}_len"], count,
-                                                 active_hidden=hidden, horizon=horizon)
+            return grid_world.mean_offline_error(
+                params,
+                seed_data[f"{name}_x"],
+                seed_data[f"{name}_len"],
+                count,
+                active_hidden=hidden,
+                horizon=horizon,
+            )
 
         errors = [error("train", n_logs)]
         errors += [error(name) for name in grid_world.EVAL_SETS]
@@ -119,27 +147,42 @@ class PaddedGridWorld:
         key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
         path = env.make_paths(base.world)["original"]
         distance, completion = control.grid_control(
-            jax.random.fold_in(key, 1 + eval_index), params, seed_data["world"], path,
-            base.world, base.eval.control_attempts, base.eval.control_lookahead,
-            base.eval.control_max_steps)
-        values = jnp.stack(errors + [distance.astype(jnp.float32),
-                                     completion.astype(jnp.float32), losses.mean()])
+            jax.random.fold_in(key, 1 + eval_index),
+            params,
+            seed_data["world"],
+            path,
+            base.world,
+            base.eval.control_attempts,
+            base.eval.control_lookahead,
+            base.eval.control_max_steps,
+        )
+        values = jnp.stack(
+            errors + [distance.astype(jnp.float32), completion.astype(jnp.float32), losses.mean()]
+        )
         return {"params": params, "velocity": velocity, "passes": passes}, values
 
 
 def padded_plan(plan: exp_common.Plan) -> exp_common.Plan:
     """All groups of `plan` as one group at the largest hidden size and horizon."""
     shapes = tuple((g.static.hidden, g.static.horizon) for g in plan.groups)
-    base = dataclasses.replace(plan.groups[0].static, hidden=max(h for h, _ in shapes),
-                               horizon=max(n for _, n in shapes))
-    rows = {name: np.concatenate([g.rows[name] for g in plan.groups])
-            for name in plan.groups[0].rows}
+    base = dataclasses.replace(
+        plan.groups[0].static, hidden=max(h for h, _ in shapes), horizon=max(n for _, n in shapes)
+    )
+    rows = {
+        name: np.concatenate([g.rows[name] for g in plan.groups]) for name in plan.groups[0].rows
+    }
     sizes = [g.size for g in plan.groups]
-    for name, values in (("shape", range(len(shapes))), ("hidden", [h for h, _ in shapes]),
-                         ("horizon", [n for _, n in shapes])):
+    for name, values in (
+        ("shape", range(len(shapes))),
+        ("hidden", [h for h, _ in shapes]),
+        ("horizon", [n for _, n in shapes]),
+    ):
         rows[name] = np.repeat(np.asarray(list(values), np.int32), sizes)
-    group = exp_common.Group(name=f"padded_n{base.horizon}_h{base.hidden}",
-                             static=PaddedSpec(base=base, shapes=shapes), rows=rows)
+    group = exp_common.Group(
+        name=f"padded_n{base.horizon}_h{base.hidden}",
+        static=PaddedSpec(base=base, shapes=shapes),
+        rows=rows,
+    )
     return dataclasses.replace(plan, groups=(group,))
 
 
@@ -151,8 +194,9 @@ def per_configuration_plans(plan: exp_common.Plan) -> list[exp_common.Plan]:
             keep = group.rows["config_id"] == config_id
             if keep.any():
                 rows = {name: column[keep] for name, column in group.rows.items()}
-                one = exp_common.Group(name=f"{group.name}_c{config_id}", static=group.static,
-                                       rows=rows)
+                one = exp_common.Group(
+                    name=f"{group.name}_c{config_id}", static=group.static, rows=rows
+                )
                 plans.append(dataclasses.replace(plan, groups=(one,)))
     return plans
 
@@ -177,15 +221,19 @@ class Variant:
     metrics: np.ndarray | None = None
 
 
-def prepare(name: str, experiment, plans: list[exp_common.Plan], strategy: str,
-            platform: str) -> Variant:
+def prepare(
+    name: str, experiment, plans: list[exp_common.Plan], strategy: str, platform: str
+) -> Variant:
     """Build every program of a variant (`strategy` "auto" or a fixed one), make its
     initial states (compiling `init`) and compile its chunk program ahead of time."""
     setup = compile_seconds = 0.0
     programs, used = [], []
     for plan in plans:
-        strategies = (auto_strategies(experiment, plan, platform) if strategy == "auto"
-                      else [strategy] * len(plan.groups))
+        strategies = (
+            auto_strategies(experiment, plan, platform)
+            if strategy == "auto"
+            else [strategy] * len(plan.groups)
+        )
         start = time.perf_counter()
         program = Program(experiment, plan, strategies)
         states = jax.block_until_ready(program.init())
@@ -193,8 +241,10 @@ def prepare(name: str, experiment, plans: list[exp_common.Plan], strategy: str,
         compile_seconds += program.compile(states)
         programs.append(program)
         used += [f"{g.name}:{s}" for g, s in zip(plan.groups, strategies, strict=True)]
-    print(f"{name}: built and compiled (setup {setup:.1f} s, compile {compile_seconds:.1f} s)",
-          flush=True)
+    print(
+        f"{name}: built and compiled (setup {setup:.1f} s, compile {compile_seconds:.1f} s)",
+        flush=True,
+    )
     return Variant(name, plans, programs, used, setup, compile_seconds)
 
 
@@ -213,11 +263,15 @@ def run_once(variant: Variant) -> None:
         per_program.append(np.concatenate(chunks, axis=1))
     variant.runs.append(time.perf_counter() - start)
     print(f"{variant.name}: run {len(variant.runs)} took {variant.runs[-1]:.1f} s", flush=True)
-    keys = np.concatenate([np.stack([g.rows["config_id"], g.rows["seed"]], axis=1)
-                           for plan in variant.plans for g in plan.groups])
+    keys = np.concatenate(
+        [
+            np.stack([g.rows["config_id"], g.rows["seed"]], axis=1)
+            for plan in variant.plans
+            for g in plan.groups
+        ]
+    )
     metrics = np.concatenate(per_program)[np.lexsort((keys[:, 1], keys[:, 0]))]
-    if variant.metrics is not None and not np.array_equal(metrics, variant.metrics,
-                                                          equal_nan=True):
+    if variant.metrics is not None and not np.array_equal(metrics, variant.metrics, equal_nan=True):
         raise RuntimeError(f"{variant.name}: a repeat computed different metrics")
     variant.metrics = metrics
 
@@ -247,20 +301,33 @@ def max_differences(variant: Variant, reference: Variant, metric_names) -> dict:
     """Largest |difference| from the reference's metrics, over error and control metrics."""
     diff = np.abs(variant.metrics - reference.metrics)
     pick = {"errors": ERROR_METRICS, "control": CONTROL_METRICS}
-    return {label: float(diff[..., [metric_names.index(m) for m in names]].max())
-            for label, names in pick.items()}
+    return {
+        label: float(diff[..., [metric_names.index(m) for m in names]].max())
+        for label, names in pick.items()
+    }
 
 
 def make_config(args) -> grid_world.Config:
     """The paper sweep file with the benchmark's sweep section (and, smoke, a tiny grid)."""
     cfg = config_lib.load(SWEEP_FILE, grid_world.Config)
-    sweep = dataclasses.replace(cfg.sweep, seeds=args.seeds, passes=args.passes,
-                                eval_every=args.eval_every, chunk_passes=args.chunk_passes)
+    sweep = dataclasses.replace(
+        cfg.sweep,
+        seeds=args.seeds,
+        passes=args.passes,
+        eval_every=args.eval_every,
+        chunk_passes=args.chunk_passes,
+    )
     cfg = dataclasses.replace(cfg, sweep=sweep)
     if args.smoke:
         grid = grid_world.GridSection(horizons=(1, 3), hidden=(3, 5), train_logs=(2,))
-        evals = dataclasses.replace(cfg.eval, test_logs=2, overlapping_logs=2,
-                                    different_logs=2, control_attempts=4, control_max_steps=40)
+        evals = dataclasses.replace(
+            cfg.eval,
+            test_logs=2,
+            overlapping_logs=2,
+            different_logs=2,
+            control_attempts=4,
+            control_max_steps=40,
+        )
         cfg = dataclasses.replace(cfg, grid=grid, eval=evals)
     grid_world.validate(cfg)
     return cfg
@@ -278,11 +345,15 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
             common.refuse_unrunnable(padded, strategy, len(jax.devices()), "--padded-strategies")
     variants = [prepare("fused", grid_world, [plan], "auto", platform)]
     if not args.fused_only:
-        variants.append(prepare("per_configuration", grid_world,
-                                per_configuration_plans(plan), "auto", platform))
+        variants.append(
+            prepare(
+                "per_configuration", grid_world, per_configuration_plans(plan), "auto", platform
+            )
+        )
         for strategy in args.padded_strategies:
-            variants.append(prepare(f"padded_{strategy}", PaddedGridWorld, [padded],
-                                    strategy, platform))
+            variants.append(
+                prepare(f"padded_{strategy}", PaddedGridWorld, [padded], strategy, platform)
+            )
     for _ in range(args.repeats):
         for variant in variants:
             run_once(variant)
@@ -290,11 +361,15 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
     for variant in variants:
         summaries.append(summary(variant))
         summaries[-1]["max_abs_difference_vs_fused"] = max_differences(
-            variant, variants[0], plan.metric_names)
+            variant, variants[0], plan.metric_names
+        )
     ratio = fused_ratios(summaries[0], summaries[1:])
     if ratio is not None:
-        print(f"fused / best alternative ({ratio['best_alternative']}): "
-              f"{ratio['run_throughput']:.2f}x run throughput", flush=True)
+        print(
+            f"fused / best alternative ({ratio['best_alternative']}): "
+            f"{ratio['run_throughput']:.2f}x run throughput",
+            flush=True,
+        )
     return {
         "benchmark": "sweep",
         "method": __doc__.split("\n\n", 2)[2].strip(),
@@ -303,8 +378,10 @@ def benchmark(args, cfg: grid_world.Config) -> dict:
             "sweep_file": str(SWEEP_FILE.relative_to(common.REPO)),
             "configurations": len(plan.configurations),
             "groups": [g.name for g in plan.groups],
-            "padded_shape": [padded.groups[0].static.base.hidden,
-                             padded.groups[0].static.base.horizon],
+            "padded_shape": [
+                padded.groups[0].static.base.hidden,
+                padded.groups[0].static.base.horizon,
+            ],
             **dataclasses.asdict(cfg.sweep),
             "experiments": sum(g.size for g in plan.groups),
             "repeats": args.repeats,
@@ -331,8 +408,11 @@ def fused_ratios(fused: dict, alternatives: list[dict]) -> dict | None:
         # Per round of repeats (the variants ran one after another in each): how the
         # ratio moves with the machine's speed.
         "run_throughput_each_repeat": [
-            b / f for f, b in zip(fused["run_seconds_each_repeat"],
-                                  best["run_seconds_each_repeat"], strict=True)],
+            b / f
+            for f, b in zip(
+                fused["run_seconds_each_repeat"], best["run_seconds_each_repeat"], strict=True
+            )
+        ],
     }
 
 
@@ -345,59 +425,96 @@ def strategy_counts(used: list[str]) -> list[str]:
 def to_markdown(result: dict, info: dict, command: str) -> str:
     """One table of the variants and the fused / best-alternative ratio."""
     s, ratio = result["settings"], result["fused_over_best_alternative"]
-    rows = [[v["name"], v["programs"], v["setup_seconds"], v["compile_seconds"],
-             v["run_seconds"], ", ".join(f"{t:.3g}" for t in v["run_seconds_each_repeat"]),
-             v["experiment_passes_per_second"],
-             v["end_to_end_experiment_passes_per_second"],
-             v["max_abs_difference_vs_fused"]["errors"],
-             v["max_abs_difference_vs_fused"]["control"]] for v in result["variants"]]
-    strategies = "; ".join(f"{v['name']}: {', '.join(strategy_counts(v['strategies']))}"
-                           for v in result["variants"])
-    return "\n".join([
-        "# Whole grid-world sweep: fused program vs alternatives\n",
-        common.machine_markdown(info, command),
-        "## Method\n",
-        f"{result['method']}\n",
-        "## Results\n",
-        f"{s['configurations']} configurations x {s['seeds']} seeds = {s['experiments']} "
-        f"experiments, {s['passes']} passes, evaluation every {s['eval_every']}, chunks of "
-        f"{s['chunk_passes']}; padded shape {s['padded_shape'][0]} hidden x horizon "
-        f"{s['padded_shape'][1]}; run = best of {s['repeats']} repeats.\n",
-        common.markdown_table(["variant", "programs", "setup s", "compile s", "run s",
-                               "run s, each repeat",
-                               "exp-passes/s (run)", "exp-passes/s (end to end)",
-                               "max diff errors", "max diff control"], rows),
-        f"Strategies: {strategies}.\n",
-        "Fused only (`--fused-only`).\n" if ratio is None else
-        f"Fused / best alternative: **{ratio['run_throughput']:.2f}x** run throughput "
-        f"(vs {ratio['best_alternative']}; in each round of repeats: "
-        f"{', '.join(f'{r:.2f}x' for r in ratio['run_throughput_each_repeat'])}), "
-        f"{ratio['end_to_end_throughput']:.2f}x end to end "
-        f"(vs {ratio['best_alternative_end_to_end']}).\n",
-    ])
+    rows = [
+        [
+            v["name"],
+            v["programs"],
+            v["setup_seconds"],
+            v["compile_seconds"],
+            v["run_seconds"],
+            ", ".join(f"{t:.3g}" for t in v["run_seconds_each_repeat"]),
+            v["experiment_passes_per_second"],
+            v["end_to_end_experiment_passes_per_second"],
+            v["max_abs_difference_vs_fused"]["errors"],
+            v["max_abs_difference_vs_fused"]["control"],
+        ]
+        for v in result["variants"]
+    ]
+    strategies = "; ".join(
+        f"{v['name']}: {', '.join(strategy_counts(v['strategies']))}" for v in result["variants"]
+    )
+    return "\n".join(
+        [
+            "# Whole grid-world sweep: fused program vs alternatives\n",
+            common.machine_markdown(info, command),
+            "## Method\n",
+            f"{result['method']}\n",
+            "## Results\n",
+            f"{s['configurations']} configurations x {s['seeds']} seeds = {s['experiments']} "
+            f"experiments, {s['passes']} passes, evaluation every {s['eval_every']}, chunks of "
+            f"{s['chunk_passes']}; padded shape {s['padded_shape'][0]} hidden x horizon "
+            f"{s['padded_shape'][1]}; run = best of {s['repeats']} repeats.\n",
+            common.markdown_table(
+                [
+                    "variant",
+                    "programs",
+                    "setup s",
+                    "compile s",
+                    "run s",
+                    "run s, each repeat",
+                    "exp-passes/s (run)",
+                    "exp-passes/s (end to end)",
+                    "max diff errors",
+                    "max diff control",
+                ],
+                rows,
+            ),
+            f"Strategies: {strategies}.\n",
+            "Fused only (`--fused-only`).\n"
+            if ratio is None
+            else f"Fused / best alternative: **{ratio['run_throughput']:.2f}x** run throughput "
+            f"(vs {ratio['best_alternative']}; in each round of repeats: "
+            f"{', '.join(f'{r:.2f}x' for r in ratio['run_throughput_each_repeat'])}), "
+            f"{ratio['end_to_end_throughput']:.2f}x end to end "
+            f"(vs {ratio['best_alternative_end_to_end']}).\n",
+        ]
+    )
 
 
 def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--smoke", action="store_true",
-                        help="seconds: a 4-configuration toy grid, 2 seeds, 20 passes "
-                             "(writes to a temporary folder unless --out)")
+    parser.add_argument(
+        "--smoke",
+        action="store_true",
+        help="seconds: a 4-configuration toy grid, 2 seeds, 20 passes "
+        "(writes to a temporary folder unless --out)",
+    )
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
     count = common.positive_int
     parser.add_argument("--seeds", type=count, help="default 4; smoke 2")
     parser.add_argument("--passes", type=count, help="default 400; smoke 20")
     parser.add_argument("--eval-every", type=count, help="default 100; smoke 10")
     parser.add_argument("--chunk-passes", type=count, help="default 200; smoke 10")
-    parser.add_argument("--repeats", type=count,
-                        help="timed runs of every variant, taking turns; the best counts "
-                             "(default 3; smoke: 1)")
-    parser.add_argument("--name", default="sweep",
-                        help="base name of the output files (default sweep: sweep.json, .md)")
-    parser.add_argument("--fused-only", action="store_true",
-                        help="time the fused program alone (e.g. to compare --eval-every)")
-    parser.add_argument("--padded-strategies", type=lambda t: t.split(","),
-                        help="strategies of the padded variant, comma-separated (default "
-                             "vmap,auto; smoke: vmap)")
+    parser.add_argument(
+        "--repeats",
+        type=count,
+        help="timed runs of every variant, taking turns; the best counts (default 3; smoke: 1)",
+    )
+    parser.add_argument(
+        "--name",
+        default="sweep",
+        help="base name of the output files (default sweep: sweep.json, .md)",
+    )
+    parser.add_argument(
+        "--fused-only",
+        action="store_true",
+        help="time the fused program alone (e.g. to compare --eval-every)",
+    )
+    parser.add_argument(
+        "--padded-strategies",
+        type=lambda t: t.split(","),
+        help="strategies of the padded variant, comma-separated (default vmap,auto; smoke: vmap)",
+    )
     args = parser.parse_args(argv)
     common.fill_defaults(args, SMOKE if args.smoke else DEFAULTS)
     return args
@@ -410,8 +527,12 @@ def main(argv=None) -> int:
     except config_lib.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    return common.run_and_write(args.name, common.output_folder(args.out, args.smoke),
-                                lambda: benchmark(args, cfg), to_markdown)
+    return common.run_and_write(
+        args.name,
+        common.output_folder(args.out, args.smoke),
+        lambda: benchmark(args, cfg),
+        to_markdown,
+    )
 
 
 if __name__ == "__main__":

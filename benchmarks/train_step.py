@@ -56,8 +56,12 @@ TRAIN_LOGS = (1, 10, 100)
 
 
 def grid_logs(row, data):
-    return (data["train_x"][row["seed"]], data["train_len"][row["seed"]], row["train_logs"],
-            grid_world.longest_log(data) - 1)
+    return (
+        data["train_x"][row["seed"]],
+        data["train_len"][row["seed"]],
+        row["train_logs"],
+        grid_world.longest_log(data) - 1,
+    )
 
 
 def sonar_logs(row, data):
@@ -68,12 +72,21 @@ def train_only(experiment, logs) -> types.SimpleNamespace:
     """`experiment` with its evaluation removed: the same `init`, and a block of
     `eval_every` faithful passes over `logs(row, data) = (x [L, T, d], len [L], n_logs,
     steps)` (as the sweep trains) that returns `(state, [mean training loss])`."""
+
     def block(spec, state, row, data, eval_index):
         x, length, n_logs, steps = logs(row, data)
         params, velocity, losses = elman.train_passes(
-            state["params"], state["velocity"], x, length, spec.eval_every,
-            first_pass=state["passes"], n_logs=n_logs, lr=row["lr"], momentum=row["momentum"],
-            steps=steps)
+            state["params"],
+            state["velocity"],
+            x,
+            length,
+            spec.eval_every,
+            first_pass=state["passes"],
+            n_logs=n_logs,
+            lr=row["lr"],
+            momentum=row["momentum"],
+            steps=steps,
+        )
         passes = state["passes"] + spec.eval_every
         return {"params": params, "velocity": velocity, "passes": passes}, losses.mean()[None]
 
@@ -83,22 +96,25 @@ def train_only(experiment, logs) -> types.SimpleNamespace:
 def grid_plan(seeds: int, passes: int) -> exp_common.Plan:
     """The grid-world plan (six shape groups of 3 x `seeds` experiments, real teacher logs)
     with one block of `passes` passes per chunk."""
-    sweep = exp_common.SweepSection(seeds=seeds, passes=passes, eval_every=passes,
-                                    chunk_passes=passes)
+    sweep = exp_common.SweepSection(
+        seeds=seeds, passes=passes, eval_every=passes, chunk_passes=passes
+    )
     grid = grid_world.GridSection(horizons=(1, 10), hidden=(20, 40, 80), train_logs=TRAIN_LOGS)
     plan = grid_world.make_plan(grid_world.Config(sweep=sweep, grid=grid))
     # Training alone costs the same for every training-log count (one trip count per
     # batch), so `auto` need not keep the counts apart as it does for the sweep's block.
-    return dataclasses.replace(plan, groups=tuple(
-        dataclasses.replace(group, cost_column=None) for group in plan.groups))
+    return dataclasses.replace(
+        plan, groups=tuple(dataclasses.replace(group, cost_column=None) for group in plan.groups)
+    )
 
 
 def sonar_plan(seeds: int, passes: int) -> exp_common.Plan:
     """The sonar plan (six shape groups of `seeds` experiments) with one block of `passes`
     passes per chunk. The autoencoder trains 1,000 passes instead of 10,000: the codes'
     values do not change the cost of a step."""
-    sweep = exp_common.SweepSection(seeds=seeds, passes=passes, eval_every=passes,
-                                    chunk_passes=passes)
+    sweep = exp_common.SweepSection(
+        seeds=seeds, passes=passes, eval_every=passes, chunk_passes=passes
+    )
     abstraction = sonar.AbstractionSection(passes=1000, eval_every=1000)
     return sonar.make_plan(sonar.Config(sweep=sweep, abstraction=abstraction))
 
@@ -123,23 +139,34 @@ WORLDS = {
     "grid_world": World(
         shapes=tuple((h, n) for n in (1, 10) for h in (20, 40, 80)),
         strategies=("vmap", "vmap+1", "map", "chunk2", "chunk5", "chunk15"),
-        make_plan=grid_plan, experiment=train_only(grid_world, grid_logs), logs=grid_logs,
-        train_len="train_len", seeds=10, passes=20, result_name="train_step",
-        experiments=f"train logs {list(TRAIN_LOGS)} x {{seeds}} seeds"),
+        make_plan=grid_plan,
+        experiment=train_only(grid_world, grid_logs),
+        logs=grid_logs,
+        train_len="train_len",
+        seeds=10,
+        passes=20,
+        result_name="train_step",
+        experiments=f"train logs {list(TRAIN_LOGS)} x {{seeds}} seeds",
+    ),
     # Sonar: 10 passes per chunk. With 2, a 1-step shape's chunk took 9-17 ms on two
     # devices, and in such short chunks, timed in turns, two devices ran up to 1.7x slower
     # per step than in longer ones (results/benchmarks/sonar_chunk_length/).
     "sonar": World(
         shapes=tuple((h, n) for n in (1, 80) for h in (20, 40, 80)),
         strategies=("vmap", "map", "chunk5"),
-        make_plan=sonar_plan, experiment=train_only(sonar, sonar_logs), logs=sonar_logs,
-        train_len="training_len", seeds=10, passes=10, result_name="train_step_sonar",
-        experiments="{seeds} seeds on the training drive"),
+        make_plan=sonar_plan,
+        experiment=train_only(sonar, sonar_logs),
+        logs=sonar_logs,
+        train_len="training_len",
+        seeds=10,
+        passes=10,
+        result_name="train_step_sonar",
+        experiments="{seeds} seeds on the training drive",
+    ),
 }
 
 
-def steps_per_chunk(world: World, group: exp_common.Group, data, passes: int,
-                    chunk: int) -> int:
+def steps_per_chunk(world: World, group: exp_common.Group, data, passes: int, chunk: int) -> int:
     """Updating steps of every experiment of `group` during chunk number `chunk`."""
     total = 0
     for i in range(group.size):
@@ -155,24 +182,30 @@ def one_group_plan(plan: exp_common.Plan, group: exp_common.Group) -> exp_common
     return dataclasses.replace(plan, groups=(group,))
 
 
-def prepare(world: World, plan: exp_common.Plan, group: exp_common.Group, strategy: str,
-            devices) -> dict:
+def prepare(
+    world: World, plan: exp_common.Plan, group: exp_common.Group, strategy: str, devices
+) -> dict:
     """Build, compile (ahead of time) and run once untimed one chunk program of training of
     `group` under `strategy` on `devices`."""
     start = time.perf_counter()
-    program = Program(world.experiment, one_group_plan(plan, group), [strategy],
-                      devices=devices)
+    program = Program(world.experiment, one_group_plan(plan, group), [strategy], devices=devices)
     states = jax.block_until_ready(program.init())
     setup = time.perf_counter() - start
     compile_seconds = program.compile(states)
     start = time.perf_counter()
     states, values = program.chunk(states, 0)
     first_run = time.perf_counter() - start
-    return {"program": program, "states": states, "values": values, "times": [],
-            "cpu_times": [],
-            "fingerprint": program_fingerprint(program.compiled_text()),
-            "setup_seconds": setup, "compile_seconds": compile_seconds,
-            "first_run_seconds": first_run}
+    return {
+        "program": program,
+        "states": states,
+        "values": values,
+        "times": [],
+        "cpu_times": [],
+        "fingerprint": program_fingerprint(program.compiled_text()),
+        "setup_seconds": setup,
+        "compile_seconds": compile_seconds,
+        "first_run_seconds": first_run,
+    }
 
 
 def program_fingerprint(hlo: str) -> list[str]:
@@ -188,17 +221,20 @@ def program_fingerprint(hlo: str) -> list[str]:
     return sorted(re.sub(r"\b[A-Za-z_][\w.\-]*", unnumbered, line) for line in lines)
 
 
-def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
-               strategies, repeats: int, counts) -> dict[tuple[str, int], dict]:
+def time_shape(
+    world: World, plan: exp_common.Plan, group: exp_common.Group, strategies, repeats: int, counts
+) -> dict[tuple[str, int], dict]:
     """Every (strategy, device count) program of one shape, timed in turns: all are
     prepared first, then each of `repeats` rounds runs every program once, starting one
     further along the list each round, so that a slow spell of the machine falls on all of
     them alike instead of on whichever was being timed then."""
     keys = [(strategy, count) for strategy in strategies for count in counts]
-    runs = {key: prepare(world, plan, group, key[0], jax.devices()[:key[1]]) for key in keys}
+    runs = {key: prepare(world, plan, group, key[0], jax.devices()[: key[1]]) for key in keys}
     # Every program is at the same chunk in a round, so they all perform the same steps.
-    steps = [steps_per_chunk(world, group, plan.data, plan.passes, round_ + 1)
-             for round_ in range(repeats)]
+    steps = [
+        steps_per_chunk(world, group, plan.data, plan.passes, round_ + 1)
+        for round_ in range(repeats)
+    ]
     for round_ in range(repeats):
         for i in range(len(keys)):
             run = runs[keys[(i + round_) % len(keys)]]
@@ -221,9 +257,11 @@ def time_shape(world: World, plan: exp_common.Plan, group: exp_common.Group,
             "us_per_step_median": 1e6 * statistics.median(per_step),
             # CPU seconds of the whole process per wall second: how many cores it kept busy.
             "cores_busy": statistics.median(
-                c / t for c, t in zip(run["cpu_times"], run["times"], strict=True)),
+                c / t for c, t in zip(run["cpu_times"], run["times"], strict=True)
+            ),
             "same_program_as_vmap": run["fingerprint"] == runs[("vmap", key[1])]["fingerprint"]
-            if ("vmap", key[1]) in runs else None,
+            if ("vmap", key[1]) in runs
+            else None,
         }
     return timings
 
@@ -247,22 +285,31 @@ def benchmark(args) -> dict:
     plan = world.make_plan(args.seeds, args.passes)
     groups = {(g.static.hidden, g.static.horizon): g for g in plan.groups}
     counts, rows = args.devices, []
-    for (hidden, horizon), strategy, count in itertools.product(args.shapes, args.strategies,
-                                                                counts):
-        common.refuse_unrunnable(one_group_plan(plan, groups[(hidden, horizon)]), strategy,
-                                 count, "--strategies")
+    for (hidden, horizon), strategy, count in itertools.product(
+        args.shapes, args.strategies, counts
+    ):
+        common.refuse_unrunnable(
+            one_group_plan(plan, groups[(hidden, horizon)]), strategy, count, "--strategies"
+        )
     for hidden, horizon in args.shapes:
-        timings = time_shape(world, plan, groups[(hidden, horizon)], args.strategies,
-                             args.repeats, counts)
+        timings = time_shape(
+            world, plan, groups[(hidden, horizon)], args.strategies, args.repeats, counts
+        )
         for strategy in args.strategies:
-            row = {"hidden": hidden, "horizon": horizon, "strategy": strategy,
-                   "devices": {str(c): timings[(strategy, c)] for c in counts}}
+            row = {
+                "hidden": hidden,
+                "horizon": horizon,
+                "strategy": strategy,
+                "devices": {str(c): timings[(strategy, c)] for c in counts},
+            }
             us = [row["devices"][str(c)]["us_per_step"] for c in counts]
             if counts == (1, 2):
                 row["two_device_efficiency"] = us[0] / (2 * us[1])
-            print(f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7}: "
-                  + ", ".join(f"{t:8.3f} us/step on {c}" for t, c in zip(us, counts)),
-                  flush=True)
+            print(
+                f"hidden {hidden:>2} horizon {horizon:>2} {strategy:>7}: "
+                + ", ".join(f"{t:8.3f} us/step on {c}" for t, c in zip(us, counts)),
+                flush=True,
+            )
             rows.append(row)
     first = {name: column[0] for name, column in plan.groups[0].rows.items()}
     x, length, _, _ = world.logs(first, plan.data)
@@ -270,8 +317,9 @@ def benchmark(args) -> dict:
     auto, platform = {}, jax.devices()[0].platform
     for hidden, horizon in args.shapes:
         one_group = one_group_plan(plan, groups[(hidden, horizon)])
-        auto[f"{hidden}x{horizon}"] = auto_strategies(world.experiment, one_group, platform,
-                                                      counts[-1])[0]
+        auto[f"{hidden}x{horizon}"] = auto_strategies(
+            world.experiment, one_group, platform, counts[-1]
+        )[0]
     return {
         "benchmark": "train_step",
         "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
@@ -313,20 +361,26 @@ def one_core_split(shape_rows: list[dict], best_1: float, best_2: float) -> dict
         return None
     fastest = min(one_core, key=lambda r: r["devices"]["1"]["us_per_step"])
     us = fastest["devices"]["1"]["us_per_step"]
-    return {"strategy": fastest["strategy"], "us_per_step": us,
-            "threads_gain": us / best_1, "scaling": us / (2 * best_2)}
+    return {
+        "strategy": fastest["strategy"],
+        "us_per_step": us,
+        "threads_gain": us / best_1,
+        "scaling": us / (2 * best_2),
+    }
 
 
-def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str],
-              counts: tuple[int, ...]) -> list[dict]:
+def summarize(
+    rows: list[dict], numpy_rows: list[dict], auto: dict[str, str], counts: tuple[int, ...]
+) -> list[dict]:
     """Per shape: the best strategy on each device count, the speed-up over NumPy, the
     whole machine's two-device efficiency (best on 1 device against best on 2; with both
     counts), and how the strategy `auto` picks for the most devices compares with the best
     there."""
     out = []
     for ref in numpy_rows:
-        shape_rows = [r for r in rows if (r["hidden"], r["horizon"]) ==
-                      (ref["hidden"], ref["horizon"])]
+        shape_rows = [
+            r for r in rows if (r["hidden"], r["horizon"]) == (ref["hidden"], ref["horizon"])
+        ]
         entry = dict(ref)
         for count in counts:
             best = min(shape_rows, key=lambda r, c=str(count): r["devices"][c]["us_per_step"])
@@ -344,8 +398,12 @@ def summarize(rows: list[dict], numpy_rows: list[dict], auto: dict[str, str],
             entry["one_core"] = one_core_split(shape_rows, *best)
         picked = auto[f"{ref['hidden']}x{ref['horizon']}"]
         timed = [r for r in shape_rows if r["strategy"] == picked]
-        entry["auto"] = {"strategy": picked, "devices": counts[-1], "us_per_step": None,
-                         "over_best": None}
+        entry["auto"] = {
+            "strategy": picked,
+            "devices": counts[-1],
+            "us_per_step": None,
+            "over_best": None,
+        }
         if timed:
             us = timed[0]["devices"][str(counts[-1])]["us_per_step"]
             entry["auto"].update(us_per_step=us, over_best=us / best[-1])
@@ -365,14 +423,28 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
     cols = [f"{s} {c}d" for s in strategies for c in counts]
 
     def grid(field: str) -> list[list]:
-        return [[h, n] + [by_key[(h, n, s)]["devices"][str(c)][field]
-                          for s in strategies for c in counts] for h, n in shapes]
+        return [
+            [h, n]
+            + [by_key[(h, n, s)]["devices"][str(c)][field] for s in strategies for c in counts]
+            for h, n in shapes
+        ]
 
-    us_rows = [row + [numpy_by_shape[tuple(row[:2])]["float32_us_per_step"],
-                      numpy_by_shape[tuple(row[:2])]["float64_us_per_step"]]
-               for row in grid("us_per_step")]
-    eff_rows = [[h, n] + [by_key[(h, n, s)]["two_device_efficiency"] for s in strategies]
-                for h, n in shapes] if both else []
+    us_rows = [
+        row
+        + [
+            numpy_by_shape[tuple(row[:2])]["float32_us_per_step"],
+            numpy_by_shape[tuple(row[:2])]["float64_us_per_step"],
+        ]
+        for row in grid("us_per_step")
+    ]
+    eff_rows = (
+        [
+            [h, n] + [by_key[(h, n, s)]["two_device_efficiency"] for s in strategies]
+            for h, n in shapes
+        ]
+        if both
+        else []
+    )
 
     def label(best: dict) -> str:
         same = best["strategy"] != "vmap" and best["same_program_as_vmap"]
@@ -385,65 +457,117 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
         for c in counts:
             row += [label(e[f"best_{c}_device"]), e[f"best_{c}_device"]["us_per_step"]]
         row += [e["best_two_device_efficiency"]] if both else []
-        row += [e[f"best_{last}_device"]["speedup_vs_numpy_float32"],
-                e[f"best_{last}_device"]["speedup_vs_numpy_float64"], e["auto"]["strategy"],
-                "not timed" if e["auto"]["over_best"] is None else e["auto"]["over_best"]]
+        row += [
+            e[f"best_{last}_device"]["speedup_vs_numpy_float32"],
+            e[f"best_{last}_device"]["speedup_vs_numpy_float64"],
+            e["auto"]["strategy"],
+            "not timed" if e["auto"]["over_best"] is None else e["auto"]["over_best"],
+        ]
         summary_rows.append(row)
     summary_headers = ["hidden", "horizon"]
     for c in counts:
         summary_headers += [f"best {c}d", f"us {c}d"]
     summary_headers += (["efficiency"] if both else []) + [
-        f"x numpy f32 ({last}d)", f"x numpy f64 ({last}d)", "auto picks", "auto / best"]
-    same = sorted({f"{strategy} {c}d" for (_, _, strategy), row in by_key.items()
-                   if strategy != "vmap"
-                   for c in counts if row["devices"][str(c)]["same_program_as_vmap"]})
-    same_line = (f"Compiled to the same program as `vmap` on as many devices (the optimized "
-                 f"HLO differs only in names and in the order of independent instructions), "
-                 f"for at least one shape: {', '.join(same)}. Their timings differ only by "
-                 f"the machine's noise.\n" if same else "")
-    split_rows = [[e["hidden"], e["horizon"]] + (
-        ["none"] * 5 if e["one_core"] is None else [
-            e["one_core"]["strategy"], e["one_core"]["us_per_step"],
-            e["one_core"]["threads_gain"], e["one_core"]["scaling"],
-            1 / e["one_core"]["threads_gain"]]) + [e["best_two_device_efficiency"]]
-        for e in result["summary"]] if both else []
-    efficiency = [
-        "## Two-device efficiency t1 / (2 t2)\n",
-        common.markdown_table(["hidden", "horizon", *strategies], eff_rows),
-        "## The whole machine's efficiency, taken apart\n",
-        "Against the fastest one-device program that keeps about one core busy (at most "
-        f"{ONE_CORE_BUSY} cores): *threads gain* = its time over the best one-device "
-        "time (how much XLA's threads speed up one device); *scaling* = its time over twice "
-        "the best two-device time. The efficiency (best on 1 device against best on 2) is "
-        "scaling / threads gain, so with two devices exactly twice as fast as the one-core "
-        "program it would be 1 / threads gain.\n",
-        common.markdown_table(["hidden", "horizon", "one-core 1d", "us", "threads gain",
-                               "scaling", "1 / threads gain", "efficiency"], split_rows),
-    ] if both else []
-    return "\n".join([
-        "# Training step: microseconds per experiment-step\n",
-        common.machine_markdown(info, command),
-        f"Method: {result['method']}\n",
-        f"{settings['experiments_per_shape']} experiments per shape "
-        f"({settings['experiments']}), {settings['passes_per_run']} passes per timed run,"
-        f" best of {settings['repeats']} runs; NumPy: {settings['numpy_passes']} passes, one "
-        f"log; mean log length {settings['mean_log_length']:.1f} steps.\n",
-        f"## Microseconds per experiment-step (best of runs; `Nd` = N {settings['platform']} "
-        "devices)\n",
-        common.markdown_table(["hidden", "horizon", *cols, "numpy f32", "numpy f64"], us_rows),
-        *efficiency,
-        "## Cores busy (CPU seconds per wall second of the process, median of runs)\n",
-        common.markdown_table(["hidden", "horizon", *cols], grid("cores_busy")),
-        "## Compile seconds (chunk program, ahead of time)\n",
-        common.markdown_table(["hidden", "horizon", *cols], grid("compile_seconds")),
-        "## Best strategy per shape\n",
-        ("Efficiency here is the whole machine's: the best on 1 device against the best on "
-         "2. " if both else "")
-        + f"`auto / best` is the time of the strategy `auto` picks for {last} "
-        f"device{'s' if last > 1 else ''} over the best one's.\n",
-        *([same_line] if same_line else []),
-        common.markdown_table(summary_headers, summary_rows),
-    ])
+        f"x numpy f32 ({last}d)",
+        f"x numpy f64 ({last}d)",
+        "auto picks",
+        "auto / best",
+    ]
+    same = sorted(
+        {
+            f"{strategy} {c}d"
+            for (_, _, strategy), row in by_key.items()
+            if strategy != "vmap"
+            for c in counts
+            if row["devices"][str(c)]["same_program_as_vmap"]
+        }
+    )
+    same_line = (
+        f"Compiled to the same program as `vmap` on as many devices (the optimized "
+        f"HLO differs only in names and in the order of independent instructions), "
+        f"for at least one shape: {', '.join(same)}. Their timings differ only by "
+        f"the machine's noise.\n"
+        if same
+        else ""
+    )
+    split_rows = (
+        [
+            [e["hidden"], e["horizon"]]
+            + (
+                ["none"] * 5
+                if e["one_core"] is None
+                else [
+                    e["one_core"]["strategy"],
+                    e["one_core"]["us_per_step"],
+                    e["one_core"]["threads_gain"],
+                    e["one_core"]["scaling"],
+                    1 / e["one_core"]["threads_gain"],
+                ]
+            )
+            + [e["best_two_device_efficiency"]]
+            for e in result["summary"]
+        ]
+        if both
+        else []
+    )
+    efficiency = (
+        [
+            "## Two-device efficiency t1 / (2 t2)\n",
+            common.markdown_table(["hidden", "horizon", *strategies], eff_rows),
+            "## The whole machine's efficiency, taken apart\n",
+            "Against the fastest one-device program that keeps about one core busy (at most "
+            f"{ONE_CORE_BUSY} cores): *threads gain* = its time over the best one-device "
+            "time (how much XLA's threads speed up one device); *scaling* = its time over twice "
+            "the best two-device time. The efficiency (best on 1 device against best on 2) is "
+            "scaling / threads gain, so with two devices exactly twice as fast as the one-core "
+            "program it would be 1 / threads gain.\n",
+            common.markdown_table(
+                [
+                    "hidden",
+                    "horizon",
+                    "one-core 1d",
+                    "us",
+                    "threads gain",
+                    "scaling",
+                    "1 / threads gain",
+                    "efficiency",
+                ],
+                split_rows,
+            ),
+        ]
+        if both
+        else []
+    )
+    return "\n".join(
+        [
+            "# Training step: microseconds per experiment-step\n",
+            common.machine_markdown(info, command),
+            f"Method: {result['method']}\n",
+            f"{settings['experiments_per_shape']} experiments per shape "
+            f"({settings['experiments']}), {settings['passes_per_run']} passes per timed run,"
+            f" best of {settings['repeats']} runs; NumPy: {settings['numpy_passes']} passes, one "
+            f"log; mean log length {settings['mean_log_length']:.1f} steps.\n",
+            f"## Microseconds per experiment-step (best of runs; `Nd` = N {settings['platform']} "
+            "devices)\n",
+            common.markdown_table(["hidden", "horizon", *cols, "numpy f32", "numpy f64"], us_rows),
+            *efficiency,
+            "## Cores busy (CPU seconds per wall second of the process, median of runs)\n",
+            common.markdown_table(["hidden", "horizon", *cols], grid("cores_busy")),
+            "## Compile seconds (chunk program, ahead of time)\n",
+            common.markdown_table(["hidden", "horizon", *cols], grid("compile_seconds")),
+            "## Best strategy per shape\n",
+            (
+                "Efficiency here is the whole machine's: the best on 1 device against the best on "
+                "2. "
+                if both
+                else ""
+            )
+            + f"`auto / best` is the time of the strategy `auto` picks for {last} "
+            f"device{'s' if last > 1 else ''} over the best one's.\n",
+            *([same_line] if same_line else []),
+            common.markdown_table(summary_headers, summary_rows),
+        ]
+    )
 
 
 def parse_shape(text: str) -> tuple[int, int]:
@@ -462,30 +586,55 @@ def parse_shapes(text: str) -> list[tuple[int, int]]:
 def add_world_arguments(parser: argparse.ArgumentParser, smoke: str) -> None:
     """`--world`, `--smoke` (`smoke`: what it runs), `--out`, `--shapes`, `--seeds`,
     `--passes` (this script's and `two_devices.py`'s); `world_defaults` fills them in."""
-    parser.add_argument("--world", choices=sorted(WORLDS), default="grid_world",
-                        help="whose shapes and logs (default grid_world)")
-    parser.add_argument("--smoke", action="store_true",
-                        help=f"seconds: {smoke} (writes to a temporary folder unless --out)")
+    parser.add_argument(
+        "--world",
+        choices=sorted(WORLDS),
+        default="grid_world",
+        help="whose shapes and logs (default grid_world)",
+    )
+    parser.add_argument(
+        "--smoke",
+        action="store_true",
+        help=f"seconds: {smoke} (writes to a temporary folder unless --out)",
+    )
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmarks)")
-    parser.add_argument("--shapes", type=parse_shapes,
-                        help="comma-separated HIDDENxHORIZON (default: all six of the world)")
-    parser.add_argument("--seeds", type=common.positive_int,
-                        help="seeds (grid world: per training-log count; default 10)")
-    parser.add_argument("--passes", type=common.positive_int,
-                        help="passes per timed run (default: grid world 20, sonar 10)")
+    parser.add_argument(
+        "--shapes",
+        type=parse_shapes,
+        help="comma-separated HIDDENxHORIZON (default: all six of the world)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=common.positive_int,
+        help="seeds (grid world: per training-log count; default 10)",
+    )
+    parser.add_argument(
+        "--passes",
+        type=common.positive_int,
+        help="passes per timed run (default: grid world 20, sonar 10)",
+    )
 
 
-def world_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace,
-                   repeats: int) -> World:
+def world_defaults(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, repeats: int
+) -> World:
     """Fill in what `add_world_arguments` added and `--repeats` (`repeats`; smoke: the
     first shape, 2 seeds, 2 passes, 2 repeats) where not given, refuse unknown shapes, and
     return the world."""
     world = WORLDS[args.world]
     if args.smoke:
-        common.fill_defaults(args, {"shapes": [world.shapes[0]], "seeds": 2, "passes": 2,
-                                    "repeats": 2})
-    common.fill_defaults(args, {"shapes": list(world.shapes), "seeds": world.seeds,
-                                "passes": world.passes, "repeats": repeats})
+        common.fill_defaults(
+            args, {"shapes": [world.shapes[0]], "seeds": 2, "passes": 2, "repeats": 2}
+        )
+    common.fill_defaults(
+        args,
+        {
+            "shapes": list(world.shapes),
+            "seeds": world.seeds,
+            "passes": world.passes,
+            "repeats": repeats,
+        },
+    )
     unknown = [s for s in args.shapes if s not in world.shapes]
     if unknown:
         parser.error(f"unknown shape {unknown[0]} ({args.world} shapes: {world.shapes})")
@@ -513,25 +662,36 @@ def check_strategy(parser: argparse.ArgumentParser, strategy: str) -> None:
 def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_world_arguments(parser, "one shape, two or three strategies, 2 seeds, 2 passes")
-    parser.add_argument("--strategies", type=lambda t: t.split(","),
-                        help="comma-separated batch strategies (default: the world's list)")
-    parser.add_argument("--repeats", type=common.positive_int,
-                        help="timed runs (default 5; smoke 2)")
-    parser.add_argument("--numpy-passes", type=common.positive_int,
-                        help="passes of the NumPy reference (default 5; smoke 1)")
-    parser.add_argument("--devices", type=parse_device_counts,
-                        help="comma-separated device counts to time each program on "
-                             "(default: 1,2 on the CPU, 1 on an accelerator)")
+    parser.add_argument(
+        "--strategies",
+        type=lambda t: t.split(","),
+        help="comma-separated batch strategies (default: the world's list)",
+    )
+    parser.add_argument(
+        "--repeats", type=common.positive_int, help="timed runs (default 5; smoke 2)"
+    )
+    parser.add_argument(
+        "--numpy-passes",
+        type=common.positive_int,
+        help="passes of the NumPy reference (default 5; smoke 1)",
+    )
+    parser.add_argument(
+        "--devices",
+        type=parse_device_counts,
+        help="comma-separated device counts to time each program on "
+        "(default: 1,2 on the CPU, 1 on an accelerator)",
+    )
     args = parser.parse_args(argv)
     world = world_defaults(parser, args, repeats=5)
     available = len(jax.devices())
     args.devices = args.devices or ((1, 2) if jax.devices()[0].platform == "cpu" else (1,))
     if args.devices[-1] > available:
-        parser.error(f"--devices asks for {args.devices[-1]} devices; this machine has "
-                     f"{available} ({jax.devices()[0].platform})")
+        parser.error(
+            f"--devices asks for {args.devices[-1]} devices; this machine has "
+            f"{available} ({jax.devices()[0].platform})"
+        )
     if args.smoke:
-        common.fill_defaults(args, {"strategies": list(world.strategies[:3]),
-                                    "numpy_passes": 1})
+        common.fill_defaults(args, {"strategies": list(world.strategies[:3]), "numpy_passes": 1})
     common.fill_defaults(args, {"strategies": list(world.strategies), "numpy_passes": 5})
     for strategy in args.strategies:
         check_strategy(parser, strategy)
@@ -540,9 +700,12 @@ def parse_args(argv) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    return common.run_and_write(WORLDS[args.world].result_name,
-                                common.output_folder(args.out, args.smoke),
-                                lambda: benchmark(args), to_markdown)
+    return common.run_and_write(
+        WORLDS[args.world].result_name,
+        common.output_folder(args.out, args.smoke),
+        lambda: benchmark(args),
+        to_markdown,
+    )
 
 
 if __name__ == "__main__":

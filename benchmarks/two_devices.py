@@ -55,16 +55,22 @@ def halves(group):
     """The two devices' shares of `group`, as the 2-device program deals them out (an odd
     batch repeats its last experiment, as the program pads it)."""
     order = device_order(group.size, 2).reshape(2, -1)
-    return [dataclasses.replace(group, rows={k: v[rows] for k, v in group.rows.items()})
-            for rows in order]
+    return [
+        dataclasses.replace(group, rows={k: v[rows] for k, v in group.rows.items()})
+        for rows in order
+    ]
 
 
 def start_program(args, plan, group, n_devices: int):
     """`(program, states, strategy)`: compiled and run once untimed (`train_step.prepare`),
     under `--strategy` or what `auto` picks for this batch and device count."""
     world = train_step.WORLDS[args.world]
-    strategy = args.strategy or auto_strategies(
-        world.experiment, train_step.one_group_plan(plan, group), "cpu", n_devices)[0]
+    strategy = (
+        args.strategy
+        or auto_strategies(
+            world.experiment, train_step.one_group_plan(plan, group), "cpu", n_devices
+        )[0]
+    )
     run = train_step.prepare(world, plan, group, strategy, jax.devices()[:n_devices])
     return run["program"], run["states"], strategy
 
@@ -101,13 +107,17 @@ def time_shape(args, shape, context) -> dict:
     """One round = five phases: whole, sharded, half 0 alone, half 1 alone, halves at once."""
     # A process that fails breaks the barrier for the others instead of hanging them.
     barrier, results = context.Barrier(3, timeout=600), context.Queue()
-    workers = [context.Process(target=half_worker, args=(args, shape, i, barrier, results))
-               for i in range(2)]
+    workers = [
+        context.Process(target=half_worker, args=(args, shape, i, barrier, results))
+        for i in range(2)
+    ]
     for worker in workers:
         worker.start()
     plan, group = shape_group(args, shape)
-    runs = {"whole": start_program(args, plan, group, 1),
-            "sharded": start_program(args, plan, group, 2)}
+    runs = {
+        "whole": start_program(args, plan, group, 1),
+        "sharded": start_program(args, plan, group, 2),
+    }
     states = {name: run[1] for name, run in runs.items()}
     times = {"whole": [], "sharded": []}
     barrier.wait()
@@ -133,18 +143,34 @@ def summarize_shape(shape, size, runs, times, half) -> dict:
     t_whole, t_sharded = min(times["whole"]), min(times["sharded"])
     t_halves = min(half[0]["alone"]) + min(half[1]["alone"])
     t_at_once = min(max(a, b) for a, b in zip(half[0]["at_once"], half[1]["at_once"]))
-    factors = {"batch": t_whole / t_halves, "cores": t_halves / (2 * t_at_once),
-               "sharding": t_at_once / t_sharded}
+    factors = {
+        "batch": t_whole / t_halves,
+        "cores": t_halves / (2 * t_at_once),
+        "sharding": t_at_once / t_sharded,
+    }
     return {
-        "hidden": shape[0], "horizon": shape[1], "experiments": size,
-        "strategies": {"whole": runs["whole"][2], "half": half[0]["strategy"],
-                       "sharded": runs["sharded"][2]},
-        "run_seconds": {"whole": times["whole"], "sharded": times["sharded"],
-                        "half0_alone": half[0]["alone"], "half1_alone": half[1]["alone"],
-                        "half0_at_once": half[0]["at_once"],
-                        "half1_at_once": half[1]["at_once"]},
-        "best_seconds": {"whole": t_whole, "halves_in_turn": t_halves,
-                         "halves_at_once": t_at_once, "sharded": t_sharded},
+        "hidden": shape[0],
+        "horizon": shape[1],
+        "experiments": size,
+        "strategies": {
+            "whole": runs["whole"][2],
+            "half": half[0]["strategy"],
+            "sharded": runs["sharded"][2],
+        },
+        "run_seconds": {
+            "whole": times["whole"],
+            "sharded": times["sharded"],
+            "half0_alone": half[0]["alone"],
+            "half1_alone": half[1]["alone"],
+            "half0_at_once": half[0]["at_once"],
+            "half1_at_once": half[1]["at_once"],
+        },
+        "best_seconds": {
+            "whole": t_whole,
+            "halves_in_turn": t_halves,
+            "halves_at_once": t_at_once,
+            "sharded": t_sharded,
+        },
         "efficiency": t_whole / (2 * t_sharded),
         "factors": factors,
     }
@@ -155,49 +181,82 @@ def benchmark(args) -> dict:
     rows = []
     for shape in args.shapes:
         row = time_shape(args, shape, context)
-        print(f"{shape[0]}x{shape[1]}: efficiency {row['efficiency']:.3f} = "
-              + " x ".join(f"{k} {v:.3f}" for k, v in row["factors"].items()), flush=True)
+        print(
+            f"{shape[0]}x{shape[1]}: efficiency {row['efficiency']:.3f} = "
+            + " x ".join(f"{k} {v:.3f}" for k, v in row["factors"].items()),
+            flush=True,
+        )
         rows.append(row)
     return {
         "benchmark": "two_devices",
         "method": " ".join(__doc__.split("\n\n", 2)[2].split()),
-        "settings": {"smoke": args.smoke, "world": args.world, "seeds": args.seeds,
-                     "passes_per_run": args.passes, "repeats": args.repeats,
-                     "strategy": args.strategy or "auto",
-                     "experiments": train_step.WORLDS[args.world].experiments.format(
-                         seeds=args.seeds)},
+        "settings": {
+            "smoke": args.smoke,
+            "world": args.world,
+            "seeds": args.seeds,
+            "passes_per_run": args.passes,
+            "repeats": args.repeats,
+            "strategy": args.strategy or "auto",
+            "experiments": train_step.WORLDS[args.world].experiments.format(seeds=args.seeds),
+        },
         "results": rows,
     }
 
 
 def to_markdown(result: dict, info: dict, command: str) -> str:
     s = result["settings"]
-    rows = [[r["hidden"], r["horizon"],
-             f"{r['strategies']['whole']} / {r['strategies']['half']} / "
-             f"{r['strategies']['sharded']}",
-             *(1e3 * r["best_seconds"][k] for k in ("whole", "halves_in_turn",
-                                                    "halves_at_once", "sharded")),
-             r["efficiency"], *(r["factors"][k] for k in FACTORS)] for r in result["results"]]
-    return "\n".join([
-        "# Two-device efficiency of training, taken apart\n",
-        common.machine_markdown(info, command),
-        f"Method: {result['method']}\n",
-        f"{result['results'][0]['experiments']} experiments per shape ({s['experiments']}), "
-        f"{s['passes_per_run']} passes per run, best of {s['repeats']} rounds.\n",
-        "## Milliseconds per chunk (best round) and the factors of the efficiency\n",
-        common.markdown_table(
-            ["hidden", "horizon", "strategy (whole / half / sharded)", "whole 1d",
-             "halves in turn", "halves at once", "sharded 2d", "efficiency", *FACTORS], rows),
-    ])
+    rows = [
+        [
+            r["hidden"],
+            r["horizon"],
+            f"{r['strategies']['whole']} / {r['strategies']['half']} / "
+            f"{r['strategies']['sharded']}",
+            *(
+                1e3 * r["best_seconds"][k]
+                for k in ("whole", "halves_in_turn", "halves_at_once", "sharded")
+            ),
+            r["efficiency"],
+            *(r["factors"][k] for k in FACTORS),
+        ]
+        for r in result["results"]
+    ]
+    return "\n".join(
+        [
+            "# Two-device efficiency of training, taken apart\n",
+            common.machine_markdown(info, command),
+            f"Method: {result['method']}\n",
+            f"{result['results'][0]['experiments']} experiments per shape ({s['experiments']}), "
+            f"{s['passes_per_run']} passes per run, best of {s['repeats']} rounds.\n",
+            "## Milliseconds per chunk (best round) and the factors of the efficiency\n",
+            common.markdown_table(
+                [
+                    "hidden",
+                    "horizon",
+                    "strategy (whole / half / sharded)",
+                    "whole 1d",
+                    "halves in turn",
+                    "halves at once",
+                    "sharded 2d",
+                    "efficiency",
+                    *FACTORS,
+                ],
+                rows,
+            ),
+        ]
+    )
 
 
 def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     train_step.add_world_arguments(parser, "one shape, 2 seeds, 2 passes, 2 rounds")
-    parser.add_argument("--strategy", help="one batch strategy for every run (default: auto's "
-                                           "pick for each run's batch and devices)")
-    parser.add_argument("--repeats", type=common.positive_int,
-                        help="timed rounds (default 7; smoke 2)")
+    parser.add_argument(
+        "--strategy",
+        help="one batch strategy for every run (default: auto's "
+        "pick for each run's batch and devices)",
+    )
+    parser.add_argument(
+        "--repeats", type=common.positive_int, help="timed rounds (default 7; smoke 2)"
+    )
     args = parser.parse_args(argv)
     train_step.world_defaults(parser, args, repeats=7)
     if args.strategy:
@@ -208,8 +267,9 @@ def parse_args(argv) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     name = {"grid_world": "two_devices", "sonar": "two_devices_sonar"}[args.world]
-    return common.run_and_write(name, common.output_folder(args.out, args.smoke),
-                                lambda: benchmark(args), to_markdown)
+    return common.run_and_write(
+        name, common.output_folder(args.out, args.smoke), lambda: benchmark(args), to_markdown
+    )
 
 
 if __name__ == "__main__":

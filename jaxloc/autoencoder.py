@@ -45,10 +45,12 @@ def log_error(params: Params, readings: jax.Array, length) -> jax.Array:
     return jnp.sum(jnp.where(mask, losses, 0.0)) / jnp.maximum(length, 1)
 
 
-def train_pass(params: Params, velocity: Params, readings: jax.Array, length, lr=1e-4,
-               momentum=0.5):
+def train_pass(
+    params: Params, velocity: Params, readings: jax.Array, length, lr=1e-4, momentum=0.5
+):
     """One pass over the log, updating after every sample:
     `v = momentum * v - lr * grad; w = w + v`. Returns `(params, velocity)`."""
+
     def body(t, carry):
         params, velocity = carry
         grads = jax.grad(sample_loss)(params, readings[t])

@@ -22,7 +22,8 @@ class Checkpoints:
 
         self._ocp = ocp
         self.manager = ocp.CheckpointManager(
-            folder, options=ocp.CheckpointManagerOptions(max_to_keep=KEEP, create=create))
+            folder, options=ocp.CheckpointManagerOptions(max_to_keep=KEEP, create=create)
+        )
 
     def save(self, step: int, tree) -> None:
         self.manager.save(step, args=self._ocp.args.StandardSave(tree))
@@ -36,8 +37,11 @@ class Checkpoints:
             try:
                 return self.manager.restore(step, args=self._ocp.args.StandardRestore(target))
             except Exception as err:  # a damaged checkpoint: fall back to an older one
-                warnings.warn(f"checkpoint {step} is unreadable ({type(err).__name__}); "
-                              "trying the previous one", stacklevel=2)
+                warnings.warn(
+                    f"checkpoint {step} is unreadable ({type(err).__name__}); "
+                    "trying the previous one",
+                    stacklevel=2,
+                )
         raise NoCheckpointError(f"no readable checkpoint in {self.manager.directory}")
 
     def close(self) -> None:
@@ -54,11 +58,14 @@ def _quiet_abandoned_reads() -> None:
         return
 
     def hook(unraisable):
-        if not (isinstance(unraisable.exc_value, RuntimeError)
-                and str(unraisable.exc_value) == "Event loop is closed"):
+        if not (
+            isinstance(unraisable.exc_value, RuntimeError)
+            and str(unraisable.exc_value) == "Event loop is closed"
+        ):
             previous(unraisable)
 
     hook.drops_closed_event_loop_errors = True
     sys.unraisablehook = hook
     logging.getLogger("asyncio").addFilter(
-        lambda record: not record.getMessage().startswith("Task exception was never retrieved"))
+        lambda record: not record.getMessage().startswith("Task exception was never retrieved")
+    )

@@ -34,7 +34,7 @@ def _coerce(value, annotation, where: str):
     if annotation is float and not math.isfinite(value):
         raise ConfigError(f"{where} must be a finite number, got {value!r}")
     # The programs hold counts, sizes and seeds as int32.
-    if annotation is int and not -2**31 <= value < 2**31:
+    if annotation is int and not -(2**31) <= value < 2**31:
         raise ConfigError(f"{where} must fit in 32 bits (|value| < 2**31), got {value!r}")
     return value
 

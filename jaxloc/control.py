@@ -26,8 +26,11 @@ def path_tables(path: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
     """Per cell of a `size x size` grid: the largest index of `path [N, 2]` at that cell
     (-1 off the path), and whether it is within one cell (Chebyshev) of the path. One
     lookup per step instead of a search of the path."""
-    index_at = jnp.full((size, size), -1, jnp.int32).at[path[:, 0], path[:, 1]].max(
-        jnp.arange(path.shape[0], dtype=jnp.int32))
+    index_at = (
+        jnp.full((size, size), -1, jnp.int32)
+        .at[path[:, 0], path[:, 1]]
+        .max(jnp.arange(path.shape[0], dtype=jnp.int32))
+    )
     near_path = jnp.zeros((size + 2, size + 2), bool)  # one cell of margin all round
     for dr in range(3):
         for dc in range(3):
@@ -40,17 +43,18 @@ def attempt_draws(key: jax.Array, steps: int) -> tuple[jax.Array, jax.Array]:
     """The draws of `steps` steps of an attempt: step `i` splits the key of step `i - 1`
     into `(key, sense key, move key)`. Returns `(sense draws [steps, 3], move draws
     [steps])`."""
+
     def split(key, _):
         key, key_sense, key_move = jax.random.split(key, 3)
         return key, (key_sense, key_move)
 
     _, (sense_keys, move_keys) = jax.lax.scan(split, key, length=steps)
-    return (jax.vmap(grid_world.sense_draw)(sense_keys),
-            jax.vmap(jax.random.uniform)(move_keys))
+    return (jax.vmap(grid_world.sense_draw)(sense_keys), jax.vmap(jax.random.uniform)(move_keys))
 
 
-def grid_attempt(key, params, world, path, gp: grid_world.GridWorldParams, lookahead: int,
-                 max_steps: int):
+def grid_attempt(
+    key, params, world, path, gp: grid_world.GridWorldParams, lookahead: int, max_steps: int
+):
     """One predictive-control attempt along `path [N, 2]` from its first cell.
 
     The attempt runs while the robot is within one cell (Chebyshev) of some path cell;
@@ -81,8 +85,9 @@ def grid_attempt(key, params, world, path, gp: grid_world.GridWorldParams, looka
         r = grid_world.sense_given(sense_draws[step], world, pos, gp)
         x = jnp.concatenate([r, jax.nn.one_hot(action, grid_world.N_ACTIONS)])
         hidden = elman.hidden_step(params, x, h_prev)
-        commands = elman.some_predictions(params, hidden, lookahead,
-                                          slice(grid_world.N_SENSORS, None))
+        commands = elman.some_predictions(
+            params, hidden, lookahead, slice(grid_world.N_SENSORS, None)
+        )
         pending = shift_and_add(pending, commands)
         next_action = jnp.argmax(pending[0])
         moved = grid_world.move_given(move_draws[step], pos, action, gp)
@@ -90,14 +95,22 @@ def grid_attempt(key, params, world, path, gp: grid_world.GridWorldParams, looka
         return step + 1, pos, hidden, pending, next_action, best, alive
 
     pending = jnp.zeros((lookahead, n_in - grid_world.N_SENSORS), jnp.float32)
-    init = (jnp.int32(0), path[0], jnp.zeros_like(params["b_hidden"]), pending,
-            first_action, jnp.int32(0), jnp.bool_(True))
+    init = (
+        jnp.int32(0),
+        path[0],
+        jnp.zeros_like(params["b_hidden"]),
+        pending,
+        first_action,
+        jnp.int32(0),
+        jnp.bool_(True),
+    )
     *_, best, _ = jax.lax.while_loop(cond, body, init)
     return best, best == last
 
 
-def grid_control(key, params, world, path, gp, attempts: int, lookahead: int = 1,
-                 max_steps: int = 180):
+def grid_control(
+    key, params, world, path, gp, attempts: int, lookahead: int = 1, max_steps: int = 180
+):
     """`attempts` independent attempts (vmapped): `(mean distance, completion fraction)`."""
     keys = jax.random.split(key, attempts)
     distance, completed = jax.vmap(
@@ -106,8 +119,18 @@ def grid_control(key, params, world, path, gp, attempts: int, lookahead: int = 1
     return distance.mean(), completed.mean()
 
 
-def sonar_drive(key, start, walls, sp: sonar.SonarParams, first_command, policy, policy_state,
-                goal, arrive_radius: float, max_steps: int):
+def sonar_drive(
+    key,
+    start,
+    walls,
+    sp: sonar.SonarParams,
+    first_command,
+    policy,
+    policy_state,
+    goal,
+    arrive_radius: float,
+    max_steps: int,
+):
     """Drive the sonar robot from `start` `[3]` for `max_steps` periods, or until it is
     within `arrive_radius` of `goal` `[2]` (then it stays).
 
@@ -117,6 +140,7 @@ def sonar_drive(key, start, walls, sp: sonar.SonarParams, first_command, policy,
     the first step within the radius (`max_steps` if never); rows after arrival repeat
     the final pose and record no collision.
     """
+
     def body(carry, t):
         state, command, p_state, arrived_at = carry
         k_sense, k_move = jax.random.split(jax.random.fold_in(key, t))
@@ -129,8 +153,9 @@ def sonar_drive(key, start, walls, sp: sonar.SonarParams, first_command, policy,
         arrived_at = jnp.where(~done & here, t + 1, arrived_at)
         return (state, next_command, p_state, arrived_at), (state.pose, collided & ~done)
 
-    state = sonar.SonarState(pose=jnp.asarray(start, jnp.float32),
-                             velocity=jnp.zeros(2, jnp.float32))
+    state = sonar.SonarState(
+        pose=jnp.asarray(start, jnp.float32), velocity=jnp.zeros(2, jnp.float32)
+    )
     init = (state, jnp.asarray(first_command, jnp.int32), policy_state, jnp.int32(max_steps))
     (_, _, _, arrived_at), (poses, collided) = jax.lax.scan(body, init, jnp.arange(max_steps))
     return poses, collided, arrived_at
@@ -138,9 +163,11 @@ def sonar_drive(key, start, walls, sp: sonar.SonarParams, first_command, policy,
 
 def replay_policy(commands, length):
     """Open-loop replay of logged `commands [T]` (int), STOP after the first `length`."""
+
     def policy(p_state, t, readings, velocity, command):
-        nxt = jnp.where(t + 1 < length, commands[jnp.minimum(t + 1, commands.shape[0] - 1)],
-                        sonar.STOP)
+        nxt = jnp.where(
+            t + 1 < length, commands[jnp.minimum(t + 1, commands.shape[0] - 1)], sonar.STOP
+        )
         return nxt.astype(jnp.int32), p_state
 
     return policy, jnp.int32(0)
@@ -159,9 +186,11 @@ def predictive_policy(params, encoder, sp: sonar.SonarParams, lookahead: int):
         h_prev, pending = p_state
         x = jnp.concatenate([encoder(readings), sonar.motor_vector(velocity, command, sp)])
         hidden, out = elman.forward(params, x, h_prev)
-        pending = shift_and_add(pending, out[:lookahead, n_in - sonar.N_COMMANDS:])
+        pending = shift_and_add(pending, out[:lookahead, n_in - sonar.N_COMMANDS :])
         return jnp.argmax(pending[0]).astype(jnp.int32), (hidden, pending)
 
-    init = (jnp.zeros_like(params["b_hidden"]),
-            jnp.zeros((lookahead, sonar.N_COMMANDS), jnp.float32))
+    init = (
+        jnp.zeros_like(params["b_hidden"]),
+        jnp.zeros((lookahead, sonar.N_COMMANDS), jnp.float32),
+    )
     return policy, init

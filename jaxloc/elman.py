@@ -161,10 +161,19 @@ def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
     n_in = params["w_in"].shape[0]
     z = _step_input(x_t, h_prev)
     hidden, delta_hidden, delta_out, loss = _step_deltas(
-        hidden_matrix(params), params["w_out"], params["b_out"], z, target.reshape(-1),
-        jnp.repeat(mask, n_in), hidden_mask)
-    grads = dict(hidden_layer_params(jnp.outer(z, delta_hidden), n_in),
-                 w_out=jnp.outer(hidden, delta_out), b_out=delta_out)
+        hidden_matrix(params),
+        params["w_out"],
+        params["b_out"],
+        z,
+        target.reshape(-1),
+        jnp.repeat(mask, n_in),
+        hidden_mask,
+    )
+    grads = dict(
+        hidden_layer_params(jnp.outer(z, delta_hidden), n_in),
+        w_out=jnp.outer(hidden, delta_out),
+        b_out=delta_out,
+    )
     return grads, hidden, loss
 
 
@@ -175,8 +184,9 @@ LOOP_STEPS = 2
 LANES = 8  # float32 values in a 256-bit vector register: `train_pass` pads widths to it
 
 
-def heavy_ball_update(current: jax.Array, previous: jax.Array, grad: jax.Array, on, lr,
-                      momentum) -> jax.Array:
+def heavy_ball_update(
+    current: jax.Array, previous: jax.Array, grad: jax.Array, on, lr, momentum
+) -> jax.Array:
     """The faithful update `v = -lr * g + momentum * v; w = w + v` with the velocity kept as
     `current - previous`, the change the last update made: returns the new current weights
     `current + momentum * (current - previous) - lr * g`. Where `on = 0` it returns
@@ -246,11 +256,20 @@ def train_pass(
     """
     n_in, n_hidden, horizon = shapes(params)
     padded, padded_velocity, loss = _padded_pass(
-        _lane_padded(params), _lane_padded(velocity), x, length, n_in, horizon, lr, momentum,
-        _hidden_mask(n_hidden, active_hidden, _lanes(n_hidden)), active_horizon, steps)
+        _lane_padded(params),
+        _lane_padded(velocity),
+        x,
+        length,
+        n_in,
+        horizon,
+        lr,
+        momentum,
+        _hidden_mask(n_hidden, active_hidden, _lanes(n_hidden)),
+        active_horizon,
+        steps,
+    )
     n_out = horizon * n_in
-    return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out),
-            loss)
+    return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out), loss)
 
 
 def _lanes(n: int) -> int:
@@ -272,11 +291,13 @@ def _lane_padded(params: Params) -> Params:
 
 def _unpadded(padded: Params, n_hidden: int, n_out: int) -> Params:
     """The model of `n_hidden` units and `n_out` outputs inside `_lane_padded`'s."""
-    return {"w_in": padded["w_in"][:, :n_hidden],
-            "w_ctx": padded["w_ctx"][:n_hidden, :n_hidden],
-            "b_hidden": padded["b_hidden"][:n_hidden],
-            "w_out": padded["w_out"][:n_hidden, :n_out],
-            "b_out": padded["b_out"][:n_out]}
+    return {
+        "w_in": padded["w_in"][:, :n_hidden],
+        "w_ctx": padded["w_ctx"][:n_hidden, :n_hidden],
+        "b_hidden": padded["b_hidden"][:n_hidden],
+        "w_out": padded["w_out"][:n_hidden, :n_out],
+        "b_out": padded["b_out"][:n_out],
+    }
 
 
 def _flat_targets_and_mask(x, length, horizon: int, active_horizon, n_out: int):
@@ -285,22 +306,27 @@ def _flat_targets_and_mask(x, length, horizon: int, active_horizon, n_out: int):
     targets, mask = targets_and_mask(x, length, horizon, active_horizon)
     t_max, _, n_in = targets.shape
     extra = ((0, 0), (0, n_out - horizon * n_in))
-    return (jnp.pad(targets.reshape(t_max, -1), extra),
-            jnp.pad(jnp.repeat(mask, n_in, axis=1), extra))
+    return (
+        jnp.pad(targets.reshape(t_max, -1), extra),
+        jnp.pad(jnp.repeat(mask, n_in, axis=1), extra),
+    )
 
 
-def _padded_pass(params, velocity, x, length, n_in, horizon, lr, momentum, hidden_mask,
-                 active_horizon, steps):
+def _padded_pass(
+    params, velocity, x, length, n_in, horizon, lr, momentum, hidden_mask, active_horizon, steps
+):
     """`train_pass` on a `_lane_padded` model."""
-    targets, mask = _flat_targets_and_mask(x, length, horizon, active_horizon,
-                                           params["b_out"].shape[0])
+    targets, mask = _flat_targets_and_mask(
+        x, length, horizon, active_horizon, params["b_out"].shape[0]
+    )
     n_updates = jnp.maximum(jnp.asarray(length) - 1, 0)
 
     def output_update(current, previous, hidden, delta_out, on):
         grads = {"w_out": jnp.outer(hidden, delta_out), "b_out": delta_out}
-        return {name: heavy_ball_update(current[name], previous[name], grads[name], on, lr,
-                                        momentum)
-                for name in grads}
+        return {
+            name: heavy_ball_update(current[name], previous[name], grads[name], on, lr, momentum)
+            for name in grads
+        }
 
     def trains(t):
         """1 where step `t` updates, else 0: past the log (no target) the gradient is
@@ -311,11 +337,17 @@ def _padded_pass(params, velocity, x, length, n_in, horizon, lr, momentum, hidde
         """Step `t` with hidden weights `w_hidden` and input `z`; returns the hidden
         layer's update, written over `w_hidden_previous`, and the next step's input."""
         hidden, delta_hidden, delta_out, loss = _step_deltas(
-            w_hidden, output_layer["w_out"], output_layer["b_out"], z, targets[t], mask[t],
-            hidden_mask)
-        w_hidden_previous = heavy_ball_update(w_hidden, w_hidden_previous,
-                                              jnp.outer(z, delta_hidden), trains(t), lr,
-                                              momentum)
+            w_hidden,
+            output_layer["w_out"],
+            output_layer["b_out"],
+            z,
+            targets[t],
+            mask[t],
+            hidden_mask,
+        )
+        w_hidden_previous = heavy_ball_update(
+            w_hidden, w_hidden_previous, jnp.outer(z, delta_hidden), trains(t), lr, momentum
+        )
         # Past the end of the log `x[t + 1]` is its last row (a dynamic slice clamps): that
         # step is switched off, and only the input's context is used.
         return w_hidden_previous, _step_input(x[t + 1], hidden), loss_sum + loss, delta_out
@@ -341,9 +373,15 @@ def _padded_pass(params, velocity, x, length, n_in, horizon, lr, momentum, hidde
     w_hidden = hidden_matrix(params)
     current = {name: params[name] for name in ("w_out", "b_out")}
     previous = {name: params[name] - velocity[name] for name in current}
-    init = (w_hidden, w_hidden - hidden_matrix(velocity), current, previous,
-            _step_input(x[0], jnp.zeros_like(params["b_hidden"])), jnp.float32(0.0),
-            jnp.zeros_like(params["b_out"]))
+    init = (
+        w_hidden,
+        w_hidden - hidden_matrix(velocity),
+        current,
+        previous,
+        _step_input(x[0], jnp.zeros_like(params["b_hidden"])),
+        jnp.float32(0.0),
+        jnp.zeros_like(params["b_out"]),
+    )
     trips = n_updates if steps is None else steps
     # An odd trip count runs one more step, switched off (t >= n_updates).
     iterations = (trips + LOOP_STEPS - 1) // LOOP_STEPS
@@ -391,17 +429,26 @@ def train_passes(
     def one_pass(carry, p):
         params, velocity = carry
         log = p % n_logs
-        params, velocity, loss = _padded_pass(params, velocity, logs_x[log], logs_len[log],
-                                              n_in, horizon, lr, momentum, hidden_mask,
-                                              active_horizon, steps)
+        params, velocity, loss = _padded_pass(
+            params,
+            velocity,
+            logs_x[log],
+            logs_len[log],
+            n_in,
+            horizon,
+            lr,
+            momentum,
+            hidden_mask,
+            active_horizon,
+            steps,
+        )
         return (params, velocity), loss
 
     (padded, padded_velocity), losses = jax.lax.scan(
-        one_pass, (_lane_padded(params), _lane_padded(velocity)),
-        first_pass + jnp.arange(passes))
+        one_pass, (_lane_padded(params), _lane_padded(velocity)), first_pass + jnp.arange(passes)
+    )
     n_out = horizon * n_in
-    return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out),
-            losses)
+    return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out), losses)
 
 
 def zeros_like(params: Params) -> Params:

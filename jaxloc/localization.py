@@ -83,12 +83,17 @@ def selectivity(hidden, position, weight, n_positions: int):
 def _flatten(hidden, x, index, length):
     """Steps of a set of logs as samples: `[L, T, ...]` -> `[L*T, ...]` and weights."""
     steps = jnp.arange(x.shape[1])[None, :] < length[:, None]
-    return (hidden.reshape(-1, hidden.shape[-1]), x.reshape(-1, x.shape[-1]),
-            index.reshape(-1), steps.reshape(-1).astype(jnp.float32))
+    return (
+        hidden.reshape(-1, hidden.shape[-1]),
+        x.reshape(-1, x.shape[-1]),
+        index.reshape(-1),
+        steps.reshape(-1).astype(jnp.float32),
+    )
 
 
 def network_scores(params, seed_data, train_logs, leaves_at):
     """Probe R^2 (hidden layer and raw input) and mean online errors of one network."""
+
     def run(x, length):
         preds, hidden = jax.vmap(lambda xl, n: elman.predict_log(params, xl, n))(x, length)
         online = jax.vmap(metrics.online_prediction_error)(preds, x, length)
@@ -96,18 +101,26 @@ def network_scores(params, seed_data, train_logs, leaves_at):
 
     train_hidden, _ = run(seed_data["train_x"], seed_data["train_len"])
     test_hidden, test_online = run(seed_data["test_x"], seed_data["test_len"])
-    h_tr, x_tr, i_tr, w_tr = _flatten(train_hidden, seed_data["train_x"],
-                                      seed_data["train_index"], seed_data["train_len"])
-    w_tr = w_tr * (jnp.repeat(jnp.arange(seed_data["train_x"].shape[0]),
-                              seed_data["train_x"].shape[1]) < train_logs)
-    h_te, x_te, i_te, w_te = _flatten(test_hidden, seed_data["test_x"], seed_data["test_index"],
-                                      seed_data["test_len"])
+    h_tr, x_tr, i_tr, w_tr = _flatten(
+        train_hidden, seed_data["train_x"], seed_data["train_index"], seed_data["train_len"]
+    )
+    w_tr = w_tr * (
+        jnp.repeat(jnp.arange(seed_data["train_x"].shape[0]), seed_data["train_x"].shape[1])
+        < train_logs
+    )
+    h_te, x_te, i_te, w_te = _flatten(
+        test_hidden, seed_data["test_x"], seed_data["test_index"], seed_data["test_len"]
+    )
     i_tr, i_te = i_tr.astype(jnp.float32), i_te.astype(jnp.float32)
     r2, cells = probe_error(fit_probe(h_tr, i_tr, w_tr), h_te, i_te, w_te)
     input_r2, input_cells = probe_error(fit_probe(x_tr, i_tr, w_tr), x_te, i_te, w_te)
-    scores = {"probe_r2": r2, "probe_rmse_cells": cells, "input_probe_r2": input_r2,
-              "input_probe_rmse_cells": input_cells,
-              "online_test": jnp.sum(test_online) / jnp.sum(seed_data["test_len"])}
+    scores = {
+        "probe_r2": r2,
+        "probe_rmse_cells": cells,
+        "input_probe_r2": input_r2,
+        "input_probe_rmse_cells": input_cells,
+        "online_test": jnp.sum(test_online) / jnp.sum(seed_data["test_len"]),
+    }
     _, over_online = run(seed_data["overlapping_x"], seed_data["overlapping_len"])
     steps = jnp.arange(over_online.shape[1])[None, :]
     valid = steps < seed_data["overlapping_len"][:, None]
@@ -116,8 +129,7 @@ def network_scores(params, seed_data, train_logs, leaves_at):
     scores["online_overlap_shared"] = jnp.sum(over_online * before) / jnp.sum(before)
     scores["online_overlap_left"] = jnp.sum(over_online * after) / jnp.sum(after)
     _, diff_online = run(seed_data["different_x"], seed_data["different_len"])
-    scores["online_different"] = (jnp.sum(diff_online)
-                                  / jnp.sum(seed_data["different_len"]))
+    scores["online_different"] = jnp.sum(diff_online) / jnp.sum(seed_data["different_len"])
     return scores
 
 
@@ -131,13 +143,19 @@ def leaving_step(index, length, overlapping, original):
 def check_picture(cfg, picture: dict) -> None:
     """The run must hold a 1-step and a longer network of the pictured size and seed."""
     g = cfg.grid
-    if (picture["hidden"] not in g.hidden or picture["train_logs"] not in g.train_logs
-            or not 0 <= picture["seed"] < cfg.sweep.seeds or 1 not in g.horizons
-            or max(g.horizons) == 1):
-        raise ConfigError(f"the run has no 1-step and longer-horizon networks with "
-                          f"{picture['hidden']} hidden units trained on "
-                          f"{picture['train_logs']} logs for seed {picture['seed']}: nothing "
-                          "to picture (choose others with --hidden, --train-logs, --seed)")
+    if (
+        picture["hidden"] not in g.hidden
+        or picture["train_logs"] not in g.train_logs
+        or not 0 <= picture["seed"] < cfg.sweep.seeds
+        or 1 not in g.horizons
+        or max(g.horizons) == 1
+    ):
+        raise ConfigError(
+            f"the run has no 1-step and longer-horizon networks with "
+            f"{picture['hidden']} hidden units trained on "
+            f"{picture['train_logs']} logs for seed {picture['seed']}: nothing "
+            "to picture (choose others with --hidden, --train-logs, --seed)"
+        )
 
 
 def analyse(source: Path, picture: dict = PICTURE, progress=None):
@@ -147,9 +165,12 @@ def analyse(source: Path, picture: dict = PICTURE, progress=None):
     gp = sweep_module.world_params(cfg.world)
     paths = gw.make_paths(gp)
     data = jax.device_get(sweep_module.make_data(cfg))
-    leaves = np.array([[leaving_step(i, n, paths["overlapping"], paths["original"])
-                        for i, n in zip(idx, ln)]
-                       for idx, ln in zip(data["overlapping_index"], data["overlapping_len"])])
+    leaves = np.array(
+        [
+            [leaving_step(i, n, paths["overlapping"], paths["original"]) for i, n in zip(idx, ln)]
+            for idx, ln in zip(data["overlapping_index"], data["overlapping_len"])
+        ]
+    )
     confs = sweep_module.configurations(cfg)
 
     scores_of = jax.jit(network_scores)
@@ -159,8 +180,13 @@ def analyse(source: Path, picture: dict = PICTURE, progress=None):
             params = {k: v[i] for k, v in g["params"].items()}
             seed_data = {k: v[seed] for k, v in data.items() if k != "world"}
             values = scores_of(params, seed_data, confs[cid]["train_logs"], leaves[seed])
-            rows.append({"config_id": int(cid), "seed": int(seed),
-                         **{k: float(v) for k, v in values.items()}})
+            rows.append(
+                {
+                    "config_id": int(cid),
+                    "seed": int(seed),
+                    **{k: float(v) for k, v in values.items()},
+                }
+            )
             if progress:
                 progress()
     return cfg, confs, rows, picture_traces(cfg, groups, data, paths, leaves, picture)
@@ -176,15 +202,21 @@ def picture_traces(cfg, groups, data, paths, leaves, picture) -> dict[str, np.nd
     for g in groups:
         for i, (cid, s) in enumerate(zip(g["config_id"], g["seed"])):
             c = confs[cid]
-            if (s, c["hidden"], c["train_logs"]) == (seed, picture["hidden"],
-                                                    picture["train_logs"]):
+            if (s, c["hidden"], c["train_logs"]) == (
+                seed,
+                picture["hidden"],
+                picture["train_logs"],
+            ):
                 nets[c["horizon"]] = {k: jnp.asarray(v[i]) for k, v in g["params"].items()}
     horizon = max(nets)
     one, many = nets[1], nets[horizon]
     x, n = jnp.asarray(data["test_x"][seed, 0]), int(data["test_len"][seed, 0])
-    out = {"horizon": np.array(horizon), "length": np.array(n),
-           "index": data["test_index"][seed, 0],
-           **{k: np.array(v) for k, v in picture.items()}}
+    out = {
+        "horizon": np.array(horizon),
+        "length": np.array(n),
+        "index": data["test_index"][seed, 0],
+        **{k: np.array(v) for k, v in picture.items()},
+    }
     preds_one, _ = elman.predict_log(one, x, n)
     preds_many, _ = elman.predict_log(many, x, n)
     out["offline_1step_net"] = metrics.offline_prediction_error(preds_one, x, n)
@@ -201,10 +233,14 @@ def picture_traces(cfg, groups, data, paths, leaves, picture) -> dict[str, np.nd
 
     # Units: the most position-specific by correlation ratio over the seed's test logs.
     _, hidden = jax.vmap(lambda xl, ln: elman.predict_log(many, xl, ln))(
-        jnp.asarray(data["test_x"][seed]), jnp.asarray(data["test_len"][seed]))
-    h, _, index, weight = _flatten(hidden, jnp.asarray(data["test_x"][seed]),
-                                   jnp.asarray(data["test_index"][seed]),
-                                   jnp.asarray(data["test_len"][seed]))
+        jnp.asarray(data["test_x"][seed]), jnp.asarray(data["test_len"][seed])
+    )
+    h, _, index, weight = _flatten(
+        hidden,
+        jnp.asarray(data["test_x"][seed]),
+        jnp.asarray(data["test_index"][seed]),
+        jnp.asarray(data["test_len"][seed]),
+    )
     score = selectivity(h, jnp.maximum(index, 0), weight, len(original))
     units = np.argsort(-np.asarray(score))[:N_UNITS]
     out["units"], out["unit_scores"] = units, np.asarray(score)[units]
@@ -219,9 +255,16 @@ def picture_traces(cfg, groups, data, paths, leaves, picture) -> dict[str, np.nd
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-SCORES = ("probe_r2", "probe_rmse_cells", "input_probe_r2", "input_probe_rmse_cells",
-          "online_test", "online_overlap_shared",
-          "online_overlap_left", "online_different")
+SCORES = (
+    "probe_r2",
+    "probe_rmse_cells",
+    "input_probe_r2",
+    "input_probe_rmse_cells",
+    "online_test",
+    "online_overlap_shared",
+    "online_overlap_left",
+    "online_different",
+)
 
 
 def summarize(confs, rows) -> list[dict]:
@@ -238,11 +281,15 @@ def summarize(confs, rows) -> list[dict]:
 
 def markdown(table) -> str:
     header = ["horizon", "hidden", "train_logs", "seeds", *SCORES]
-    lines = ["Probe: hidden layer -> position along the original path (path index, linear "
-             "ridge regression fit on the network's own training logs, scored on its seed's "
-             "held-out test logs: R^2 and RMSE in cells); input_probe: the same from the "
-             "raw sensorimotor vector. Online errors: mean per step. Mean ± std over seeds.",
-             "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = [
+        "Probe: hidden layer -> position along the original path (path index, linear "
+        "ridge regression fit on the network's own training logs, scored on its seed's "
+        "held-out test logs: R^2 and RMSE in cells); input_probe: the same from the "
+        "raw sensorimotor vector. Online errors: mean per step. Mean ± std over seeds.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
     for e in table:
         cells = [str(e[k]) for k in header[:4]]
         cells += [f"{e[k]['mean']:.3f} ± {e[k]['std']:.2g}" for k in SCORES]
@@ -252,17 +299,32 @@ def markdown(table) -> str:
 
 def main(argv=None) -> int:
     parser = Parser(prog="python -m jaxloc.localization", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--source", type=Path, default=results.REPO / "results/grid_world",
-                        help="a finished grid-world run (default: results/grid_world of the "
-                             "repository)")
+    parser.add_argument(
+        "--source",
+        type=Path,
+        default=results.REPO / "results/grid_world",
+        help="a finished grid-world run (default: results/grid_world of the repository)",
+    )
     parser.add_argument("--out", type=Path, help="default SOURCE/localization")
     parser.add_argument("--force", action="store_true", help="replace earlier results")
-    parser.add_argument("--hidden", type=int, default=PICTURE["hidden"],
-                        help="hidden size of the pictured networks (default %(default)s)")
-    parser.add_argument("--train-logs", type=int, default=PICTURE["train_logs"],
-                        help="training logs of the pictured networks (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=PICTURE["seed"],
-                        help="seed of the pictured networks (default %(default)s)")
+    parser.add_argument(
+        "--hidden",
+        type=int,
+        default=PICTURE["hidden"],
+        help="hidden size of the pictured networks (default %(default)s)",
+    )
+    parser.add_argument(
+        "--train-logs",
+        type=int,
+        default=PICTURE["train_logs"],
+        help="training logs of the pictured networks (default %(default)s)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=PICTURE["seed"],
+        help="seed of the pictured networks (default %(default)s)",
+    )
     from tqdm import tqdm
 
     started = time.perf_counter()
@@ -271,8 +333,10 @@ def main(argv=None) -> int:
         out = (args.out or args.source / "localization").resolve()
         check_out_folder(out)
         if any((out / f).exists() for f in ("metrics.npz", "config.json")):
-            raise UsageError(f"--out {out} holds a sweep's run, whose provenance.json this "
-                             "would replace; write elsewhere")
+            raise UsageError(
+                f"--out {out} holds a sweep's run, whose provenance.json this "
+                "would replace; write elsewhere"
+            )
         cfg = sweep_module.check_finished_run(args.source)
         if (out / "probe.json").exists() and not args.force:
             raise UsageError(f"{out} already holds results; use --force to replace them")
@@ -281,16 +345,27 @@ def main(argv=None) -> int:
     except (ConfigError, UsageError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    with tqdm(total=len(sweep_module.configurations(cfg)) * cfg.sweep.seeds, unit="network",
-              desc="localization", file=sys.stderr, mininterval=5) as bar:
+    with tqdm(
+        total=len(sweep_module.configurations(cfg)) * cfg.sweep.seeds,
+        unit="network",
+        desc="localization",
+        file=sys.stderr,
+        mininterval=5,
+    ) as bar:
         _, confs, rows, traces = analyse(args.source, picture, progress=lambda: bar.update())
     table = summarize(confs, rows)
     results.atomic_write_json(out / "probe.json", {"configurations": table, "networks": rows})
     results.atomic_write_bytes(out / "probe.md", markdown(table).encode())
     results.atomic_write_npz(out / "steps.npz", **traces)
-    results.atomic_write_json(out / "provenance.json", results.provenance(
-        "python -m jaxloc.localization " + shlex.join(argv if argv is not None else sys.argv[1:]),
-        time.perf_counter() - started, source=results.source_run(args.source.resolve())))
+    results.atomic_write_json(
+        out / "provenance.json",
+        results.provenance(
+            "python -m jaxloc.localization "
+            + shlex.join(argv if argv is not None else sys.argv[1:]),
+            time.perf_counter() - started,
+            source=results.source_run(args.source.resolve()),
+        ),
+    )
     from jaxloc.localization_figures import plot_localization
 
     plot_localization(out)

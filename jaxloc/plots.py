@@ -27,8 +27,12 @@ from matplotlib.lines import Line2D
 from jaxloc import results
 
 ERROR_SETS = ("train", "test", "overlapping", "different")
-ERROR_COLOURS = {"train": "black", "test": "tab:blue", "overlapping": "tab:orange",
-                 "different": "tab:red"}
+ERROR_COLOURS = {
+    "train": "black",
+    "test": "tab:blue",
+    "overlapping": "tab:orange",
+    "different": "tab:red",
+}
 # Train and test errors often coincide: train is dashed and drawn last so both stay visible.
 ERROR_STYLES = {"train": "--", "test": "-", "overlapping": "-", "different": "-"}
 ERROR_DRAW_ORDER = ("test", "overlapping", "different", "train")
@@ -38,6 +42,7 @@ DPI = 120
 
 
 # --- aggregation --------------------------------------------------------------------------
+
 
 def metric_index(arrays: dict, name: str) -> int:
     names = [str(n) for n in arrays["metric_names"]]
@@ -80,14 +85,21 @@ def unique(values) -> list:
 
 # --- drawing helpers ----------------------------------------------------------------------
 
+
 def new_figure(width: float, height: float) -> Figure:
     fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)  # explicit Agg canvas: rendering never depends on the user's backend
     return fig
 
 
-def draw_band(ax, passes: np.ndarray, runs: np.ndarray, band: bool = True,
-              limits: tuple[float, float] | None = None, **line) -> None:
+def draw_band(
+    ax,
+    passes: np.ndarray,
+    runs: np.ndarray,
+    band: bool = True,
+    limits: tuple[float, float] | None = None,
+    **line,
+) -> None:
     """Mean curve over seeds, with a mean ± std band; markers when there are few points.
 
     `limits` clips the band to the metric's possible range (a fraction cannot pass 1).
@@ -133,6 +145,7 @@ def horizon_colours(horizons: list) -> dict:
 
 # --- grid world ---------------------------------------------------------------------------
 
+
 def training_curves_figure(arrays: dict) -> Figure:
     """Rows: (horizon, hidden); columns: training logs; four offline error curves each."""
     confs = configs(arrays)
@@ -152,8 +165,7 @@ def training_curves_figure(arrays: dict) -> Figure:
                 ax.sharey(first_of_horizon[horizon])
             else:
                 first_of_horizon[horizon] = ax
-            ax.set_title(f"horizon {horizon}, {hidden} hidden, {plural(n_logs, 'log')}",
-                         fontsize=9)
+            ax.set_title(f"horizon {horizon}, {hidden} hidden, {plural(n_logs, 'log')}", fontsize=9)
             ax.grid(alpha=0.3)
             cid = by_key.get((horizon, hidden, n_logs))
             if cid is None:
@@ -163,8 +175,15 @@ def training_curves_figure(arrays: dict) -> Figure:
                 no_data(ax)
                 continue
             for name in ERROR_DRAW_ORDER:
-                draw_band(ax, passes, seed_runs(arrays, cid, name), color=ERROR_COLOURS[name],
-                          linestyle=ERROR_STYLES[name], label=name, linewidth=1.3)
+                draw_band(
+                    ax,
+                    passes,
+                    seed_runs(arrays, cid, name),
+                    color=ERROR_COLOURS[name],
+                    linestyle=ERROR_STYLES[name],
+                    label=name,
+                    linewidth=1.3,
+                )
             if c == 0:
                 ax.set_ylabel("mean pred. error", fontsize=9)
             if r == len(rows) - 1:
@@ -175,14 +194,30 @@ def training_curves_figure(arrays: dict) -> Figure:
         ax.tick_params(labelsize=8)
         ax.label_outer()
 
-    handles = [Line2D([], [], color=ERROR_COLOURS[n], linestyle=ERROR_STYLES[n], linewidth=2,
-                      label=f"{n} set" if n != "train" else "training log(s)")
-               for n in ERROR_SETS]
+    handles = [
+        Line2D(
+            [],
+            [],
+            color=ERROR_COLOURS[n],
+            linestyle=ERROR_STYLES[n],
+            linewidth=2,
+            label=f"{n} set" if n != "train" else "training log(s)",
+        )
+        for n in ERROR_SETS
+    ]
     # Below the panels: an 'outside upper' legend collides with the suptitle.
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9,
-               title="offline prediction error on", title_fontsize=9, frameon=False)
-    fig.suptitle(f"Grid world: training curves (mean over {seed_note(arrays)}, "
-                 "band = ± 1 std)", fontsize=11)
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncol=len(handles),
+        fontsize=9,
+        title="offline prediction error on",
+        title_fontsize=9,
+        frameon=False,
+    )
+    fig.suptitle(
+        f"Grid world: training curves (mean over {seed_note(arrays)}, band = ± 1 std)", fontsize=11
+    )
     return fig
 
 
@@ -202,13 +237,18 @@ def control_figure(arrays: dict) -> Figure:
         for cid, c in enumerate(confs):
             if c["horizon"] != horizon:
                 continue
-            style = dict(color=colours[c["hidden"]], linestyle=styles[c["train_logs"]],
-                         linewidth=1.4)
+            style = dict(
+                color=colours[c["hidden"]], linestyle=styles[c["train_logs"]], linewidth=1.4
+            )
             # Nine curves per panel: bands would hide each other, so means only.
-            draw_band(left, passes, seed_runs(arrays, cid, "control_distance"), band=False,
-                      **style)
-            draw_band(right, passes, 100 * seed_runs(arrays, cid, "control_completion"),
-                      band=False, **style)
+            draw_band(left, passes, seed_runs(arrays, cid, "control_distance"), band=False, **style)
+            draw_band(
+                right,
+                passes,
+                100 * seed_runs(arrays, cid, "control_completion"),
+                band=False,
+                **style,
+            )
         left.set_title(f"{horizon}-step networks: distance along the path", fontsize=10)
         right.set_title(f"{horizon}-step networks: attempts completing the path", fontsize=10)
         left.set_ylabel("furthest path index", fontsize=9)
@@ -221,14 +261,20 @@ def control_figure(arrays: dict) -> Figure:
     for ax in axes[-1]:
         ax.set_xlabel("training passes", fontsize=9)
 
-    handles = [Line2D([], [], color=col, linewidth=2, label=f"{h} hidden")
-               for h, col in colours.items()]
-    handles += [Line2D([], [], color="0.3", linestyle=styles[n], linewidth=1.4,
-                       label=plural(n, "log")) for n in logs]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9,
-               frameon=False)
-    fig.suptitle(f"Grid world: predictive control during training (mean over "
-                 f"{seed_note(arrays)})", fontsize=11)
+    handles = [
+        Line2D([], [], color=col, linewidth=2, label=f"{h} hidden") for h, col in colours.items()
+    ]
+    handles += [
+        Line2D([], [], color="0.3", linestyle=styles[n], linewidth=1.4, label=plural(n, "log"))
+        for n in logs
+    ]
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
+    )
+    fig.suptitle(
+        f"Grid world: predictive control during training (mean over {seed_note(arrays)})",
+        fontsize=11,
+    )
     return fig
 
 
@@ -242,24 +288,39 @@ def final_errors_figure(arrays: dict) -> Figure:
     fig = new_figure(max(6.0, 0.55 * len(confs) + 2.5), 4.4)
     axes = fig.subplots(1, len(horizons), squeeze=False)[0]
     for ax, horizon in zip(axes, horizons, strict=True):
-        ids = sorted((cid for cid, c in enumerate(confs) if c["horizon"] == horizon),
-                     key=lambda cid: (confs[cid]["hidden"], confs[cid]["train_logs"]))
+        ids = sorted(
+            (cid for cid, c in enumerate(confs) if c["horizon"] == horizon),
+            key=lambda cid: (confs[cid]["hidden"], confs[cid]["train_logs"]),
+        )
         for k, name in enumerate(sets):
             for x, cid in enumerate(ids):
                 runs = seed_runs(arrays, cid, name)
                 if len(runs) == 0:
                     continue
                 final = runs[:, -1]
-                ax.errorbar(x + offsets[k], final.mean(), yerr=final.std(), fmt="o",
-                            markersize=4.5, capsize=2, color=ERROR_COLOURS[name])
-        ax.set_xticks(range(len(ids)), [str(confs[cid]["train_logs"]) for cid in ids],
-                      fontsize=8)
+                ax.errorbar(
+                    x + offsets[k],
+                    final.mean(),
+                    yerr=final.std(),
+                    fmt="o",
+                    markersize=4.5,
+                    capsize=2,
+                    color=ERROR_COLOURS[name],
+                )
+        ax.set_xticks(range(len(ids)), [str(confs[cid]["train_logs"]) for cid in ids], fontsize=8)
         # Group the tick labels (log counts) by hidden size, with a label under each group.
         hiddens = [confs[cid]["hidden"] for cid in ids]
         for h in unique(hiddens):
             xs = [x for x, hh in enumerate(hiddens) if hh == h]
-            ax.annotate(f"{h} hidden", xy=(np.mean(xs), 0), xycoords=("data", "axes fraction"),
-                        xytext=(0, -26), textcoords="offset points", ha="center", fontsize=9)
+            ax.annotate(
+                f"{h} hidden",
+                xy=(np.mean(xs), 0),
+                xycoords=("data", "axes fraction"),
+                xytext=(0, -26),
+                textcoords="offset points",
+                ha="center",
+                fontsize=9,
+            )
             if xs[0] > 0:
                 ax.axvline(xs[0] - 0.5, color="0.8", linewidth=0.8)
         ax.set_xlim(-0.6, len(ids) - 0.4)
@@ -269,22 +330,37 @@ def final_errors_figure(arrays: dict) -> Figure:
         ax.set_title(f"{horizon}-step networks", fontsize=10)
         ax.grid(axis="y", alpha=0.3)
         ax.tick_params(axis="y", labelsize=8)
-    handles = [Line2D([], [], color=ERROR_COLOURS[n], marker="o", linestyle="none",
-                      label=f"{n} set") for n in sets]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(sets), fontsize=9,
-               frameon=False, title="final offline prediction error on", title_fontsize=9)
-    fig.suptitle(f"Grid world: final errors after {int(arrays['passes'][-1])} passes "
-                 f"(mean ± std over {seed_note(arrays)})", fontsize=11)
+    handles = [
+        Line2D([], [], color=ERROR_COLOURS[n], marker="o", linestyle="none", label=f"{n} set")
+        for n in sets
+    ]
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncol=len(sets),
+        fontsize=9,
+        frameon=False,
+        title="final offline prediction error on",
+        title_fontsize=9,
+    )
+    fig.suptitle(
+        f"Grid world: final errors after {int(arrays['passes'][-1])} passes "
+        f"(mean ± std over {seed_note(arrays)})",
+        fontsize=11,
+    )
     return fig
 
 
 def grid_world_figures(arrays: dict) -> dict[str, Figure]:
-    return {"training_curves.png": training_curves_figure(arrays),
-            "control.png": control_figure(arrays),
-            "final_errors.png": final_errors_figure(arrays)}
+    return {
+        "training_curves.png": training_curves_figure(arrays),
+        "control.png": control_figure(arrays),
+        "final_errors.png": final_errors_figure(arrays),
+    }
 
 
 # --- alternating sequence -----------------------------------------------------------------
+
 
 def alternating_figure(arrays: dict) -> Figure:
     """Squared error (left) and 1-step accuracy (right) over training, one curve per horizon."""
@@ -301,8 +377,7 @@ def alternating_figure(arrays: dict) -> Figure:
         label = f"horizon {c['horizon']}" + (f", {c['hidden']} hidden" if several_hidden else "")
         style = dict(color=colours[c["horizon"]], linewidth=1.6, label=label)
         draw_band(err_ax, passes, seed_runs(arrays, cid, "error"), **style)
-        draw_band(acc_ax, passes, seed_runs(arrays, cid, "accuracy_1step"), limits=(0, 1),
-                  **style)
+        draw_band(acc_ax, passes, seed_runs(arrays, cid, "accuracy_1step"), limits=(0, 1), **style)
     err_ax.set_title("squared prediction error", fontsize=10)
     err_ax.set_ylabel("mean squared error", fontsize=9)
     err_ax.set_ylim(bottom=0)
@@ -314,8 +389,11 @@ def alternating_figure(arrays: dict) -> Figure:
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=8)
     err_ax.legend(fontsize=9)
-    fig.suptitle(f"Alternating sequence (mean over {seed_note(arrays).replace('seed', 'trial')}, "
-                 "band = ± 1 std)", fontsize=11)
+    fig.suptitle(
+        f"Alternating sequence (mean over {seed_note(arrays).replace('seed', 'trial')}, "
+        "band = ± 1 std)",
+        fontsize=11,
+    )
     return fig
 
 
@@ -324,6 +402,7 @@ def alternating_figures(arrays: dict) -> dict[str, Figure]:
 
 
 # --- grid-world Q-learning ---------------------------------------------------------------
+
 
 def source_control(folder: Path) -> dict | None:
     """Final predictive-control distance and completion of the grid-world run an RL run
@@ -336,8 +415,10 @@ def source_control(folder: Path) -> dict | None:
     out = {}
     for cid, c in enumerate(configs(arrays)):
         key = (c["hidden"], c["train_logs"], c["horizon"])
-        out[key] = {m: seed_runs(arrays, cid, f"control_{m}")[:, -1].mean()
-                    for m in ("distance", "completion")}
+        out[key] = {
+            m: seed_runs(arrays, cid, f"control_{m}")[:, -1].mean()
+            for m in ("distance", "completion")
+        }
     return out
 
 
@@ -365,18 +446,27 @@ def rl_figure(arrays: dict, folder: Path) -> Figure:
             if c["hidden"] != hidden:
                 continue
             colour = colours.get(c["train_logs"], "0.3")
-            draw_band(top, episodes, seed_runs(arrays, cid, "distance"), color=colour,
-                      linewidth=1.3)
-            draw_band(middle, episodes, seed_runs(arrays, cid, "moved"), color=colour,
-                      linewidth=1.3)
-            draw_band(bottom, episodes, 100 * seed_runs(arrays, cid, "completion"),
-                      limits=(0, 100), color=colour, linewidth=1.3)
+            draw_band(
+                top, episodes, seed_runs(arrays, cid, "distance"), color=colour, linewidth=1.3
+            )
+            draw_band(
+                middle, episodes, seed_runs(arrays, cid, "moved"), color=colour, linewidth=1.3
+            )
+            draw_band(
+                bottom,
+                episodes,
+                100 * seed_runs(arrays, cid, "completion"),
+                limits=(0, 100),
+                color=colour,
+                linewidth=1.3,
+            )
             if control is not None:
                 ref = control.get((c["hidden"], c["train_logs"], c["horizon"]))
                 if ref is not None:
                     top.axhline(ref["distance"], color=colour, linestyle="--", linewidth=1)
-                    bottom.axhline(100 * ref["completion"], color=colour, linestyle="--",
-                                   linewidth=1)
+                    bottom.axhline(
+                        100 * ref["completion"], color=colour, linestyle="--", linewidth=1
+                    )
         top.set_title(f"{hidden} hidden units", fontsize=10)
         for ax in (top, middle, bottom):
             if greedy_from is not None:
@@ -390,18 +480,33 @@ def rl_figure(arrays: dict, folder: Path) -> Figure:
     axes[2, 0].set_ylim(-3, 103)
     axes[0, 0].set_ylim(bottom=0)
     axes[1, 0].set_ylim(bottom=0)
-    handles = [Line2D([], [], color=col, linewidth=2, label=plural(n, "training log"))
-               for n, col in colours.items()]
+    handles = [
+        Line2D([], [], color=col, linewidth=2, label=plural(n, "training log"))
+        for n, col in colours.items()
+    ]
     if control is not None:
-        handles.append(Line2D([], [], color="0.3", linestyle="--", linewidth=1,
-                              label="predictive control, same networks"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="0.3",
+                linestyle="--",
+                linewidth=1,
+                label="predictive control, same networks",
+            )
+        )
     if greedy_from is not None:
-        handles.append(Line2D([], [], color="0.5", linestyle=":", linewidth=0.8,
-                              label="greedy from here"))
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9,
-               frameon=False)
-    fig.suptitle("Grid world: Q-learning from prediction error, per epoch "
-                 f"(mean ± std over {seed_note(arrays)})", fontsize=11)
+        handles.append(
+            Line2D([], [], color="0.5", linestyle=":", linewidth=0.8, label="greedy from here")
+        )
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
+    )
+    fig.suptitle(
+        "Grid world: Q-learning from prediction error, per epoch "
+        f"(mean ± std over {seed_note(arrays)})",
+        fontsize=11,
+    )
     return fig
 
 
@@ -425,6 +530,7 @@ def _sonar(name: str):
 
 
 # --- entry points -------------------------------------------------------------------------
+
 
 def plotter(name: str) -> Callable[[dict, Path], dict[str, Figure]]:
     if name not in PLOTTERS:
@@ -460,7 +566,7 @@ def swept_by(folder: Path) -> str | None:
         return sweep if isinstance(sweep, str) and sweep in PLOTTERS else None
     try:
         words = shlex.split(record["command"])
-        names = [w for w in words[words.index("jaxloc.sweep") + 1:] if w in PLOTTERS]
+        names = [w for w in words[words.index("jaxloc.sweep") + 1 :] if w in PLOTTERS]
     except (ValueError, KeyError, TypeError, AttributeError):
         return None
     return names[0] if len(names) == 1 else None
@@ -469,8 +575,9 @@ def swept_by(folder: Path) -> str | None:
 def main(argv=None) -> int:
     from jaxloc.cli import Parser, UsageError
 
-    parser = Parser(prog="python -m jaxloc.plots",
-                    description="Regenerate the figures of a finished sweep.")
+    parser = Parser(
+        prog="python -m jaxloc.plots", description="Regenerate the figures of a finished sweep."
+    )
     parser.add_argument("name", help=f"sweep: {', '.join(PLOTTERS)}")
     parser.add_argument("folder", type=Path, help="results folder holding metrics.npz")
     try:
@@ -480,8 +587,10 @@ def main(argv=None) -> int:
             raise UsageError(f"{args.folder} holds no metrics.npz")
         ran = swept_by(args.folder)
         if ran not in (None, args.name):
-            raise UsageError(f"{args.folder} holds a run of the {ran} sweep, not {args.name}: "
-                             f"python -m jaxloc.plots {ran} {args.folder}")
+            raise UsageError(
+                f"{args.folder} holds a run of the {ran} sweep, not {args.name}: "
+                f"python -m jaxloc.plots {ran} {args.folder}"
+            )
     except (UsageError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -41,8 +41,10 @@ def parse_strategy(name: str) -> tuple[str, int, int]:
     0 for `vmap` and `map`; raises `ValueError` on anything else."""
     match = re.fullmatch(r"(vmap|map|chunk([1-9][0-9]*))(?:\+([1-9][0-9]*))?", name)
     if match is None or (match[1] == "map" and match[3]):
-        raise ValueError(f"unknown batch strategy {name!r} (use auto, vmap, map or chunkK, "
-                         "e.g. chunk4; vmap and chunkK may add +E padding copies, e.g. vmap+1)")
+        raise ValueError(
+            f"unknown batch strategy {name!r} (use auto, vmap, map or chunkK, "
+            "e.g. chunk4; vmap and chunkK may add +E padding copies, e.g. vmap+1)"
+        )
     kind = "chunk" if match[2] else match[1]
     return kind, int(match[2] or 0), int(match[3] or 0)
 
@@ -99,8 +101,9 @@ def vector_padding(group, k: int) -> int:
     return extra if 7 * extra <= k else 0
 
 
-def auto_strategies(experiment, plan: Plan, platform: str, n_devices: int | None = None
-                    ) -> list[str]:
+def auto_strategies(
+    experiment, plan: Plan, platform: str, n_devices: int | None = None
+) -> list[str]:
     """One strategy per group: `vmap` on accelerators; on CPU, chunks sized so that the
     chunk's training state fits `CPU_CACHE_BUDGET`, and (the largest such size) dividing
     `uniform_span`: each device's share, since a remainder compiles the body a second
@@ -131,8 +134,10 @@ def check_strategies(plan: Plan, strategies: list[str], n_devices: int) -> None:
         kind, k, extra = parse_strategy(strategy)
         share = device_share(group.size, n_devices)
         if extra and kind == "chunk" and share % k:
-            raise ValueError(f"{strategy}: chunks of {k} do not divide the {share} "
-                             f"experiments of group {group.name} on each device")
+            raise ValueError(
+                f"{strategy}: chunks of {k} do not divide the {share} "
+                f"experiments of group {group.name} on each device"
+            )
 
 
 def _apply(strategy: str, fn, *batched):
@@ -177,8 +182,9 @@ class Program:
         self.sizes = [g.size for g in plan.groups]
         # Per group: plan row at each sharded position, and the position of each plan row.
         self.orders = [device_order(n, len(self.devices)) for n in self.sizes]
-        self.positions = [np.argsort(order, kind="stable")[:n]
-                          for order, n in zip(self.orders, self.sizes)]
+        self.positions = [
+            np.argsort(order, kind="stable")[:n] for order, n in zip(self.orders, self.sizes)
+        ]
         self.rows = tuple(
             jax.device_put({k: v[order] for k, v in g.rows.items()}, self.batched)
             for g, order in zip(plan.groups, self.orders)
@@ -193,8 +199,9 @@ class Program:
 
     def _sharded(self, local_fn, in_specs):
         """shard_map over the experiment axis (`P(AXIS)`); `P()` arguments are replicated."""
-        return jax.shard_map(local_fn, mesh=self.mesh, in_specs=in_specs, out_specs=P(AXIS),
-                             check_vma=False)
+        return jax.shard_map(
+            local_fn, mesh=self.mesh, in_specs=in_specs, out_specs=P(AXIS), check_vma=False
+        )
 
     def _init_local(self, rows, data):
         out = []
@@ -205,11 +212,14 @@ class Program:
 
     def _chunk_local(self, states, rows, data, first_eval):
         new_states, chunk_metrics = [], []
-        for group, strategy, state, group_rows in zip(self.plan.groups, self.strategies, states,
-                                                      rows):
+        for group, strategy, state, group_rows in zip(
+            self.plan.groups, self.strategies, states, rows
+        ):
+
             def one_experiment(state, row, spec=group.static):
                 def body(state, i):
                     return self.experiment.block(spec, state, row, data, first_eval + i)
+
                 return jax.lax.scan(body, state, jnp.arange(self.evals_per_chunk))
 
             state, values = _apply(strategy, one_experiment, state, group_rows)
@@ -246,11 +256,15 @@ class Program:
         """Host copy of the states in plan order, without the padding rows (a checkpoint
         therefore does not depend on the device count)."""
         host = jax.device_get(states)
-        return tuple(jax.tree.map(lambda a, p=p: np.asarray(a)[p], group)
-                     for group, p in zip(host, self.positions))
+        return tuple(
+            jax.tree.map(lambda a, p=p: np.asarray(a)[p], group)
+            for group, p in zip(host, self.positions)
+        )
 
     def to_device(self, host_states):
         """Inverse of `to_host`: deal out (and pad) for this program's devices and shard."""
-        dealt = tuple(jax.tree.map(lambda a, o=o: np.asarray(a)[o], group)
-                      for group, o in zip(host_states, self.orders))
+        dealt = tuple(
+            jax.tree.map(lambda a, o=o: np.asarray(a)[o], group)
+            for group, o in zip(host_states, self.orders)
+        )
         return jax.device_put(dealt, self.batched)

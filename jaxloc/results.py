@@ -58,8 +58,11 @@ def source_run(folder: Path) -> dict:
     """The run another sweep reads, as that sweep records it: its folder, and the commit and
     finish time from its `provenance.json` (None where unreadable)."""
     record = read_provenance(folder)
-    return {"folder": str(folder), "git_commit": record.get("git_commit"),
-            "finished": record.get("finished")}
+    return {
+        "folder": str(folder),
+        "git_commit": record.get("git_commit"),
+        "finished": record.get("finished"),
+    }
 
 
 def git_commit(repo: Path = REPO) -> str:
@@ -67,11 +70,23 @@ def git_commit(repo: Path = REPO) -> str:
     outside `results/` differ from it: a run that replaces committed results (`--force`)
     still ran the committed code."""
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
-                                ".", ":(exclude)results"],
-                               cwd=repo, capture_output=True, text=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ".",
+                ":(exclude)results",
+            ],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
         return commit + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -100,8 +115,12 @@ def provenance(command: str, wall_seconds: float, commit: str | None = None, **f
         "command": command,
         "git_commit": commit or git_commit(),
         "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": {"node": platform.node(), "cpu": cpu_model(), "cpus": os.cpu_count(),
-                    "python": platform.python_version()},
+        "machine": {
+            "node": platform.node(),
+            "cpu": cpu_model(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+        },
         "jax": jax.__version__,
         "devices": [str(d) for d in jax.devices()],
         "device_kind": jax.devices()[0].device_kind,  # e.g. the GPU's model
@@ -139,8 +158,9 @@ def atomic_write_npz(path: Path, **arrays) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def metrics_arrays(metrics: np.ndarray, metric_names, passes, config_id, seed,
-                   configurations, unit: str = "pass") -> dict[str, np.ndarray]:
+def metrics_arrays(
+    metrics: np.ndarray, metric_names, passes, config_id, seed, configurations, unit: str = "pass"
+) -> dict[str, np.ndarray]:
     arrays = {
         "unit": np.array(unit),
         "metrics": metrics.astype(np.float32),
@@ -161,7 +181,7 @@ def load_metrics(folder: Path) -> dict[str, np.ndarray]:
 
 def configurations_of(arrays: dict) -> list[dict]:
     """Configuration label dicts back from a `metrics.npz`."""
-    labels = [k[len("config_"):] for k in arrays if k.startswith("config_") and k != "config_id"]
+    labels = [k[len("config_") :] for k in arrays if k.startswith("config_") and k != "config_id"]
     n = len(arrays[f"config_{labels[0]}"])
     return [{label: arrays[f"config_{label}"][i].item() for label in labels} for i in range(n)]
 
@@ -179,16 +199,27 @@ def summarize(arrays: dict) -> dict:
         stats = {}
         for m, name in enumerate(names):
             values = final[:, m]
-            stats[name] = ({"mean": float(values.mean()), "std": float(values.std()),
-                            "min": float(values.min()), "max": float(values.max())}
-                           if len(values) else None)
-        per_config.append({"config_id": cid, **labels, "seeds": int(rows.sum()),
-                           "final": stats})
-    faults = [{"config_id": int(c), **confs[int(c)], "seed": int(s)}
-              for c, s in zip(arrays["config_id"][~finite], arrays["seed"][~finite])]
-    return {"passes": int(arrays["passes"][-1]), "unit": str(arrays.get("unit", "pass")),
-            "configurations": per_config,
-            "non_finite": faults}
+            stats[name] = (
+                {
+                    "mean": float(values.mean()),
+                    "std": float(values.std()),
+                    "min": float(values.min()),
+                    "max": float(values.max()),
+                }
+                if len(values)
+                else None
+            )
+        per_config.append({"config_id": cid, **labels, "seeds": int(rows.sum()), "final": stats})
+    faults = [
+        {"config_id": int(c), **confs[int(c)], "seed": int(s)}
+        for c, s in zip(arrays["config_id"][~finite], arrays["seed"][~finite])
+    ]
+    return {
+        "passes": int(arrays["passes"][-1]),
+        "unit": str(arrays.get("unit", "pass")),
+        "configurations": per_config,
+        "non_finite": faults,
+    }
 
 
 def summary_markdown(summary: dict) -> str:
@@ -198,8 +229,12 @@ def summary_markdown(summary: dict) -> str:
     header = "| " + " | ".join(labels + ["seeds"] + names) + " |"
     unit = summary.get("unit", "pass")
     plural = unit + ("es" if unit.endswith("s") else "s")
-    lines = [f"Final values after {summary['passes']} {plural}: mean ± std over seeds.", "",
-             header, "|" + "---|" * (len(labels) + 1 + len(names))]
+    lines = [
+        f"Final values after {summary['passes']} {plural}: mean ± std over seeds.",
+        "",
+        header,
+        "|" + "---|" * (len(labels) + 1 + len(names)),
+    ]
     for c in confs:
         cells = [str(c[k]) for k in labels] + [str(c["seeds"])]
         for name in names:

@@ -63,6 +63,7 @@ def q_update(q: QParams, velocity: QParams, state, action, target, lr, momentum)
     """One SGD-with-momentum step on `0.5 * (Q(state)[action] - target)^2`.
 
     The target is a constant (semi-gradient). Returns `(q, velocity)`."""
+
     def loss(q):
         return 0.5 * (q_values(q, state)[action] - target) ** 2
 
@@ -81,8 +82,9 @@ def prediction_reward(error, agent: Agent):
     `end_above` does not end the episode (protocol §3's `e > 0.2`; §4 ends at `e >= 0.1875`,
     which differs only at that one value)."""
     ends = error > agent.end_above
-    reward = jnp.where(error < agent.good_below, agent.good,
-                       jnp.where(ends, agent.end_reward, agent.middle))
+    reward = jnp.where(
+        error < agent.good_below, agent.good, jnp.where(ends, agent.end_reward, agent.middle)
+    )
     return reward, ends
 
 
@@ -92,8 +94,9 @@ def epsilon(step, best, agent: Agent):
     so far, and capped there [ours]. While no episode has moved along the path (`best` is
     0), the rate is `epsilon_max` from the second step on [ours]."""
     progress = jnp.clip(step / jnp.maximum(best, 1), 0.0, 1.0)
-    log_eps = (jnp.log(agent.epsilon_min)
-               + progress * (jnp.log(agent.epsilon_max) - jnp.log(agent.epsilon_min)))
+    log_eps = jnp.log(agent.epsilon_min) + progress * (
+        jnp.log(agent.epsilon_max) - jnp.log(agent.epsilon_min)
+    )
     return jnp.exp(log_eps)
 
 
@@ -120,8 +123,9 @@ class Task(NamedTuple):
     n_motor: int
 
 
-def q_episode(key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_of, learn,
-              max_steps: int):
+def q_episode(
+    key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_of, learn, max_steps: int
+):
     """One Q-learning episode driven by a trained anticipation network `net` (fixed).
 
     `eps_of(t)` is the exploration rate at step `t`; `learn` (bool) switches Q updates.
@@ -143,28 +147,62 @@ def q_episode(key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_o
         env = task.move(k_move, c["env"], action)
         next_state = jnp.concatenate([task.observe(k_sense, env), x_t[n_sensors:], hidden])
         target = td_target(reward, q_values(c["q"], next_state), agent.discount, ends)
-        q_new, v_new = q_update(c["q"], c["velocity"], c["state"], action, target,
-                                agent.lr, agent.momentum)
+        q_new, v_new = q_update(
+            c["q"], c["velocity"], c["state"], action, target, agent.lr, agent.momentum
+        )
         keep = lambda new, old: jnp.where(learn, new, old)  # noqa: E731
         t = c["t"] + 1
-        return {"t": t, "env": env, "state": next_state, "h_prev": hidden, "preds": preds,
-                "q": jax.tree.map(keep, q_new, c["q"]),
-                "velocity": jax.tree.map(keep, v_new, c["velocity"]),
-                "stats": task.track(c["stats"], c["t"], c["env"], env),
-                "ended_by_error": ends, "done": ends | (t >= max_steps)}
+        return {
+            "t": t,
+            "env": env,
+            "state": next_state,
+            "h_prev": hidden,
+            "preds": preds,
+            "q": jax.tree.map(keep, q_new, c["q"]),
+            "velocity": jax.tree.map(keep, v_new, c["velocity"]),
+            "stats": task.track(c["stats"], c["t"], c["env"], env),
+            "ended_by_error": ends,
+            "done": ends | (t >= max_steps),
+        }
 
     h0 = jnp.zeros_like(net["b_hidden"])
-    first_state = jnp.concatenate([task.observe(jax.random.fold_in(key, max_steps + 1), env),
-                                   jnp.zeros((task.n_motor,), jnp.float32), h0])
-    init = {"t": jnp.int32(0), "env": env, "state": first_state, "h_prev": h0,
-            "preds": jnp.zeros((horizon, n_in), jnp.float32), "q": q, "velocity": velocity,
-            "stats": stats, "ended_by_error": jnp.bool_(False), "done": jnp.bool_(False)}
+    first_state = jnp.concatenate(
+        [
+            task.observe(jax.random.fold_in(key, max_steps + 1), env),
+            jnp.zeros((task.n_motor,), jnp.float32),
+            h0,
+        ]
+    )
+    init = {
+        "t": jnp.int32(0),
+        "env": env,
+        "state": first_state,
+        "h_prev": h0,
+        "preds": jnp.zeros((horizon, n_in), jnp.float32),
+        "q": q,
+        "velocity": velocity,
+        "stats": stats,
+        "ended_by_error": jnp.bool_(False),
+        "done": jnp.bool_(False),
+    }
     c = jax.lax.while_loop(lambda c: ~c["done"], body, init)
     return c["q"], c["velocity"], c["stats"], c["t"], c["ended_by_error"]
 
 
-def grid_episode(key, q, velocity, net, world, path, gp: grid_world.GridWorldParams,
-                 agent: Agent, best, explore, learn, max_steps: int):
+def grid_episode(
+    key,
+    q,
+    velocity,
+    net,
+    world,
+    path,
+    gp: grid_world.GridWorldParams,
+    agent: Agent,
+    best,
+    explore,
+    learn,
+    max_steps: int,
+):
     """One episode from the path's first cell in the grid world (protocol §3).
 
     Exploration (`explore`) follows `epsilon(step, best)`. The episode does not end on
@@ -179,55 +217,87 @@ def grid_episode(key, q, velocity, net, world, path, gp: grid_world.GridWorldPar
     def track(stats, t, old_pos, pos):
         on_band = jnp.any(jnp.max(jnp.abs(path - pos[None, :]), axis=-1) <= 1)
         following = stats["following"] & on_band
-        here = jnp.max(jnp.where(jnp.all(path == pos[None, :], axis=-1),
-                                 jnp.arange(last + 1), -1))
-        return {"following": following,
-                "distance": jnp.where(following, jnp.maximum(stats["distance"], here),
-                                      stats["distance"]),
-                "moved": stats["moved"] + jnp.any(pos != old_pos).astype(jnp.int32)}
+        here = jnp.max(jnp.where(jnp.all(path == pos[None, :], axis=-1), jnp.arange(last + 1), -1))
+        return {
+            "following": following,
+            "distance": jnp.where(
+                following, jnp.maximum(stats["distance"], here), stats["distance"]
+            ),
+            "moved": stats["moved"] + jnp.any(pos != old_pos).astype(jnp.int32),
+        }
 
-    task = Task(observe=lambda k, pos: grid_world.sense(k, world, pos, gp),
-                motor=lambda pos, action: jax.nn.one_hot(action, grid_world.N_ACTIONS),
-                move=lambda k, pos, action: grid_world.move(k, pos, action, gp),
-                track=track, n_motor=grid_world.N_ACTIONS)
+    task = Task(
+        observe=lambda k, pos: grid_world.sense(k, world, pos, gp),
+        motor=lambda pos, action: jax.nn.one_hot(action, grid_world.N_ACTIONS),
+        move=lambda k, pos, action: grid_world.move(k, pos, action, gp),
+        track=track,
+        n_motor=grid_world.N_ACTIONS,
+    )
     stats = {"following": jnp.bool_(True), "distance": jnp.int32(0), "moved": jnp.int32(0)}
     q, velocity, stats, steps, _ = q_episode(
-        key, q, velocity, net, agent, task, path[0], stats,
-        lambda t: jnp.where(explore, epsilon(t, best, agent), 0.0), learn, max_steps)
-    return q, velocity, {"distance": stats["distance"], "completed": stats["distance"] == last,
-                         "moved": stats["moved"], "steps": steps}
+        key,
+        q,
+        velocity,
+        net,
+        agent,
+        task,
+        path[0],
+        stats,
+        lambda t: jnp.where(explore, epsilon(t, best, agent), 0.0),
+        learn,
+        max_steps,
+    )
+    return (
+        q,
+        velocity,
+        {
+            "distance": stats["distance"],
+            "completed": stats["distance"] == last,
+            "moved": stats["moved"],
+            "steps": steps,
+        },
+    )
 
 
-def sonar_task(walls, sp: sonar.SonarParams, encoder, goal, arrive_radius: float,
-               record_steps: int = 0) -> Task:
+def sonar_task(
+    walls, sp: sonar.SonarParams, encoder, goal, arrive_radius: float, record_steps: int = 0
+) -> Task:
     """The sonar robot in the hospital (protocol §4). `env` is `(SonarState, collided)`;
     `encoder` maps readings `[16]` to the sensor part of `x_t`. Stats: `collisions`
     (steps that hit a wall), `arrived_at` (first step within `arrive_radius` of `goal`,
     -1 if never) and, with `record_steps`, the positions `[record_steps, 2]` and collision
     flags `[record_steps]` after every step."""
+
     def move(k, env, action):
         return sonar.move(k, env[0], action, walls, sp)
 
     def track(stats, t, old_env, env):
         state, collided = env
         here = jnp.linalg.norm(state.pose[:2] - goal) < arrive_radius
-        new = {"collisions": stats["collisions"] + collided.astype(jnp.int32),
-               "arrived_at": jnp.where((stats["arrived_at"] < 0) & here, t + 1,
-                                       stats["arrived_at"])}
+        new = {
+            "collisions": stats["collisions"] + collided.astype(jnp.int32),
+            "arrived_at": jnp.where((stats["arrived_at"] < 0) & here, t + 1, stats["arrived_at"]),
+        }
         if record_steps:
             new["positions"] = stats["positions"].at[t].set(state.pose[:2])
             new["collided"] = stats["collided"].at[t].set(collided)
         return new
 
-    return Task(observe=lambda k, env: encoder(sonar.sense(k, env[0].pose, walls, sp)),
-                motor=lambda env, action: sonar.motor_vector(env[0].velocity, action, sp),
-                move=move, track=track, n_motor=sonar.N_MOTOR)
+    return Task(
+        observe=lambda k, env: encoder(sonar.sense(k, env[0].pose, walls, sp)),
+        motor=lambda env, action: sonar.motor_vector(env[0].velocity, action, sp),
+        move=move,
+        track=track,
+        n_motor=sonar.N_MOTOR,
+    )
 
 
 def sonar_start(pose, record_steps: int = 0):
     """`(env, stats)` of a sonar episode from rest at `pose` `[3]`."""
-    env = (sonar.SonarState(pose=jnp.asarray(pose, jnp.float32),
-                            velocity=jnp.zeros(2, jnp.float32)), jnp.bool_(False))
+    env = (
+        sonar.SonarState(pose=jnp.asarray(pose, jnp.float32), velocity=jnp.zeros(2, jnp.float32)),
+        jnp.bool_(False),
+    )
     stats = {"collisions": jnp.int32(0), "arrived_at": jnp.int32(-1)}
     if record_steps:
         stats["positions"] = jnp.tile(env[0].pose[None, :2], (record_steps, 1))

@@ -14,8 +14,11 @@ from jaxloc import plots
 from jaxloc.hospital_figure import ROUTE_COLOURS, draw_map
 
 ROUTES = ("training", "overlapping", "different")
-SET_COLOURS = {"train": ROUTE_COLOURS["training"], "overlapping": ROUTE_COLOURS["overlapping"],
-               "different": ROUTE_COLOURS["different"]}
+SET_COLOURS = {
+    "train": ROUTE_COLOURS["training"],
+    "overlapping": ROUTE_COLOURS["overlapping"],
+    "different": ROUTE_COLOURS["different"],
+}
 
 
 def load_control(folder: Path) -> dict:
@@ -31,8 +34,13 @@ def teacher_paths(control: dict) -> dict:
 def map_figure(control: dict) -> Figure:
     fig = plots.new_figure(12.0, 6.4)
     routes = {r: control[f"route_{r}"] for r in ROUTES}
-    draw_map(fig.add_subplot(), control["walls"], routes, teacher_paths(control),
-             title="Simulated hospital: the three routes and the teacher's drives")
+    draw_map(
+        fig.add_subplot(),
+        control["walls"],
+        routes,
+        teacher_paths(control),
+        title="Simulated hospital: the three routes and the teacher's drives",
+    )
     return fig
 
 
@@ -46,8 +54,14 @@ def training_figure(arrays: dict) -> Figure:
     for cid, c in enumerate(confs):
         ax = axes[horizons.index(c["horizon"]), hiddens.index(c["hidden"])]
         for name, colour in SET_COLOURS.items():
-            plots.draw_band(ax, passes, plots.seed_runs(arrays, cid, name), color=colour,
-                            linewidth=1.3, linestyle="--" if name == "train" else "-")
+            plots.draw_band(
+                ax,
+                passes,
+                plots.seed_runs(arrays, cid, name),
+                color=colour,
+                linewidth=1.3,
+                linestyle="--" if name == "train" else "-",
+            )
         ax.set_title(f"{c['horizon']}-step, {c['hidden']} hidden", fontsize=10)
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
@@ -56,11 +70,21 @@ def training_figure(arrays: dict) -> Figure:
         ax.set_xlabel("training passes", fontsize=9)
     for ax in axes[:, 0]:
         ax.set_ylabel("offline error", fontsize=9)
-    handles = [Line2D([], [], color=col, linewidth=2, linestyle="--" if n == "train" else "-",
-                      label=f"{n} log") for n, col in SET_COLOURS.items()]
+    handles = [
+        Line2D(
+            [],
+            [],
+            color=col,
+            linewidth=2,
+            linestyle="--" if n == "train" else "-",
+            label=f"{n} log",
+        )
+        for n, col in SET_COLOURS.items()
+    ]
     fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9, frameon=False)
-    fig.suptitle(f"Sonar: anticipation training (mean ± std over {plots.seed_note(arrays)})",
-                 fontsize=11)
+    fig.suptitle(
+        f"Sonar: anticipation training (mean ± std over {plots.seed_note(arrays)})", fontsize=11
+    )
     return fig
 
 
@@ -88,19 +112,25 @@ def per_step_figure(control: dict, network: dict) -> Figure:
     for ax, route in zip(axes[1:], ROUTES):
         n = int(control[f"{route}_len"])
         totals = control[f"online_{route}"].sum(axis=1)
-        ax.plot(np.arange(n), control[f"online_{route}"][0, :n],
-                color=ROUTE_COLOURS[route], linewidth=1)
-        ax.set_title(f"online error, {route} route: total {totals[0]:.1f} (mean over "
-                     f"{len(totals)} networks {totals.mean():.1f} ± {totals.std():.1f})",
-                     fontsize=10)
+        ax.plot(
+            np.arange(n), control[f"online_{route}"][0, :n], color=ROUTE_COLOURS[route], linewidth=1
+        )
+        ax.set_title(
+            f"online error, {route} route: total {totals[0]:.1f} (mean over "
+            f"{len(totals)} networks {totals.mean():.1f} ± {totals.std():.1f})",
+            fontsize=10,
+        )
     for ax in axes:
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=8)
         ax.set_ylabel("error", fontsize=9)
     axes[-1].set_xlabel("step (0.1 s)", fontsize=9)
-    fig.suptitle(f"Sonar: per-step prediction error of the {network['horizon']}-step, "
-                 f"{network['hidden']}-hidden network (seed 0)", fontsize=11)
+    fig.suptitle(
+        f"Sonar: per-step prediction error of the {network['horizon']}-step, "
+        f"{network['hidden']}-hidden network (seed 0)",
+        fontsize=11,
+    )
     return fig
 
 
@@ -110,21 +140,41 @@ def control_figure(control: dict, summary: dict) -> Figure:
     axes = fig.subplots(2, 1)
     routes = {"training": control["route_training"]}
     seed0 = summary["per_seed"][0]
-    for ax, method, label in zip(axes, ("replay", "predictive"),
-                                 ("open-loop replay of the logged commands",
-                                  f"predictive control (lookahead {summary['lookahead']})")):
+    for ax, method, label in zip(
+        axes,
+        ("replay", "predictive"),
+        (
+            "open-loop replay of the logged commands",
+            f"predictive control (lookahead {summary['lookahead']})",
+        ),
+    ):
         poses, collided = control[f"{method}_poses"][0], control[f"{method}_collided"][0]
-        title = (f"{label}: {seed0[f'{method}_arrivals']}/{summary['starts']} arrive, "
-                 f"{seed0[f'{method}_runs_with_collisions']} runs collide "
-                 f"({seed0[f'{method}_collisions']} collision steps), first corner missed "
-                 f"{seed0[f'{method}_first_corner_missed']} times")
-        draw_map(ax, control["walls"], routes, {"training": list(poses[..., :2])},
-                 collisions={"training": poses[collided][:, :2]}, title=title,
-                 legend=ax is axes[-1])
-        ax.plot(control["starts"][:, 0], control["starts"][:, 1], ls="none", marker=".",
-                color="black", ms=3)
-    fig.suptitle(f"Sonar control from {summary['starts']} perturbed starts (network of seed 0)",
-                 fontsize=11)
+        title = (
+            f"{label}: {seed0[f'{method}_arrivals']}/{summary['starts']} arrive, "
+            f"{seed0[f'{method}_runs_with_collisions']} runs collide "
+            f"({seed0[f'{method}_collisions']} collision steps), first corner missed "
+            f"{seed0[f'{method}_first_corner_missed']} times"
+        )
+        draw_map(
+            ax,
+            control["walls"],
+            routes,
+            {"training": list(poses[..., :2])},
+            collisions={"training": poses[collided][:, :2]},
+            title=title,
+            legend=ax is axes[-1],
+        )
+        ax.plot(
+            control["starts"][:, 0],
+            control["starts"][:, 1],
+            ls="none",
+            marker=".",
+            color="black",
+            ms=3,
+        )
+    fig.suptitle(
+        f"Sonar control from {summary['starts']} perturbed starts (network of seed 0)", fontsize=11
+    )
     return fig
 
 
@@ -134,12 +184,14 @@ def sonar_figures(arrays: dict, folder: Path) -> dict[str, Figure]:
     if (folder / "control.npz").is_file():
         control = load_control(folder)
         summary = json.loads((folder / "control.json").read_text())
-        figures.update({
-            "map.png": map_figure(control),
-            "abstraction.png": abstraction_figure(control),
-            "per_step.png": per_step_figure(control, summary["network"]),
-            "control.png": control_figure(control, summary),
-        })
+        figures.update(
+            {
+                "map.png": map_figure(control),
+                "abstraction.png": abstraction_figure(control),
+                "per_step.png": per_step_figure(control, summary["network"]),
+                "control.png": control_figure(control, summary),
+            }
+        )
     return figures
 
 
@@ -147,10 +199,17 @@ def rl_training_figure(arrays: dict) -> Figure:
     episodes = arrays["passes"]
     fig = plots.new_figure(10.0, 4.0)
     left, right = fig.subplots(1, 2)
-    plots.draw_band(left, episodes, plots.seed_runs(arrays, 0, "steps"), color="black",
-                    linewidth=1.3)
-    plots.draw_band(right, episodes, 100 * plots.seed_runs(arrays, 0, "arrived"),
-                    limits=(0, 100), color="tab:blue", linewidth=1.3)
+    plots.draw_band(
+        left, episodes, plots.seed_runs(arrays, 0, "steps"), color="black", linewidth=1.3
+    )
+    plots.draw_band(
+        right,
+        episodes,
+        100 * plots.seed_runs(arrays, 0, "arrived"),
+        limits=(0, 100),
+        color="tab:blue",
+        linewidth=1.3,
+    )
     left.set_ylabel("episode length (steps)", fontsize=9)
     right.set_ylabel("episodes reaching the destination (%)", fontsize=9)
     left.set_ylim(bottom=0)
@@ -159,8 +218,11 @@ def rl_training_figure(arrays: dict) -> Figure:
         ax.set_xlabel("episodes", fontsize=9)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=8)
-    fig.suptitle(f"Sonar: Q-learning from prediction error, per epoch (mean ± std over "
-                 f"{plots.seed_note(arrays).replace('seed', 'run')})", fontsize=11)
+    fig.suptitle(
+        f"Sonar: Q-learning from prediction error, per epoch (mean ± std over "
+        f"{plots.seed_note(arrays).replace('seed', 'run')})",
+        fontsize=11,
+    )
     return fig
 
 
@@ -172,14 +234,26 @@ def greedy_figure(greedy: dict, summary: dict) -> Figure:
     first = summary["per_agent"][agent]
     steps = greedy["steps"][agent]
     runs = [p[:n] for p, n in zip(greedy["positions"][agent], steps)]
-    hits = np.concatenate([p[:n][c[:n]] for p, c, n in zip(greedy["positions"][agent],
-                                                           greedy["collided"][agent], steps)])
-    title = (f"greedy policy of run {agent} (longest drives): {first['not_ended_by_error']}/"
-             f"{summary['starts']} not ended by the error limit, {first['arrivals']} arrive, "
-             f"{first['runs_with_collisions']} collide, first corner missed "
-             f"{first['first_corner_missed']}x")
-    draw_map(fig.add_subplot(), greedy["walls"], {"training": greedy["route_training"]},
-             {"training": runs}, collisions={"training": hits.reshape(-1, 2)}, title=title)
+    hits = np.concatenate(
+        [
+            p[:n][c[:n]]
+            for p, c, n in zip(greedy["positions"][agent], greedy["collided"][agent], steps)
+        ]
+    )
+    title = (
+        f"greedy policy of run {agent} (longest drives): {first['not_ended_by_error']}/"
+        f"{summary['starts']} not ended by the error limit, {first['arrivals']} arrive, "
+        f"{first['runs_with_collisions']} collide, first corner missed "
+        f"{first['first_corner_missed']}x"
+    )
+    draw_map(
+        fig.add_subplot(),
+        greedy["walls"],
+        {"training": greedy["route_training"]},
+        {"training": runs},
+        collisions={"training": hits.reshape(-1, 2)},
+        title=title,
+    )
     return fig
 
 

@@ -15,8 +15,10 @@ import sys
 
 # Before JAX starts: one CPU device per core, so the experiment axis shards over all cores.
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               f" --xla_force_host_platform_device_count={os.cpu_count()}")
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "")
+        + f" --xla_force_host_platform_device_count={os.cpu_count()}"
+    )
 
 import json  # noqa: E402
 import shlex  # noqa: E402
@@ -40,23 +42,38 @@ SWEEPS = results.REPO / "sweeps"
 
 
 def parse_args(argv):
-    parser = Parser(prog="python -m jaxloc.sweep", description=__doc__,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(
+        prog="python -m jaxloc.sweep",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("name", help=f"sweep to run: {', '.join(EXPERIMENTS)}")
-    parser.add_argument("--quick", action="store_true",
-                        help="the [quick] profile of the sweep file (minutes, not hours)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="the [quick] profile of the sweep file (minutes, not hours)",
+    )
     parser.add_argument("--config", type=Path, help="sweep file (default sweeps/NAME.toml)")
-    parser.add_argument("--out", type=Path,
-                        help="results folder (default results/ and the sweep file's name, "
-                             "e.g. results/grid_world, or results/grid_world/quick)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the run in --out from its newest checkpoint")
-    parser.add_argument("--force", action="store_true",
-                        help="replace the results already in --out (they are deleted as "
-                             "the run starts)")
-    parser.add_argument("--strategy", default="auto",
-                        help="batch strategy: auto (per platform), vmap, map or chunkK; "
-                             "vmap+E and chunkK+E add E padding copies to each batch")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="results folder (default results/ and the sweep file's name, "
+        "e.g. results/grid_world, or results/grid_world/quick)",
+    )
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its newest checkpoint"
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the results already in --out (they are deleted as the run starts)",
+    )
+    parser.add_argument(
+        "--strategy",
+        default="auto",
+        help="batch strategy: auto (per platform), vmap, map or chunkK; "
+        "vmap+E and chunkK+E add E padding copies to each batch",
+    )
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
     return parser.parse_args(argv)
 
@@ -64,8 +81,9 @@ def parse_args(argv):
 def resolve(args):
     """Validate everything before anything is written. Returns (experiment, cfg, out)."""
     if args.name not in EXPERIMENTS:
-        raise UsageError(f"unknown sweep {args.name!r} (known: {', '.join(EXPERIMENTS)})"
-                         f"{file_hint(args.name)}")
+        raise UsageError(
+            f"unknown sweep {args.name!r} (known: {', '.join(EXPERIMENTS)}){file_hint(args.name)}"
+        )
     if args.resume and args.force:
         raise UsageError("--resume and --force exclude each other")
     from jaxloc.program import parse_strategy
@@ -77,9 +95,11 @@ def resolve(args):
             raise UsageError(str(err)) from None
     experiment = EXPERIMENTS[args.name]
     if args.config is None and not SWEEPS.is_dir():
-        raise UsageError(f"no sweep files in {SWEEPS}: jaxloc runs its sweeps from the "
-                         "repository it is installed from (pip install -e .), or give "
-                         "--config FILE")
+        raise UsageError(
+            f"no sweep files in {SWEEPS}: jaxloc runs its sweeps from the "
+            "repository it is installed from (pip install -e .), or give "
+            "--config FILE"
+        )
     path = args.config or SWEEPS / f"{args.name}.toml"
     cfg = config_lib.load(path, experiment.Config, quick=args.quick)
     experiment.validate(cfg)
@@ -88,8 +108,9 @@ def resolve(args):
     check_out_folder(out)
     source = source_folder(cfg)
     if source == out:
-        raise UsageError(f"--out {out} is the run this sweep reads (source.results); "
-                         "write elsewhere")
+        raise UsageError(
+            f"--out {out} is the run this sweep reads (source.results); write elsewhere"
+        )
     held = [f for f in (*result_files(experiment), "checkpoints") if (out / f).exists()]
     if args.resume:
         if not (out / "checkpoints").is_dir() or not (out / "config.json").is_file():
@@ -104,15 +125,22 @@ def resolve(args):
         if source is not None and isinstance(began_on, dict):
             # A resume of the source (which trains nothing once it is finished) keeps the
             # record this run started from among its earlier ones; a new run does not.
-            same = [(r.get("git_commit"), r.get("finished")) for r in earlier_runs(source)
-                    if isinstance(r, dict)]
+            same = [
+                (r.get("git_commit"), r.get("finished"))
+                for r in earlier_runs(source)
+                if isinstance(r, dict)
+            ]
             if (began_on.get("git_commit"), began_on.get("finished")) not in same:
-                raise UsageError(f"--resume: {source} no longer holds the run this run "
-                                 f"started from (that one finished "
-                                 f"{began_on.get('finished')}); start again with --force")
+                raise UsageError(
+                    f"--resume: {source} no longer holds the run this run "
+                    f"started from (that one finished "
+                    f"{began_on.get('finished')}); start again with --force"
+                )
     elif held and not args.force:
-        raise UsageError(f"{out} already holds results ({', '.join(held)}); "
-                         "use --resume to continue that run or --force to replace it")
+        raise UsageError(
+            f"{out} already holds results ({', '.join(held)}); "
+            "use --resume to continue that run or --force to replace it"
+        )
     return experiment, cfg, out
 
 
@@ -130,8 +158,10 @@ def file_hint(name: str) -> str:
             config_lib.load(path, experiment.Config)
         except ConfigError:
             continue
-        return (f"; {shown(path)} is a {sweep_name} sweep file: python -m jaxloc.sweep "
-                f"{sweep_name} --config {shown(path)}")
+        return (
+            f"; {shown(path)} is a {sweep_name} sweep file: python -m jaxloc.sweep "
+            f"{sweep_name} --config {shown(path)}"
+        )
     return ""
 
 
@@ -152,8 +182,10 @@ def interrupts_held(what: str):
     """Hold a first Ctrl-C back until the block (doing `what`) is done, then raise it; a
     second one raises at once. Only where Ctrl-C would raise KeyboardInterrupt (Python's
     own handler, in the main thread): an ignored or otherwise handled SIGINT stays so."""
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
         yield
         return
     caught = []
@@ -184,11 +216,15 @@ def interrupted_message(argv: list[str], saved_chunks: int | None, n_chunks: int
         return "interrupted: nothing was lost; run the same command again"
     if saved_chunks == 0:
         force = "" if "--force" in argv else " with --force"
-        return ("interrupted before the first chunk was checkpointed: nothing to resume; "
-                f"run the same command{force} to start again")
+        return (
+            "interrupted before the first chunk was checkpointed: nothing to resume; "
+            f"run the same command{force} to start again"
+        )
     again = [a for a in argv if a != "--force"] + ([] if "--resume" in argv else ["--resume"])
-    return (f"interrupted with {saved_chunks} of {n_chunks} chunks checkpointed: continue "
-            f"with python -m jaxloc.sweep {shlex.join(again)}")
+    return (
+        f"interrupted with {saved_chunks} of {n_chunks} chunks checkpointed: continue "
+        f"with python -m jaxloc.sweep {shlex.join(again)}"
+    )
 
 
 def run(args, argv: list[str]) -> Path:
@@ -201,8 +237,11 @@ def run(args, argv: list[str]) -> Path:
     started = time.perf_counter()
     plan = experiment.make_plan(cfg)
     platform_name = jax.devices()[0].platform
-    strategies = (auto_strategies(experiment, plan, platform_name) if args.strategy == "auto"
-                  else [args.strategy] * len(plan.groups))
+    strategies = (
+        auto_strategies(experiment, plan, platform_name)
+        if args.strategy == "auto"
+        else [args.strategy] * len(plan.groups)
+    )
     try:  # Program checks each strategy against its group (`program.check_strategies`)
         program = Program(experiment, plan, strategies)
     except ValueError as err:
@@ -220,13 +259,22 @@ def run(args, argv: list[str]) -> Path:
     def record(**fields) -> None:
         """Write `provenance.json`: this run's command, code, machine and `fields` (which
         may set `finished` to None), and `earlier`, the records of the runs it resumed."""
-        results.atomic_write_json(out / "provenance.json", results.provenance(
-            "python -m jaxloc.sweep " + shlex.join(argv), time.perf_counter() - started, commit,
-            sweep=args.name, resumed_from_chunk=first_chunk if args.resume else None,
-            devices=[str(d) for d in program.devices],
-            strategies={g.name: s for g, s in zip(plan.groups, strategies)},
-            experiments=sum(program.sizes), **read, **fields,
-            **({"earlier": earlier} if earlier else {})))
+        results.atomic_write_json(
+            out / "provenance.json",
+            results.provenance(
+                "python -m jaxloc.sweep " + shlex.join(argv),
+                time.perf_counter() - started,
+                commit,
+                sweep=args.name,
+                resumed_from_chunk=first_chunk if args.resume else None,
+                devices=[str(d) for d in program.devices],
+                strategies={g.name: s for g, s in zip(plan.groups, strategies)},
+                experiments=sum(program.sizes),
+                **read,
+                **fields,
+                **({"earlier": earlier} if earlier else {}),
+            ),
+        )
 
     try:
         states, metrics, first_chunk, checkpoints = start(args, cfg, out, program)
@@ -238,17 +286,28 @@ def run(args, argv: list[str]) -> Path:
         faults_seen: set = set()
         per_chunk = program.evals_per_chunk
         train_started = time.perf_counter()
-        with tqdm(total=plan.passes, initial=first_chunk * plan.chunk_passes, unit=plan.unit,
-                  desc=f"{args.name} ({sum(program.sizes)} experiments)", mininterval=5,
-                  file=sys.stderr) as bar:  # closed before an interrupt's message
+        with tqdm(
+            total=plan.passes,
+            initial=first_chunk * plan.chunk_passes,
+            unit=plan.unit,
+            desc=f"{args.name} ({sum(program.sizes)} experiments)",
+            mininterval=5,
+            file=sys.stderr,
+        ) as bar:  # closed before an interrupt's message
             for chunk in range(first_chunk, n_chunks):
                 states, values = program.chunk(states, chunk * per_chunk)
                 for m, v in zip(metrics, values):
-                    m[:, chunk * per_chunk:(chunk + 1) * per_chunk] = v
+                    m[:, chunk * per_chunk : (chunk + 1) * per_chunk] = v
                 report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
                 with interrupts_held(f"finishing checkpoint {chunk + 1}"):  # whole, and counted
-                    checkpoints.save(chunk + 1, {"states": program.to_host(states), "metrics":
-                                                 metrics, "next_chunk": np.array(chunk + 1)})
+                    checkpoints.save(
+                        chunk + 1,
+                        {
+                            "states": program.to_host(states),
+                            "metrics": metrics,
+                            "next_chunk": np.array(chunk + 1),
+                        },
+                    )
                     saved = chunk + 1
                 bar.update(plan.chunk_passes)
         checkpoints.close()
@@ -281,13 +340,17 @@ def start(args, cfg, out: Path, program):
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
         kept = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
         if kept:  # e.g. an analysis of the replaced run, which no longer matches it
-            print(f"note: --force kept what this sweep does not write in {out}: "
-                  f"{', '.join(kept)}", file=sys.stderr)
+            print(
+                f"note: --force kept what this sweep does not write in {out}: {', '.join(kept)}",
+                file=sys.stderr,
+            )
     out.mkdir(parents=True, exist_ok=True)
     if not args.resume:
         results.atomic_write_json(out / "config.json", config_lib.to_dict(cfg))
-    metrics = [np.full((g.size, plan.n_evals, len(plan.metric_names)), np.nan, np.float32)
-               for g in plan.groups]
+    metrics = [
+        np.full((g.size, plan.n_evals, len(plan.metric_names)), np.nan, np.float32)
+        for g in plan.groups
+    ]
     states = program.init()
     checkpoints = Checkpoints(out / "checkpoints")
     if not args.resume:
@@ -298,17 +361,25 @@ def start(args, cfg, out: Path, program):
     except NoCheckpointError as err:
         raise UsageError(f"--resume: {err}") from None
     metrics = [np.asarray(m) for m in restored["metrics"]]
-    return (program.to_device(restored["states"]), metrics, int(restored["next_chunk"]),
-            checkpoints)
+    return (
+        program.to_device(restored["states"]),
+        metrics,
+        int(restored["next_chunk"]),
+        checkpoints,
+    )
 
 
 def write_results(out: Path, plan, metrics) -> None:
     """`metrics.npz` and its summary (`summary.json`, `summary.md`)."""
     arrays = results.metrics_arrays(
-        np.concatenate(metrics), plan.metric_names,
+        np.concatenate(metrics),
+        plan.metric_names,
         plan.eval_every * np.arange(1, plan.n_evals + 1),
         np.concatenate([g.rows["config_id"] for g in plan.groups]),
-        np.concatenate([g.rows["seed"] for g in plan.groups]), plan.configurations, plan.unit)
+        np.concatenate([g.rows["seed"] for g in plan.groups]),
+        plan.configurations,
+        plan.unit,
+    )
     results.atomic_write_npz(out / "metrics.npz", **arrays)
     summary = results.summarize(arrays)
     results.atomic_write_json(out / "summary.json", summary)
@@ -322,8 +393,10 @@ def report_faults(plan, metrics, filled: int, seen: set, bar) -> None:
             key = (int(group.rows["config_id"][i]), int(group.rows["seed"][i]))
             if key not in seen:
                 seen.add(key)
-                bar.write(f"warning: non-finite metrics in configuration {key[0]} "
-                          f"{plan.configurations[key[0]]}, seed {key[1]}")
+                bar.write(
+                    f"warning: non-finite metrics in configuration {key[0]} "
+                    f"{plan.configurations[key[0]]}, seed {key[1]}"
+                )
 
 
 def main(argv=None) -> int:

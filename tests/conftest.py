@@ -4,8 +4,9 @@ import tempfile
 
 # Two CPU devices, so sharding over devices is exercised (must precede importing jax).
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_force_host_platform_device_count=2")
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    )
 
 # One persistent compilation cache for the whole test run (a temporary folder, unless
 # JAX_COMPILATION_CACHE_DIR names one to keep): many tests compile the same tiny sweep

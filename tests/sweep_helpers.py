@@ -35,6 +35,10 @@ def run_tiny(name: str, text: str, folder):
 
     (folder / "sweep.toml").write_text(text)
     out = folder / "run"
-    assert sweep.main([name, "--config", str(folder / "sweep.toml"), "--out", str(out),
-                       "--no-figures"]) == 0
+    assert (
+        sweep.main(
+            [name, "--config", str(folder / "sweep.toml"), "--out", str(out), "--no-figures"]
+        )
+        == 0
+    )
     return out

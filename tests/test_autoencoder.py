@@ -20,8 +20,12 @@ def test_train_pass_is_one_momentum_update_per_sample():
         code = 1 / (1 + np.exp(-(r @ p["w_enc"] + p["b_enc"])))
         err = code @ p["w_dec"] + p["b_dec"] - r
         d_code = (p["w_dec"] @ err) * code * (1 - code)
-        grads = {"w_dec": np.outer(code, err), "b_dec": err, "w_enc": np.outer(r, d_code),
-                 "b_enc": d_code}
+        grads = {
+            "w_dec": np.outer(code, err),
+            "b_dec": err,
+            "w_enc": np.outer(r, d_code),
+            "b_enc": d_code,
+        }
         for k in p:
             v[k] = 0.5 * v[k] - 0.1 * grads[k]
             p[k] = p[k] + v[k]
@@ -43,8 +47,9 @@ def test_training_reduces_the_reconstruction_error():
         def one(carry, _):
             return autoencoder.train_pass(*carry, readings, 200, lr=0.01, momentum=0.5), None
 
-        (params, _), _ = jax.lax.scan(one, (params, jax.tree.map(jnp.zeros_like, params)),
-                                      None, length=50)
+        (params, _), _ = jax.lax.scan(
+            one, (params, jax.tree.map(jnp.zeros_like, params)), None, length=50
+        )
         return params
 
     before = autoencoder.log_error(params, readings, 200)

@@ -21,45 +21,93 @@ CASES = [
     ("resume-nothing", None, ["--resume"], "holds no checkpointed run"),
     ("missing-file", None, ["--config", "/nonexistent/sweep.toml"], "does not exist"),
     ("folder-as-file", None, ["--config", "/"], "sweep file / is a folder"),
-    ("another-sweeps-file", None, ["--config", str(SWEEPS / "sonar.toml")],
-     "unknown key 'abstraction' in the top level"),
+    (
+        "another-sweeps-file",
+        None,
+        ["--config", str(SWEEPS / "sonar.toml")],
+        "unknown key 'abstraction' in the top level",
+    ),
     ("unknown-option", None, ["--fast"], "unrecognized arguments: --fast"),
     ("unknown-key", ("seeds = 2", "seeds = 2\nseedz = 3"), [], "unknown key 'seedz' in [sweep]"),
     ("unknown-section", ("[grid]", "[gird]\n[grid]"), [], "unknown key 'gird'"),
-    ("unknown-quick-key", ("[quick.sweep]\n", "[quick.sweep]\nwarp = 1\n"), [],
-     "unknown key 'warp' in [quick.sweep]"),
+    (
+        "unknown-quick-key",
+        ("[quick.sweep]\n", "[quick.sweep]\nwarp = 1\n"),
+        [],
+        "unknown key 'warp' in [quick.sweep]",
+    ),
     ("wrong-type", ("seeds = 2", 'seeds = "two"'), [], "sweep.seeds must be int"),
     ("float-for-int", ("seeds = 2", "seeds = 2.5"), [], "sweep.seeds must be int"),
     ("zero-seeds", ("seeds = 2", "seeds = 0"), [], "sweep.seeds must be > 0"),
     ("zero-hidden", ("hidden = [3, 5]", "hidden = [0, 5]"), [], "grid.hidden must all be > 0"),
     ("empty-hidden", ("hidden = [3, 5]", "hidden = []"), [], "grid.hidden must be a non-empty"),
     ("duplicate-horizon", ("horizons = [1, 3]", "horizons = [3, 3]"), [], "duplicates"),
-    ("horizon-too-long", ("horizons = [1, 3]", "horizons = [1, 79]"), [],
-     "longer than the shortest logs (the overlapping path: 79 cells)"),
-    ("zero-train-logs", ("train_logs = [1, 2]", "train_logs = [0, 2]"), [],
-     "grid.train_logs must all be > 0"),
-    ("chunk-not-multiple", ("chunk_passes = 20", "chunk_passes = 15"), [],
-     "must be a multiple of sweep.eval_every"),
-    ("passes-not-multiple", ("passes = 40", "passes = 50"), [],
-     "must be a multiple of sweep.chunk_passes"),
+    (
+        "horizon-too-long",
+        ("horizons = [1, 3]", "horizons = [1, 79]"),
+        [],
+        "longer than the shortest logs (the overlapping path: 79 cells)",
+    ),
+    (
+        "zero-train-logs",
+        ("train_logs = [1, 2]", "train_logs = [0, 2]"),
+        [],
+        "grid.train_logs must all be > 0",
+    ),
+    (
+        "chunk-not-multiple",
+        ("chunk_passes = 20", "chunk_passes = 15"),
+        [],
+        "must be a multiple of sweep.eval_every",
+    ),
+    (
+        "passes-not-multiple",
+        ("passes = 40", "passes = 50"),
+        [],
+        "must be a multiple of sweep.chunk_passes",
+    ),
     ("negative-lr", ("lr = 0.01", "lr = -0.01"), [], "training.lr must be > 0"),
     ("momentum-one", ("momentum = 0.5", "momentum = 1.5"), [], "training.momentum"),
-    ("lookahead", ("control_max_steps = 40", "control_max_steps = 40\ncontrol_lookahead = 2"),
-     [], "eval.control_lookahead (2) exceeds the smallest horizon (1)"),
+    (
+        "lookahead",
+        ("control_max_steps = 40", "control_max_steps = 40\ncontrol_lookahead = 2"),
+        [],
+        "eval.control_lookahead (2) exceeds the smallest horizon (1)",
+    ),
     ("tiny-world", ("[eval]", "[world]\nsize = 8\n[eval]"), [], "leaves a 8x8 grid"),
-    ("short-logs", ("[eval]", "[world]\nmax_log_len = 100\n[eval]"), [],
-     "world.max_log_len (100) is shorter than the original path"),
-    ("cut-logs", ("[eval]", "[world]\nmax_log_len = 152\n[eval]"), [],
-     "world.max_log_len (152) cuts"),
-    ("quick-without-profile", ("[quick.sweep]\npasses = 20", ""), ["--quick"],
-     "has no [quick] profile"),
+    (
+        "short-logs",
+        ("[eval]", "[world]\nmax_log_len = 100\n[eval]"),
+        [],
+        "world.max_log_len (100) is shorter than the original path",
+    ),
+    (
+        "cut-logs",
+        ("[eval]", "[world]\nmax_log_len = 152\n[eval]"),
+        [],
+        "world.max_log_len (152) cuts",
+    ),
+    (
+        "quick-without-profile",
+        ("[quick.sweep]\npasses = 20", ""),
+        ["--quick"],
+        "has no [quick] profile",
+    ),
     ("padded-chunk-not-dividing", None, ["--strategy", "chunk3+1"], "chunks of 3 do not divide"),
     ("bad-toml", ("seeds = 2", "seeds = = 2"), [], "is not valid TOML"),
     ("infinite-float", ("lr = 0.01", "lr = inf"), [], "training.lr must be a finite number"),
-    ("nan-float", ("[eval]", "[world]\nblur_sigma = nan\n[eval]"), [],
-     "world.blur_sigma must be a finite number"),
-    ("huge-seed", ("root_seed = 3", "root_seed = 99999999999999999999"), [],
-     "sweep.root_seed must fit in 32 bits"),
+    (
+        "nan-float",
+        ("[eval]", "[world]\nblur_sigma = nan\n[eval]"),
+        [],
+        "world.blur_sigma must be a finite number",
+    ),
+    (
+        "huge-seed",
+        ("root_seed = 3", "root_seed = 99999999999999999999"),
+        [],
+        "sweep.root_seed must fit in 32 bits",
+    ),
 ]
 
 
@@ -101,8 +149,10 @@ def test_out_below_a_file_is_refused(tmp_path, capsys):
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(TINY_GRID_WORLD)
     (tmp_path / "file").write_text("precious")
-    assert sweep.main(["grid_world", "--config", str(cfg), "--out",
-                       str(tmp_path / "file" / "out")]) == 2
+    assert (
+        sweep.main(["grid_world", "--config", str(cfg), "--out", str(tmp_path / "file" / "out")])
+        == 2
+    )
     assert "file is a file, not a folder" in capsys.readouterr().err
     assert (tmp_path / "file").read_text() == "precious"
 
@@ -158,8 +208,9 @@ def test_the_longest_horizon_the_logs_allow_is_accepted(tmp_path):
     # are only pictured.
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(edit(TINY_GRID_WORLD, "horizons = [1, 3]", "horizons = [1, 78]"))
-    sweep.resolve(sweep.parse_args(["grid_world", "--config", str(cfg),
-                                    "--out", str(tmp_path / "out")]))
+    sweep.resolve(
+        sweep.parse_args(["grid_world", "--config", str(cfg), "--out", str(tmp_path / "out")])
+    )
     assert not (tmp_path / "out").exists()
 
 

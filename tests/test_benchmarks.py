@@ -33,20 +33,27 @@ def _load_common():
 
 
 # Longest first, so that two at a time end together.
-SMOKE_RUNS = (("sweep", "sweep", ["--repeats", "2"]),
-              ("evaluation", "evaluation", []),
-              ("train_step", "train_step", []),
-              ("two_devices", "two_devices", []),
-              ("train_step_sonar", "train_step", ["--world", "sonar"]),
-              ("train_step_one_device", "train_step", ["--devices", "1", "--seeds", "3"]),
-              ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
-              ("profile", "profile", []))
+SMOKE_RUNS = (
+    ("sweep", "sweep", ["--repeats", "2"]),
+    ("evaluation", "evaluation", []),
+    ("train_step", "train_step", []),
+    ("two_devices", "two_devices", []),
+    ("train_step_sonar", "train_step", ["--world", "sonar"]),
+    ("train_step_one_device", "train_step", ["--devices", "1", "--seeds", "3"]),
+    ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
+    ("profile", "profile", []),
+)
 
 
 def run_smoke(script: str, out: Path, extra: list[str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke",
-                           "--out", str(out), *extra], cwd=REPO, stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, text=True, timeout=TIMEOUT_S)
+    return subprocess.run(
+        [sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke", "--out", str(out), *extra],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        timeout=TIMEOUT_S,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +61,10 @@ def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
     """Run the smoke modes, one per core at a time; `{result name: (out folder, JSON)}`."""
     outs = {name: tmp_path_factory.mktemp(name) for name, _, _ in SMOKE_RUNS}
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        done = {name: pool.submit(run_smoke, script, outs[name], extra)
-                for name, script, extra in SMOKE_RUNS}
+        done = {
+            name: pool.submit(run_smoke, script, outs[name], extra)
+            for name, script, extra in SMOKE_RUNS
+        }
     results = {}
     for name, future in done.items():
         proc, out = future.result(), outs[name]
@@ -84,16 +93,22 @@ def check_header(result: dict, script: str) -> None:
 def test_train_step_smoke(smoke_results, name):
     _, result = smoke_results[name]
     check_header(result, "train_step")
-    assert result["settings"]["world"] == {"train_step": "grid_world",
-                                           "train_step_sonar": "sonar"}[name]
+    assert (
+        result["settings"]["world"]
+        == {"train_step": "grid_world", "train_step_sonar": "sonar"}[name]
+    )
     strategies = result["settings"]["strategies"]
     assert len(result["results"]) == len(strategies) * len(result["numpy"])
     for row in result["results"]:
         assert row["strategy"] in strategies
         assert set(row["devices"]) == {"1", "2"}
         for timing in row["devices"].values():
-            for key in ("compile_seconds", "first_run_seconds", "us_per_step",
-                        "us_per_step_median"):
+            for key in (
+                "compile_seconds",
+                "first_run_seconds",
+                "us_per_step",
+                "us_per_step_median",
+            ):
                 assert positive(timing[key]), key
             assert timing["run_seconds"] and all(positive(t) for t in timing["run_seconds"])
             assert all(positive(s) for s in timing["experiment_steps_per_run"])
@@ -112,22 +127,29 @@ def test_train_step_smoke(smoke_results, name):
             best = entry[f"best_{count}_device"]
             assert best["strategy"] in strategies
             assert positive(best["us_per_step"]) and positive(best["speedup_vs_numpy_float64"])
-        assert math.isclose(entry["best_two_device_efficiency"],
-                            entry["best_1_device"]["us_per_step"]
-                            / (2 * entry["best_2_device"]["us_per_step"]))
+        assert math.isclose(
+            entry["best_two_device_efficiency"],
+            entry["best_1_device"]["us_per_step"] / (2 * entry["best_2_device"]["us_per_step"]),
+        )
         one_core = entry["one_core"]
-        busy = {r["strategy"]: r["devices"]["1"]["cores_busy"] for r in result["results"]
-                if (r["hidden"], r["horizon"]) == (entry["hidden"], entry["horizon"])}
+        busy = {
+            r["strategy"]: r["devices"]["1"]["cores_busy"]
+            for r in result["results"]
+            if (r["hidden"], r["horizon"]) == (entry["hidden"], entry["horizon"])
+        }
         if one_core is None:
             assert min(busy.values()) > 1.3
         else:  # the efficiency taken apart: scaling / threads gain
             assert busy[one_core["strategy"]] <= 1.3 and one_core["threads_gain"] >= 1.0
-            assert math.isclose(entry["best_two_device_efficiency"],
-                                one_core["scaling"] / one_core["threads_gain"])
+            assert math.isclose(
+                entry["best_two_device_efficiency"], one_core["scaling"] / one_core["threads_gain"]
+            )
         auto = entry["auto"]
         assert auto["devices"] == 2
-        assert auto["strategy"] == result["settings"]["auto_strategy"][
-            f"{entry['hidden']}x{entry['horizon']}"]
+        assert (
+            auto["strategy"]
+            == result["settings"]["auto_strategy"][f"{entry['hidden']}x{entry['horizon']}"]
+        )
         if auto["strategy"] in strategies:
             assert auto["over_best"] >= 1.0  # the best is the fastest timed strategy
 
@@ -143,8 +165,10 @@ def test_train_step_one_device_smoke(smoke_results):
         assert "best_2_device" not in entry and "best_two_device_efficiency" not in entry
         assert entry["auto"]["devices"] == 1
         if entry["auto"]["us_per_step"] is not None:
-            assert math.isclose(entry["auto"]["over_best"], entry["auto"]["us_per_step"]
-                                / entry["best_1_device"]["us_per_step"])
+            assert math.isclose(
+                entry["auto"]["over_best"],
+                entry["auto"]["us_per_step"] / entry["best_1_device"]["us_per_step"],
+            )
 
 
 def test_two_devices_smoke(smoke_results):
@@ -153,15 +177,21 @@ def test_two_devices_smoke(smoke_results):
     repeats = result["settings"]["repeats"]
     for row in result["results"]:
         runs, best = row["run_seconds"], row["best_seconds"]
-        assert set(runs) == {"whole", "sharded", "half0_alone", "half1_alone",
-                             "half0_at_once", "half1_at_once"}
-        assert all(len(times) == repeats and all(positive(t) for t in times)
-                   for times in runs.values())
+        assert set(runs) == {
+            "whole",
+            "sharded",
+            "half0_alone",
+            "half1_alone",
+            "half0_at_once",
+            "half1_at_once",
+        }
+        assert all(
+            len(times) == repeats and all(positive(t) for t in times) for times in runs.values()
+        )
         assert best["whole"] == min(runs["whole"]) and best["sharded"] == min(runs["sharded"])
         assert best["halves_in_turn"] == min(runs["half0_alone"]) + min(runs["half1_alone"])
         # The halves at once take as long as the later of the two in their best round.
-        assert best["halves_at_once"] == min(map(max, runs["half0_at_once"],
-                                                 runs["half1_at_once"]))
+        assert best["halves_at_once"] == min(map(max, runs["half0_at_once"], runs["half1_at_once"]))
         assert math.isclose(row["efficiency"], best["whole"] / (2 * best["sharded"]))
         assert math.isclose(math.prod(row["factors"].values()), row["efficiency"])
 
@@ -175,8 +205,14 @@ def test_sweep_smoke(smoke_results):
     assert variants["per_configuration"]["programs"] == result["settings"]["configurations"]
     for variant in variants.values():
         assert variant["experiments"] == result["settings"]["experiments"]
-        for key in ("setup_seconds", "compile_seconds", "run_seconds", "total_seconds",
-                    "experiment_passes_per_second", "end_to_end_experiment_passes_per_second"):
+        for key in (
+            "setup_seconds",
+            "compile_seconds",
+            "run_seconds",
+            "total_seconds",
+            "experiment_passes_per_second",
+            "end_to_end_experiment_passes_per_second",
+        ):
             assert positive(variant[key]), key
         # Not a timing: every variant computes the same sweep as the fused program.
         assert variant["max_abs_difference_vs_fused"]["errors"] < 1e-4
@@ -186,8 +222,11 @@ def test_sweep_smoke(smoke_results):
     assert positive(ratio["run_throughput"]) and positive(ratio["end_to_end_throughput"])
     best = variants[ratio["best_alternative"]]
     assert ratio["run_throughput_each_repeat"] == [
-        b / f for f, b in zip(variants["fused"]["run_seconds_each_repeat"],
-                              best["run_seconds_each_repeat"])]
+        b / f
+        for f, b in zip(
+            variants["fused"]["run_seconds_each_repeat"], best["run_seconds_each_repeat"]
+        )
+    ]
 
 
 def test_sweep_fused_only_smoke(smoke_results):
@@ -206,38 +245,83 @@ def test_evaluation_smoke(smoke_results):
         assert positive(part["compile_seconds"]) and positive(part["seconds"])
         assert len(part["strategies"]) == len(result["settings"]["groups"])
     for part in parts.values():
-        assert math.isclose(part["fraction_of_block"],
-                            part["seconds"] / parts["block"]["seconds"], rel_tol=1e-3)
+        assert math.isclose(
+            part["fraction_of_block"], part["seconds"] / parts["block"]["seconds"], rel_tol=1e-3
+        )
 
 
 def test_evaluation_needs_a_finished_run(tmp_path):
-    proc = subprocess.run([sys.executable, str(BENCHMARKS / "evaluation.py"), "--run",
-                           str(tmp_path / "none"), "--out", str(tmp_path / "out")], cwd=REPO,
-                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(BENCHMARKS / "evaluation.py"),
+            "--run",
+            str(tmp_path / "none"),
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+    )
     assert proc.returncode == 2 and "error:" in proc.stderr
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("script, option", [("scaling", "--repeats"), ("train_step", "--passes"),
-                                            ("sweep", "--seeds"), ("envs", "--numpy-batch")])
+@pytest.mark.parametrize(
+    "script, option",
+    [
+        ("scaling", "--repeats"),
+        ("train_step", "--passes"),
+        ("sweep", "--seeds"),
+        ("envs", "--numpy-batch"),
+    ],
+)
 def test_a_count_below_one_is_refused_before_any_work(script, option, tmp_path):
-    proc = subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), option, "0",
-                           "--out", str(tmp_path / "out")], cwd=REPO, capture_output=True,
-                          text=True, timeout=TIMEOUT_S)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(BENCHMARKS / f"{script}.py"),
+            option,
+            "0",
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+    )
     assert proc.returncode == 2, proc.stderr
     assert f"argument {option}: must be at least 1, got 0" in proc.stderr
     assert not (tmp_path / "out").exists()
 
 
 # Smoke batches: train_step 6 experiments a device, sweep's padded group 4.
-@pytest.mark.parametrize("script, option, strategy", [("train_step", "--strategies", "chunk4+1"),
-                                                      ("sweep", "--padded-strategies", "chunk3+1")])
-def test_a_padded_chunk_that_does_not_divide_is_refused_before_compiling(script, option,
-                                                                         strategy, tmp_path):
-    proc = subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), "--smoke", option,
-                           strategy, "--out", str(tmp_path / "out")], cwd=REPO,
-                          capture_output=True, text=True, timeout=TIMEOUT_S)
-    k = strategy[len("chunk"):-len("+1")]
+@pytest.mark.parametrize(
+    "script, option, strategy",
+    [("train_step", "--strategies", "chunk4+1"), ("sweep", "--padded-strategies", "chunk3+1")],
+)
+def test_a_padded_chunk_that_does_not_divide_is_refused_before_compiling(
+    script, option, strategy, tmp_path
+):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(BENCHMARKS / f"{script}.py"),
+            "--smoke",
+            option,
+            strategy,
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+    )
+    k = strategy[len("chunk") : -len("+1")]
     assert proc.returncode == 2, proc.stderr
     assert f"error: {option}: {strategy}: chunks of {k} do not divide" in proc.stderr
     assert "compiled" not in proc.stdout  # sweep.py reports each variant it compiles
@@ -288,6 +372,12 @@ def test_profile_smoke(smoke_results):
         # The step's dots alone: three forward, one backward (2 flops per multiply-add).
         out = horizon * n_in
         assert row["flops_per_step"] >= 2 * (n_in * hidden + hidden**2 + 2 * hidden * out)
-        for key in ("us_per_step", "flops_per_step", "achieved_gb_s", "stream_gb_s",
-                    "traffic_share", "kernel_share"):
+        for key in (
+            "us_per_step",
+            "flops_per_step",
+            "achieved_gb_s",
+            "stream_gb_s",
+            "traffic_share",
+            "kernel_share",
+        ):
             assert positive(row[key]), key

@@ -39,8 +39,9 @@ def positive(value) -> bool:
 def test_numpy_reference_matches_jaxloc():
     rng = np.random.default_rng(0)
     poses = bench.start_poses(32, rng)
-    got = np.asarray(jax.vmap(sonar.cast, in_axes=(0, None))(jnp.asarray(poses),
-                                                             jnp.asarray(WALLS)))
+    got = np.asarray(
+        jax.vmap(sonar.cast, in_axes=(0, None))(jnp.asarray(poses), jnp.asarray(WALLS))
+    )
     expected = np.stack([bench.numpy_cast(p, WALLS) for p in poses])
     np.testing.assert_allclose(got, expected, atol=1e-4)
     # Noise-free dynamics, including collisions: the same poses and velocities.
@@ -51,10 +52,12 @@ def test_numpy_reference_matches_jaxloc():
     step = jax.jit(sonar.step)
     hits = 0
     for command in rng.choice(6, 300, p=[0.05, 0.5, 0.1, 0.1, 0.125, 0.125]):
-        pose, velocity, readings, collided = bench.numpy_step(rng, pose, velocity, command,
-                                                              WALLS, params, targets)
-        obs, state, jax_collided, _ = step(jax.random.key(0), state, jnp.int32(command),
-                                           jnp.asarray(WALLS), params)
+        pose, velocity, readings, collided = bench.numpy_step(
+            rng, pose, velocity, command, WALLS, params, targets
+        )
+        obs, state, jax_collided, _ = step(
+            jax.random.key(0), state, jnp.int32(command), jnp.asarray(WALLS), params
+        )
         assert bool(jax_collided) == collided
         hits += collided
         np.testing.assert_allclose(np.asarray(state.pose), pose, atol=1e-5)

@@ -23,9 +23,14 @@ TIMEOUT_S = 300
 @pytest.fixture(scope="module")
 def result(tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("scaling")
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--out", str(out)],
-                          cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S,
-                          check=False)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--quick", "--out", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+        check=False,
+    )
     assert proc.returncode == 0, f"scaling --quick failed:\n{proc.stdout}\n{proc.stderr}"
     markdown = (out / "scaling.md").read_text()
     for heading in ("## Batch", "## Log length", "## Hidden size", "## Devices"):
@@ -47,14 +52,21 @@ def test_header(result):
 
 def test_points_have_positive_times(result):
     s = result["settings"]
-    expected = {"batch": s["batches"], "length": s["lengths"], "hidden": s["hiddens"],
-                "devices": [1, 2]}
+    expected = {
+        "batch": s["batches"],
+        "length": s["lengths"],
+        "hidden": s["hiddens"],
+        "devices": [1, 2],
+    }
     for name, sweep in result["sweeps"].items():
-        assert [p[name] for p in sweep["points"]] == \
-            list(expected[name])
+        assert [p[name] for p in sweep["points"]] == list(expected[name])
         for p in sweep["points"]:
-            for key in ("compile_seconds", "first_run_seconds", "seconds_per_pass",
-                        "us_per_experiment_step"):
+            for key in (
+                "compile_seconds",
+                "first_run_seconds",
+                "seconds_per_pass",
+                "us_per_experiment_step",
+            ):
                 assert positive(p[key]), (name, key)
             assert len(p["run_seconds"]) == s["repeats"]
             assert all(positive(t) for t in p["run_seconds"])
@@ -66,9 +78,14 @@ def test_points_have_positive_times(result):
         assert sweep["bend_note"]
 
 
-@pytest.mark.parametrize("name,size", [("batch", lambda p: p["batch"]),
-                                       ("length", lambda p: p["length"] - 1),
-                                       ("hidden", lambda p: p["hidden"])])
+@pytest.mark.parametrize(
+    "name,size",
+    [
+        ("batch", lambda p: p["batch"]),
+        ("length", lambda p: p["length"] - 1),
+        ("hidden", lambda p: p["hidden"]),
+    ],
+)
 def test_ratios_and_bend_follow_the_times(result, name, size):
     points = result["sweeps"][name]["points"]
     x0, t0 = size(points[0]), points[0]["seconds_per_pass"]
@@ -76,8 +93,10 @@ def test_ratios_and_bend_follow_the_times(result, name, size):
     for p, ratio in zip(points, ratios, strict=True):
         assert math.isclose(p["ratio_to_linear"], ratio, rel_tol=1e-9)
     threshold = 1 + result["settings"]["bend_threshold"]
-    bend = next((points[i][name] for i in range(1, len(points))
-                 if ratios[i] > threshold * min(ratios[:i])), None)
+    bend = next(
+        (points[i][name] for i in range(1, len(points)) if ratios[i] > threshold * min(ratios[:i])),
+        None,
+    )
     assert result["sweeps"][name]["bend_at"] == bend
     assert (bend is None) == result["sweeps"][name]["bend_note"].startswith("no bend")
 
@@ -87,7 +106,10 @@ def test_device_efficiency_follows_the_times(result):
     one, two = sweep["points"]
     assert (one["devices"], two["devices"]) == (1, 2)
     assert one["batch"] == two["batch"] == result["settings"]["device_batch"]
-    assert math.isclose(sweep["two_device_efficiency"],
-                        one["seconds_per_pass"] / (2 * two["seconds_per_pass"]), rel_tol=1e-9)
+    assert math.isclose(
+        sweep["two_device_efficiency"],
+        one["seconds_per_pass"] / (2 * two["seconds_per_pass"]),
+        rel_tol=1e-9,
+    )
     # Not a timing: the sharded program trains the same experiments as the unsharded one.
     assert sweep["final_loss_abs_difference"] < 1e-4

@@ -34,8 +34,9 @@ def test_committed_run_matches_its_sweep_file(run):
 
 def test_replacing_results_leaves_the_commit_clean(tmp_path):
     def git(*args) -> str:
-        return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True,
-                              text=True).stdout.strip()
+        return subprocess.run(
+            ["git", *args], cwd=tmp_path, check=True, capture_output=True, text=True
+        ).stdout.strip()
 
     git("init", "-q")
     (tmp_path / "results").mkdir()

@@ -17,15 +17,23 @@ SEEDS = 4
 def write_run(folder: Path, metrics: np.ndarray, names=("test", "control")) -> Path:
     folder.mkdir()
     n_configs = metrics.shape[0] // SEEDS
-    np.savez(folder / "metrics.npz", metrics=metrics, metric_names=np.array(names),
-             passes=np.arange(1, metrics.shape[1] + 1) * 10,
-             config_id=np.repeat(np.arange(n_configs), SEEDS).astype(np.int32))
+    np.savez(
+        folder / "metrics.npz",
+        metrics=metrics,
+        metric_names=np.array(names),
+        passes=np.arange(1, metrics.shape[1] + 1) * 10,
+        config_id=np.repeat(np.arange(n_configs), SEEDS).astype(np.int32),
+    )
     return folder
 
 
 def compare(a: Path, b: Path, out: Path) -> tuple[subprocess.CompletedProcess, dict | None]:
-    proc = subprocess.run([sys.executable, str(SCRIPT), str(a), str(b), "--out", str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), str(a), str(b), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     report = out / "compare_runs.json"
     return proc, json.loads(report.read_text()) if report.exists() else None
 

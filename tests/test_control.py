@@ -28,8 +28,11 @@ def searched_tables(path, size):
 @pytest.mark.parametrize("name", ["original", "overlapping", "edges"])
 def test_path_tables_match_a_search_of_the_path(name):
     # "edges" runs along the border and comes back on itself (a cell visited twice).
-    path = (gw.path_from_runs(((gw.UP, 1), (gw.RIGHT, 31), (gw.DOWN, 31), (gw.UP, 2)))
-            if name == "edges" else gw.make_paths(GP)[name])
+    path = (
+        gw.path_from_runs(((gw.UP, 1), (gw.RIGHT, 31), (gw.DOWN, 31), (gw.UP, 2)))
+        if name == "edges"
+        else gw.make_paths(GP)[name]
+    )
     index_at, near = control.path_tables(jnp.asarray(path), GP.size)
     want_index, want_near = searched_tables(path, GP.size)
     np.testing.assert_array_equal(index_at, want_index)
@@ -50,7 +53,7 @@ def reference_attempt(key, params, world, path, lookahead, max_steps):
         near = np.any(np.max(np.abs(path - np.asarray(pos)), axis=1) <= 1)
         r = gw.sense(key_sense, world, pos, GP)
         h, out = elman.forward(params, jnp.concatenate([r, jax.nn.one_hot(action, 4)]), h)
-        pending = control.shift_and_add(pending, out[:lookahead, gw.N_SENSORS:])
+        pending = control.shift_and_add(pending, out[:lookahead, gw.N_SENSORS :])
         next_action = int(jnp.argmax(pending[0]))
         if not (near and best < last and step < max_steps):
             break
@@ -66,8 +69,11 @@ def test_grid_attempt_matches_the_step_by_step_reference():
     # A network trained briefly on one log: its attempts follow the path for a while and
     # stray at different places, so every way an attempt ends is exercised.
     params = elman.init_params(jax.random.key(1), gw.N_IN, 10, 2)
-    params, _, _ = jax.jit(lambda p: elman.train_passes(
-        p, elman.zeros_like(p), x[None], length[None], 200, lr=0.2, momentum=0.5))(params)
+    params, _, _ = jax.jit(
+        lambda p: elman.train_passes(
+            p, elman.zeros_like(p), x[None], length[None], 200, lr=0.2, momentum=0.5
+        )
+    )(params)
     attempt = jax.jit(lambda k: control.grid_attempt(k, params, world, path, GP, 2, 80))
     distances = []
     for i in range(6):
@@ -122,7 +128,14 @@ def test_sonar_policy_picks_the_command_of_the_lookahead_formula():
         h, out = elman.forward(params, x, h)
         P.append(np.asarray(out).reshape(5, n_in))
         chosen.append(int(action))
-        want.append(int(np.argmax(literal_command_average(
-            np.stack(P), i, lookahead, slice(n_in - sonar.N_COMMANDS, n_in)))))
+        want.append(
+            int(
+                np.argmax(
+                    literal_command_average(
+                        np.stack(P), i, lookahead, slice(n_in - sonar.N_COMMANDS, n_in)
+                    )
+                )
+            )
+        )
     assert chosen == want
     assert len(set(chosen)) >= 2, chosen  # the commands differ, so the check has teeth

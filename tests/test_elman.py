@@ -58,8 +58,9 @@ def test_train_passes_is_train_pass_over_the_logs_in_turn():
     got_p, got_v, got_losses = elman.train_passes(params, velocity, logs, lengths, 3, lr=0.1)
     losses = []
     for p in range(3):
-        params, velocity, loss = elman.train_pass(params, velocity, logs[p % 2], lengths[p % 2],
-                                                  lr=0.1)
+        params, velocity, loss = elman.train_pass(
+            params, velocity, logs[p % 2], lengths[p % 2], lr=0.1
+        )
         losses.append(loss)
     for k in params:
         np.testing.assert_allclose(got_p[k], params[k], rtol=1e-6, atol=1e-7)
@@ -107,7 +108,8 @@ def test_the_step_loop_copies_no_weight_matrix(batch):
     ordered before its update)."""
     n_in, n_hidden, horizon = 4, 6, 5
     params = jax.vmap(lambda k: elman.init_params(k, n_in, n_hidden, horizon))(
-        jax.random.split(jax.random.key(0), batch))
+        jax.random.split(jax.random.key(0), batch)
+    )
     x = jax.random.uniform(jax.random.key(1), (batch, 30, n_in))
     lengths = jnp.full((batch,), 30)
     train = jax.vmap(lambda p, v, x, n: elman.train_pass(p, v, x, n, steps=29))

@@ -38,8 +38,9 @@ def test_world_is_smooth_and_stretched():
     np.testing.assert_allclose(world.min(axis=(0, 1)), 0.0, atol=1e-6)
     np.testing.assert_allclose(world.max(axis=(0, 1)), 1.0, atol=1e-6)
     neighbour = np.abs(np.diff(world, axis=0)).mean()
-    shuffled = np.abs(np.diff(np.random.default_rng(0).permutation(world.reshape(-1, 3)),
-                              axis=0)).mean()
+    shuffled = np.abs(
+        np.diff(np.random.default_rng(0).permutation(world.reshape(-1, 3)), axis=0)
+    ).mean()
     assert neighbour < 0.5 * shuffled  # blurred: neighbours are similar
 
 
@@ -62,14 +63,13 @@ def test_teacher_log_invariants():
     assert abs(length.mean() - 150 / 0.95) < 1.0  # 149 moves at 0.95 success, plus the arrival
     assert length.min() >= 150 and length.max() < GP.max_log_len
     for log, n in zip(x[:20], length[:20]):
-        commands = log[:n - 1, 3:]
+        commands = log[: n - 1, 3:]
         assert np.all(commands.sum(axis=1) == 1) and np.all((commands == 0) | (commands == 1))
         assert np.all(log[n - 1, 3:] == 0)  # arrival: no command
         assert np.all(log[n:] == 0)  # padding
         assert np.all((log[:n, :3] >= 0) & (log[:n, :3] <= 1))
         # every move the path needs is commanded, repeated only after failures
-        needed = np.bincount([gw.direction(a, b) for a, b in zip(path[:-1], path[1:])],
-                             minlength=4)
+        needed = np.bincount([gw.direction(a, b) for a, b in zip(path[:-1], path[1:])], minlength=4)
         commanded = np.bincount(commands.argmax(axis=1), minlength=4)
         assert np.all(commanded >= needed) and commanded.sum() - needed.sum() < 40
 

@@ -18,8 +18,9 @@ ROUTES = hospital.routes()
 
 def box(x0, y0, x1, y1) -> np.ndarray:
     """The four walls `[4, 4]` of the axis-aligned room [x0, x1] x [y0, y1]."""
-    return np.array([(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)],
-                    dtype=np.float32)
+    return np.array(
+        [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)], dtype=np.float32
+    )
 
 
 def box_ray(ox, oy, angle, x0, y0, x1, y1) -> float:
@@ -55,8 +56,13 @@ rays = jax.jit(sonar.ray_distances)
 
 
 def ray(origin, angle, walls) -> float:
-    return float(rays(jnp.array([origin], jnp.float32), jnp.array([angle], jnp.float32),
-                      jnp.asarray(walls, jnp.float32))[0])
+    return float(
+        rays(
+            jnp.array([origin], jnp.float32),
+            jnp.array([angle], jnp.float32),
+            jnp.asarray(walls, jnp.float32),
+        )[0]
+    )
 
 
 # ------------------------------------------------------------------ ray casting
@@ -98,8 +104,7 @@ def test_rays_through_corners_and_segment_ends():
     # Only the two walls meeting at (4, 4): a ray aimed exactly at the corner hits it.
     corner = np.array([[4.0, 0.0, 4.0, 4.0], [4.0, 4.0, 0.0, 4.0]], np.float32)
     assert ray((2.0, 2.0), np.pi / 4, corner) == pytest.approx(2 * np.sqrt(2), abs=1e-5)
-    assert ray((1.0, 3.0), np.arctan2(1.0, 3.0), corner) == pytest.approx(np.sqrt(10),
-                                                                          abs=1e-5)
+    assert ray((1.0, 3.0), np.arctan2(1.0, 3.0), corner) == pytest.approx(np.sqrt(10), abs=1e-5)
     # The free end of a single wall counts; just past it the ray misses.
     post = np.array([[3.0, -1.0, 3.0, 1.0]], np.float32)
     assert ray((0.0, 1.0), 0.0, post) == pytest.approx(3.0, abs=1e-5)
@@ -117,17 +122,20 @@ def test_zero_thickness_wall_is_never_missed():
 
 def test_out_of_range_reads_max_range():
     far = box(-20, -20, 20, 20)
-    np.testing.assert_array_equal(np.asarray(cast(jnp.array([0.0, 0.0, 0.3]), far)),
-                                  sonar.MAX_RANGE)
+    np.testing.assert_array_equal(
+        np.asarray(cast(jnp.array([0.0, 0.0, 0.3]), far)), sonar.MAX_RANGE
+    )
     assert ray((0.0, 0.0), 0.0, box(1, 1, 2, 2)) == sonar.MAX_RANGE  # walls beside the ray
     got = np.asarray(cast(jnp.array([0.0, 0.0, 0.0]), far, 30.0))  # a longer range is honoured
-    np.testing.assert_allclose(got, expected_box_ranges([0, 0, 0], (-20, -20, 20, 20), 30.0),
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        got, expected_box_ranges([0, 0, 0], (-20, -20, 20, 20), 30.0), atol=1e-4
+    )
 
 
 def test_cast_is_jittable_and_vmappable():
-    poses = jnp.asarray(np.random.default_rng(0).uniform([1, 1, -3], [39, 17, 3], (32, 3)),
-                        jnp.float32)
+    poses = jnp.asarray(
+        np.random.default_rng(0).uniform([1, 1, -3], [39, 17, 3], (32, 3)), jnp.float32
+    )
     walls = jnp.asarray(WALLS)
     batch = np.asarray(jax.jit(jax.vmap(sonar.cast, in_axes=(0, None)))(poses, walls))
     single = np.stack([np.asarray(cast(p, walls)) for p in poses])
@@ -247,8 +255,9 @@ def test_random_drives_never_end_inside_a_wall():
     poses = np.concatenate([starts, rng.uniform(-np.pi, np.pi, (batch, 1))], 1)
     keys = jax.random.split(jax.random.key(1), batch)
     walls = jnp.asarray(WALLS)
-    obs, pose, vel, collided, motor = drive_batch(keys, jnp.asarray(poses, jnp.float32),
-                                                   biased_commands(rng, batch, steps), walls, P)
+    obs, pose, vel, collided, motor = drive_batch(
+        keys, jnp.asarray(poses, jnp.float32), biased_commands(rng, batch, steps), walls, P
+    )
     pose, collided, vel = np.asarray(pose), np.asarray(collided), np.asarray(vel)
     clearance = np_wall_distance(pose[..., :2].reshape(-1, 2), WALLS)
     assert clearance.min() >= P.radius - 1e-4
@@ -280,8 +289,9 @@ def test_velocities_respect_acceleration_limits():
     poses = jnp.asarray(np.tile([[20.0, 9.0, 0.0]], (batch, 1)), jnp.float32)
     open_room = jnp.asarray(box(-50, -50, 90, 70))  # nothing to hit
     commands = jnp.asarray(rng.integers(0, 6, (batch, steps)), jnp.int32)
-    *_, vel, collided, _ = drive_batch(jax.random.split(jax.random.key(2), batch), poses,
-                                       commands, open_room, params)
+    *_, vel, collided, _ = drive_batch(
+        jax.random.split(jax.random.key(2), batch), poses, commands, open_room, params
+    )
     assert not np.asarray(collided).any()
     vel = np.concatenate([np.zeros((batch, 1, 2)), np.asarray(vel)], axis=1)
     dv = np.abs(np.diff(vel, axis=1))
@@ -294,10 +304,12 @@ def test_velocities_respect_acceleration_limits():
     assert np.all((vel[:, 1:] >= lo - 1e-6) & (vel[:, 1:] <= hi + 1e-6))
     # Held long enough, each command reaches its target exactly.
     held = jnp.repeat(jnp.arange(6, dtype=jnp.int32)[:, None], 40, axis=1)
-    *_, v_held, _, _ = drive_batch(jax.random.split(jax.random.key(3), 6), poses[:6], held,
-                                   open_room, params)
-    np.testing.assert_allclose(np.asarray(v_held)[:, -1],
-                               np.asarray(sonar.command_targets(params)), atol=1e-6)
+    *_, v_held, _, _ = drive_batch(
+        jax.random.split(jax.random.key(3), 6), poses[:6], held, open_room, params
+    )
+    np.testing.assert_allclose(
+        np.asarray(v_held)[:, -1], np.asarray(sonar.command_targets(params)), atol=1e-6
+    )
 
 
 def test_motion_follows_the_unicycle_model():
@@ -306,16 +318,20 @@ def test_motion_follows_the_unicycle_model():
     state = sonar.SonarState(pose=jnp.array([0.0, 0.0, 0.3]), velocity=jnp.array([0.5, 0.5]))
     _, new, collided, _ = sonar.step(jax.random.key(0), state, sonar.FORWARD_LEFT, room, params)
     mid = 0.3 + 0.5 * 0.5 * 0.1
-    np.testing.assert_allclose(np.asarray(new.pose),
-                               [0.05 * np.cos(mid), 0.05 * np.sin(mid), 0.35], atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(new.pose), [0.05 * np.cos(mid), 0.05 * np.sin(mid), 0.35], atol=1e-6
+    )
     assert not bool(collided)
 
 
 def test_motor_vector_mapping():
-    cases = [((0.0, 0.0), sonar.STOP, [0.0, 0.5]), ((0.5, 0.0), sonar.FORWARD, [1.0, 0.5]),
-             ((0.25, -0.5), sonar.FORWARD_RIGHT, [0.5, 0.0]), ((0.0, 0.5), sonar.TURN_LEFT,
-                                                                [0.0, 1.0]),
-             ((-0.01, 0.7), sonar.TURN_LEFT, [0.0, 1.0])]  # noise beyond the range clips
+    cases = [
+        ((0.0, 0.0), sonar.STOP, [0.0, 0.5]),
+        ((0.5, 0.0), sonar.FORWARD, [1.0, 0.5]),
+        ((0.25, -0.5), sonar.FORWARD_RIGHT, [0.5, 0.0]),
+        ((0.0, 0.5), sonar.TURN_LEFT, [0.0, 1.0]),
+        ((-0.01, 0.7), sonar.TURN_LEFT, [0.0, 1.0]),
+    ]  # noise beyond the range clips
     for velocity, command, scaled in cases:
         m = np.asarray(sonar.motor_vector(jnp.array(velocity), command, P))
         assert m.shape == (8,)
@@ -325,9 +341,14 @@ def test_motor_vector_mapping():
 
 def test_teacher_command_choice():
     pose = jnp.array([0.0, 0.0, 0.0])
-    expected = {(1.0, 0.0): sonar.FORWARD, (1.0, 0.2): sonar.FORWARD_LEFT,
-                (1.0, -0.2): sonar.FORWARD_RIGHT, (0.0, 1.0): sonar.TURN_LEFT,
-                (0.0, -1.0): sonar.TURN_RIGHT, (-1.0, 0.01): sonar.TURN_LEFT}
+    expected = {
+        (1.0, 0.0): sonar.FORWARD,
+        (1.0, 0.2): sonar.FORWARD_LEFT,
+        (1.0, -0.2): sonar.FORWARD_RIGHT,
+        (0.0, 1.0): sonar.TURN_LEFT,
+        (0.0, -1.0): sonar.TURN_RIGHT,
+        (-1.0, 0.01): sonar.TURN_LEFT,
+    }
     for target, command in expected.items():
         assert int(sonar.teacher_command(pose, jnp.array(target), P)) == command, target
 
@@ -339,9 +360,13 @@ def test_teacher_command_choice():
 def teacher_logs():
     keys = jax.random.split(jax.random.key(7), 8)
     walls = jnp.asarray(WALLS)
-    return {name: jax.tree.map(np.asarray, jax.vmap(
-        lambda k, r=route: sonar.teacher_log(k, jnp.asarray(r), walls, P))(keys))
-        for name, route in ROUTES.items()}
+    return {
+        name: jax.tree.map(
+            np.asarray,
+            jax.vmap(lambda k, r=route: sonar.teacher_log(k, jnp.asarray(r), walls, P))(keys),
+        )
+        for name, route in ROUTES.items()
+    }
 
 
 def test_teacher_completes_every_route(teacher_logs):
@@ -382,17 +407,25 @@ def test_gymnax_style_reset_and_step():
     pose = jnp.asarray(hospital.start_pose(ROUTES["training"]))
     obs, state = sonar.reset(jax.random.key(0), pose, walls, P)
     assert obs.shape == (16,) and state.velocity.shape == (2,)
-    obs, state, collided, info = jax.jit(sonar.step)(jax.random.key(1), state,
-                                                     jnp.int32(sonar.FORWARD), walls, P)
+    obs, state, collided, info = jax.jit(sonar.step)(
+        jax.random.key(1), state, jnp.int32(sonar.FORWARD), walls, P
+    )
     assert obs.shape == (16,) and state.pose.shape == (3,) and collided.dtype == jnp.bool_
     assert state.pose.dtype == jnp.float32 and info == {}
 
 
 def test_map_figure_is_written_by_a_module_that_needs_no_jax(tmp_path, teacher_logs):
-    trajectories = {name: [log[:n, :2] for log, n in zip(logs[2][:2], logs[4][:2])]
-                    for name, logs in teacher_logs.items()}
-    path = plot_hospital_map(WALLS, ROUTES, trajectories, tmp_path / "sub" / "map.png",
-                             collisions={"training": np.array([[5.0, 12.5]])})
+    trajectories = {
+        name: [log[:n, :2] for log, n in zip(logs[2][:2], logs[4][:2])]
+        for name, logs in teacher_logs.items()
+    }
+    path = plot_hospital_map(
+        WALLS,
+        ROUTES,
+        trajectories,
+        tmp_path / "sub" / "map.png",
+        collisions={"training": np.array([[5.0, 12.5]])},
+    )
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     code = "import sys, jaxloc.hospital_figure; sys.exit('jax' in sys.modules)"

@@ -18,12 +18,23 @@ from jaxloc import program, sweep
 
 # Six chunks of 400 passes (about a second each): the kill lands well before the end.
 SIX_CHUNKS = TINY_GRID_WORLD.replace("passes = 40", "passes = 2400").replace(
-    "chunk_passes = 20", "chunk_passes = 400")
+    "chunk_passes = 20", "chunk_passes = 400"
+)
 
 
 def sweep_command(cfg, out, *extra):
-    return [sys.executable, "-m", "jaxloc.sweep", "grid_world", "--config", str(cfg),
-            "--out", str(out), "--no-figures", *extra]
+    return [
+        sys.executable,
+        "-m",
+        "jaxloc.sweep",
+        "grid_world",
+        "--config",
+        str(cfg),
+        "--out",
+        str(out),
+        "--no-figures",
+        *extra,
+    ]
 
 
 def checkpoints(out):
@@ -42,8 +53,9 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     print(f"kill point seed {seed}")  # shown when the test fails, to replay that kill point
     rng = random.Random(seed)
     wait_for = rng.randint(1, 3)  # checkpoints written before the kill
-    process = subprocess.Popen(sweep_command(cfg, out), stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        sweep_command(cfg, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.monotonic() + 300
     while len(checkpoints(out)) < wait_for and process.poll() is None:
         assert time.monotonic() < deadline, "the sweep wrote no checkpoint in time"
@@ -55,8 +67,9 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
 
     done = subprocess.run(sweep_command(cfg, out, "--resume"), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"],
-                                  np.load(reference / "metrics.npz")["metrics"])
+    np.testing.assert_array_equal(
+        np.load(out / "metrics.npz")["metrics"], np.load(reference / "metrics.npz")["metrics"]
+    )
     assert sorted(int(p.name) for p in checkpoints(out)) == [4, 5, 6]  # old ones pruned
     # The killed run's record (where it started) stays beside the one that finished.
     provenance = json.loads((out / "provenance.json").read_text())
@@ -92,11 +105,12 @@ def test_ctrl_c_prints_the_command_that_continues(tmp_path, monkeypatch, capsys,
     err = capsys.readouterr().err.strip().splitlines()[-1]
     prefix = "interrupted with 1 of 2 chunks checkpointed: continue with python -m jaxloc.sweep "
     assert err.startswith(prefix), err
-    again = shlex.split(err[len(prefix):])
+    again = shlex.split(err[len(prefix) :])
     assert "--resume" in again and "--force" not in again
     assert sweep.main(again) == 0
-    np.testing.assert_array_equal(np.load(out / "metrics.npz")["metrics"],
-                                  np.load(reference / "metrics.npz")["metrics"])
+    np.testing.assert_array_equal(
+        np.load(out / "metrics.npz")["metrics"], np.load(reference / "metrics.npz")["metrics"]
+    )
     # The provenance keeps the interrupted run's record beside the one that finished it.
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["resumed_from_chunk"] == 1 and provenance["run_seconds"] > 0
@@ -173,14 +187,18 @@ def test_the_interrupt_message_in_each_phase():
     argv = ["grid_world", "--out", "r", "--force"]
     # A resumed run before it restored, or a run stopped before it changed --out.
     assert "nothing was lost; run the same command again" in sweep.interrupted_message(
-        argv, None, 4)
+        argv, None, 4
+    )
     assert sweep.interrupted_message(["grid_world"], 0, 4).endswith(
-        "run the same command with --force to start again")
+        "run the same command with --force to start again"
+    )
     assert sweep.interrupted_message(argv, 0, 4).endswith("run the same command to start again")
     assert sweep.interrupted_message(argv, 3, 4) == (
         "interrupted with 3 of 4 chunks checkpointed: continue with python -m jaxloc.sweep "
-        "grid_world --out r --resume")
+        "grid_world --out r --resume"
+    )
     assert sweep.interrupted_message(["grid_world", "--resume"], 2, 4).endswith(
-        "grid_world --resume")  # not twice
+        "grid_world --resume"
+    )  # not twice
     with pytest.raises(sweep.UsageError):  # so the printed command can drop --force by name
         sweep.parse_args(["grid_world", "--forc"])

@@ -33,10 +33,18 @@ def test_errors_match_literal_definitions(horizon):
     x = rng.uniform(size=(10, 2)).astype(np.float32)
     P = rng.uniform(size=(10, horizon, 2)).astype(np.float32)
     length = 7
-    np.testing.assert_allclose(metrics.offline_prediction_error(P, x, length),
-                               literal_offline(P, x, length), rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(metrics.online_prediction_error(P, x, length),
-                               literal_online(P, x, length), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        metrics.offline_prediction_error(P, x, length),
+        literal_offline(P, x, length),
+        rtol=1e-5,
+        atol=1e-7,
+    )
+    np.testing.assert_allclose(
+        metrics.online_prediction_error(P, x, length),
+        literal_online(P, x, length),
+        rtol=1e-5,
+        atol=1e-7,
+    )
 
 
 @pytest.mark.parametrize("horizon", [1, 3, 5])
@@ -57,8 +65,9 @@ def test_hand_computed_offline_error():
     x = np.array([[0.0], [1.0], [1.0]], np.float32)
     P = np.full((3, 1, 1), 0.5, np.float32)
     np.testing.assert_allclose(metrics.offline_prediction_error(P, x, 3), [0, 0.25, 0.25])
-    assert float(metrics.masked_mean(metrics.offline_prediction_error(P, x, 3), 3)) == \
-        pytest.approx(0.5 / 3)
+    assert float(
+        metrics.masked_mean(metrics.offline_prediction_error(P, x, 3), 3)
+    ) == pytest.approx(0.5 / 3)
 
 
 def test_padded_horizon_ignores_extra_predictions():

@@ -61,10 +61,12 @@ def test_train_pass_matches_jaxloc_over_passes(horizon):
     ref_p, ref_v = ref.as_dtype(params, np.float64), ref.as_dtype(velocity, np.float64)
     lr, momentum = 0.1, 0.5
     for _ in range(3):  # velocity carried from pass to pass on both sides
-        params, velocity, loss = elman.train_pass(params, velocity, jnp.asarray(x), LENGTH,
-                                                  lr=lr, momentum=momentum)
-        ref_p, ref_v, ref_loss = ref.train_pass(ref_p, ref_v, x, LENGTH, lr, momentum,
-                                                dtype=np.float64)
+        params, velocity, loss = elman.train_pass(
+            params, velocity, jnp.asarray(x), LENGTH, lr=lr, momentum=momentum
+        )
+        ref_p, ref_v, ref_loss = ref.train_pass(
+            ref_p, ref_v, x, LENGTH, lr, momentum, dtype=np.float64
+        )
         assert_tree_close(params, ref_p)
         assert_tree_close(velocity, ref_v)
         np.testing.assert_allclose(float(loss), ref_loss, rtol=1e-5)
@@ -107,12 +109,15 @@ def test_predict_log_and_errors_match_jaxloc(horizon):
     p = np.random.default_rng(5).uniform(size=(T_MAX, horizon, N_IN)).astype(np.float32)
     p[:LENGTH] = np.asarray(preds[:LENGTH])
     x64, p64 = x.astype(np.float64), p.astype(np.float64)
-    for jax_fn, ref_fn in [(metrics.offline_prediction_error, ref.offline_prediction_error),
-                           (metrics.online_prediction_error, ref.online_prediction_error)]:
+    for jax_fn, ref_fn in [
+        (metrics.offline_prediction_error, ref.offline_prediction_error),
+        (metrics.online_prediction_error, ref.online_prediction_error),
+    ]:
         want = ref_fn(p64, x64, LENGTH)
         assert want[1:LENGTH].min() > 0.0 and not want[LENGTH:].any()
-        np.testing.assert_allclose(np.asarray(jax_fn(jnp.asarray(p), jnp.asarray(x), LENGTH)),
-                                   want, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(
+            np.asarray(jax_fn(jnp.asarray(p), jnp.asarray(x), LENGTH)), want, rtol=1e-5, atol=1e-7
+        )
 
 
 # --------------------------------------------------------------------------------------
@@ -128,8 +133,9 @@ def test_constants_match_jaxloc():
     np.testing.assert_array_equal(ref.path_from_runs(ref.ORIGINAL_RUNS), paths["original"])
 
 
-def check_teacher_log(x: np.ndarray, length: int, world: np.ndarray, path: np.ndarray,
-                      noiseless: bool):
+def check_teacher_log(
+    x: np.ndarray, length: int, world: np.ndarray, path: np.ndarray, noiseless: bool
+):
     """Shared properties of a teacher log from either implementation."""
     n_sens = ref.N_SENSORS
     assert len(path) <= length <= x.shape[0]
@@ -174,8 +180,7 @@ def test_jaxloc_teacher_log_has_the_same_properties(noise):
     path = grid_world.make_paths(params)["original"]
     world = grid_world.make_world(jax.random.key(0), params)
     x, length = grid_world.teacher_log(jax.random.key(1), world, path, params)
-    check_teacher_log(np.asarray(x), int(length), np.asarray(world), path,
-                      noiseless=noise == 0.0)
+    check_teacher_log(np.asarray(x), int(length), np.asarray(world), path, noiseless=noise == 0.0)
 
 
 def test_time_train_step_reports_a_duration():

@@ -40,13 +40,20 @@ def test_a_shared_trip_count_trains_bit_for_bit_like_each_logs_own():
     velocity = jax.tree.map(lambda p: 0.01 * p, params)  # momentum must be kept, not decayed
     x = jax.vmap(lambda k, n: random_log(k, 40, n))(keys, lengths)
     own = jax.vmap(lambda p, v, x, n: elman.train_pass(p, v, x, n, lr=0.05))(
-        params, velocity, x, lengths)
+        params, velocity, x, lengths
+    )
     shared = jax.vmap(lambda p, v, x, n: elman.train_pass(p, v, x, n, lr=0.05, steps=39))(
-        params, velocity, x, lengths)
+        params, velocity, x, lengths
+    )
     for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(shared)):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
-    one = elman.train_pass(jax.tree.map(lambda a: a[0], params),
-                           jax.tree.map(lambda a: a[0], velocity), x[0], 17, lr=0.05)
+    one = elman.train_pass(
+        jax.tree.map(lambda a: a[0], params),
+        jax.tree.map(lambda a: a[0], velocity),
+        x[0],
+        17,
+        lr=0.05,
+    )
     for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(shared)):
         np.testing.assert_array_equal(a, b[0])
     assert not np.array_equal(shared[0]["w_out"][0], params["w_out"][0])  # it did train
@@ -61,9 +68,9 @@ def test_padded_units_change_nothing():
     x = random_log(jax.random.key(3), 30, 25, n_in)
     for _ in range(3):
         params, velocity, loss = elman.train_pass(params, velocity, x, 25, lr=0.05)
-        big, big_velocity, big_loss = elman.train_pass(big, big_velocity, x, 25, lr=0.05,
-                                                       active_hidden=hidden,
-                                                       active_horizon=horizon)
+        big, big_velocity, big_loss = elman.train_pass(
+            big, big_velocity, x, 25, lr=0.05, active_hidden=hidden, active_horizon=horizon
+        )
     np.testing.assert_allclose(big_loss, loss, rtol=1e-6)
     unpadded = elman.pad_params(params, 9, 4)
     for k in params:
@@ -107,30 +114,39 @@ def test_training_set_error_over_the_first_logs_only():
     params = elman.init_params(key, 7, 6, 3)
     x = jax.random.uniform(jax.random.fold_in(key, 1), (5, 30, 7))
     length = jnp.array([30, 25, 20, 28, 10])
-    each = [sweep_module.mean_offline_error(params, x[i:i + 1], length[i:i + 1])
-            for i in range(5)]
-    np.testing.assert_allclose(sweep_module.mean_offline_error(params, x, length, 3),
-                               np.mean(each[:3]), rtol=1e-6)
-    np.testing.assert_allclose(sweep_module.mean_offline_error(params, x, length),
-                               np.mean(each), rtol=1e-6)
+    each = [
+        sweep_module.mean_offline_error(params, x[i : i + 1], length[i : i + 1]) for i in range(5)
+    ]
+    np.testing.assert_allclose(
+        sweep_module.mean_offline_error(params, x, length, 3), np.mean(each[:3]), rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        sweep_module.mean_offline_error(params, x, length), np.mean(each), rtol=1e-6
+    )
     padded = elman.pad_params(params, 9, 5)
     np.testing.assert_allclose(
         sweep_module.mean_offline_error(padded, x, length, 2, active_hidden=6, horizon=3),
-        np.mean(each[:2]), rtol=1e-5)
+        np.mean(each[:2]),
+        rtol=1e-5,
+    )
     # In blocks of 2 of the 5 logs: the last block runs past the end, and counts none of it.
     for count in (1, 3, 5):
         np.testing.assert_allclose(
             sweep_module.mean_offline_error(params, x, length, count, block=2),
-            np.mean(each[:count]), rtol=1e-6)
+            np.mean(each[:count]),
+            rtol=1e-6,
+        )
 
 
 def test_logs_cut_after_the_longest_give_the_same_errors():
     from jaxloc.experiments import grid_world as sweep_module
 
     cfg = sweep_module.Config()
-    cfg = dataclasses.replace(cfg, sweep=dataclasses.replace(cfg.sweep, seeds=2),
-                              eval=dataclasses.replace(cfg.eval, test_logs=3,
-                                                       overlapping_logs=3, different_logs=3))
+    cfg = dataclasses.replace(
+        cfg,
+        sweep=dataclasses.replace(cfg.sweep, seeds=2),
+        eval=dataclasses.replace(cfg.eval, test_logs=3, overlapping_logs=3, different_logs=3),
+    )
     data = sweep_module.make_data(cfg)
     trimmed = sweep_module.trim_logs(data)
     params = elman.init_params(jax.random.key(2), 7, 6, 3)
@@ -141,6 +157,9 @@ def test_logs_cut_after_the_longest_give_the_same_errors():
         assert np.all(np.asarray(x[:, :, longest:]) == 0)  # only zero rows were cut
         for seed in range(2):
             np.testing.assert_allclose(
-                sweep_module.mean_offline_error(params, trimmed[f"{name}_x"][seed],
-                                                trimmed[f"{name}_len"][seed]),
-                sweep_module.mean_offline_error(params, x[seed], length[seed]), rtol=1e-6)
+                sweep_module.mean_offline_error(
+                    params, trimmed[f"{name}_x"][seed], trimmed[f"{name}_len"][seed]
+                ),
+                sweep_module.mean_offline_error(params, x[seed], length[seed]),
+                rtol=1e-6,
+            )

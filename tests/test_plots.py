@@ -15,8 +15,15 @@ from matplotlib.colors import to_rgb
 from jaxloc import plots, results
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-GRID_NAMES = ("train", "test", "overlapping", "different", "control_distance",
-              "control_completion", "train_loss")
+GRID_NAMES = (
+    "train",
+    "test",
+    "overlapping",
+    "different",
+    "control_distance",
+    "control_completion",
+    "train_loss",
+)
 ALT_NAMES = ("error", "accuracy_1step", "train_loss")
 
 
@@ -41,8 +48,10 @@ def fake_arrays(configurations, names, seeds=3, n_evals=6, rng_seed=0) -> dict:
 
 
 def grid_configurations(horizons=(1, 10), hiddens=(20, 40), logs=(1, 10)) -> list[dict]:
-    return [{"horizon": h, "hidden": n, "train_logs": k}
-            for h, n, k in itertools.product(horizons, hiddens, logs)]
+    return [
+        {"horizon": h, "hidden": n, "train_logs": k}
+        for h, n, k in itertools.product(horizons, hiddens, logs)
+    ]
 
 
 ALT_CONFIGURATIONS = [{"horizon": 1, "hidden": 4}, {"horizon": 9, "hidden": 4}]
@@ -162,8 +171,12 @@ def test_unknown_sweep_is_a_value_error(tmp_path):
 
 
 def test_cli_without_metrics_exits_2(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "jaxloc.plots", "grid_world", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxloc.plots", "grid_world", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "no metrics.npz" in lines[0]
@@ -180,7 +193,8 @@ def test_cli_regenerates_figures(tmp_path, capsys):
 def test_cli_refuses_the_figures_of_another_sweep(tmp_path, capsys):
     write_folder(tmp_path, fake_arrays(ALT_CONFIGURATIONS, ALT_NAMES, seeds=2))
     (tmp_path / "provenance.json").write_text(
-        '{"command": "python -m jaxloc.sweep alternating --out run"}')
+        '{"command": "python -m jaxloc.sweep alternating --out run"}'
+    )
     assert plots.main(["grid_world", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "holds a run of the alternating sweep" in err, err
@@ -189,12 +203,16 @@ def test_cli_refuses_the_figures_of_another_sweep(tmp_path, capsys):
     assert plots.main(["alternating", str(tmp_path)]) == 0
 
 
-@pytest.mark.parametrize("record, sweep", [
-    ('{"sweep": "sonar", "command": "python -m jaxloc.sweep sonar"}', "sonar"),
-    ('{"command": "python -m jaxloc.sweep --quick alternating --out r"}', "alternating"),
-    ('{"command": "python -m jaxloc.sweep sonar --out grid_world"}', None),  # ambiguous
-    ('{"command": "python -m jaxloc.localization"}', None),
-    ("[]", None)])
+@pytest.mark.parametrize(
+    "record, sweep",
+    [
+        ('{"sweep": "sonar", "command": "python -m jaxloc.sweep sonar"}', "sonar"),
+        ('{"command": "python -m jaxloc.sweep --quick alternating --out r"}', "alternating"),
+        ('{"command": "python -m jaxloc.sweep sonar --out grid_world"}', None),  # ambiguous
+        ('{"command": "python -m jaxloc.localization"}', None),
+        ("[]", None),
+    ],
+)
 def test_the_sweep_of_a_folder_comes_from_its_provenance(tmp_path, record, sweep):
     (tmp_path / "provenance.json").write_text(record)
     assert plots.swept_by(tmp_path) == sweep

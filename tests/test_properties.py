@@ -26,12 +26,13 @@ def walk(key, start, actions, move_prob):
 
 
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1),
-       start=st.tuples(st.integers(0, SIZE - 1), st.integers(0, SIZE - 1)),
-       actions=st.lists(st.integers(0, 3), min_size=64, max_size=64),
-       move_prob=st.floats(0.0, 1.0))
-def test_robot_never_leaves_the_grid_and_moves_at_most_one_cell(seed, start, actions,
-                                                                 move_prob):
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    start=st.tuples(st.integers(0, SIZE - 1), st.integers(0, SIZE - 1)),
+    actions=st.lists(st.integers(0, 3), min_size=64, max_size=64),
+    move_prob=st.floats(0.0, 1.0),
+)
+def test_robot_never_leaves_the_grid_and_moves_at_most_one_cell(seed, start, actions, move_prob):
     start = jnp.array(start, jnp.int32)
     positions = np.asarray(walk(jax.random.key(seed), start, jnp.array(actions), move_prob))
     assert positions.min() >= 0 and positions.max() < SIZE

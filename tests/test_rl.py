@@ -36,12 +36,14 @@ def test_q_learning_converges_to_the_closed_form_optimum():
             s = jax.random.randint(k_s, (), 0, 2)  # uniform exploration (off-policy)
             a = jax.random.randint(k_a, (), 0, 2)
             s_next = jnp.asarray(NEXT)[s, a]
-            target = rl.td_target(jnp.asarray(REWARD)[s, a], rl.q_values(q, states[s_next]),
-                                  0.9, jnp.bool_(False))
+            target = rl.td_target(
+                jnp.asarray(REWARD)[s, a], rl.q_values(q, states[s_next]), 0.9, jnp.bool_(False)
+            )
             return rl.q_update(q, velocity, states[s], a, target, 0.02, 0.5), None
 
-        (q, _), _ = jax.lax.scan(step, (q, jax.tree.map(jnp.zeros_like, q)),
-                                 jax.random.split(key, 60_000))
+        (q, _), _ = jax.lax.scan(
+            step, (q, jax.tree.map(jnp.zeros_like, q)), jax.random.split(key, 60_000)
+        )
         return jax.vmap(lambda s: rl.q_values(q, s))(states)
 
     np.testing.assert_allclose(learn(jax.random.key(1)), Q_STAR, atol=0.15)
@@ -49,8 +51,9 @@ def test_q_learning_converges_to_the_closed_form_optimum():
 
 def test_terminal_targets_do_not_bootstrap():
     assert rl.td_target(1.0, jnp.array([5.0, 7.0]), 0.9, jnp.bool_(True)) == 1.0
-    np.testing.assert_allclose(rl.td_target(1.0, jnp.array([5.0, 7.0]), 0.9, jnp.bool_(False)),
-                               1.0 + 0.9 * 7.0)
+    np.testing.assert_allclose(
+        rl.td_target(1.0, jnp.array([5.0, 7.0]), 0.9, jnp.bool_(False)), 1.0 + 0.9 * 7.0
+    )
 
 
 def test_reward_of_a_hand_made_error_trace():
@@ -58,8 +61,7 @@ def test_reward_of_a_hand_made_error_trace():
     reward, ends = rl.prediction_reward(errors, rl.Agent())
     np.testing.assert_array_equal(reward, [1, 1, 0, 0, 0, -1, -1])
     np.testing.assert_array_equal(ends, [0, 0, 0, 0, 0, 1, 1])
-    sonar_like = rl.Agent(good_below=0.03, end_above=0.1875, good=1.0, middle=0.1,
-                          end_reward=0.0)
+    sonar_like = rl.Agent(good_below=0.03, end_above=0.1875, good=1.0, middle=0.1, end_reward=0.0)
     reward, ends = rl.prediction_reward(jnp.array([0.01, 0.05, 0.3]), sonar_like)
     np.testing.assert_allclose(reward, [1.0, 0.1, 0.0])
     np.testing.assert_array_equal(ends, [0, 0, 1])
@@ -88,9 +90,20 @@ def test_an_episode_with_a_known_outcome():
     agent = rl.Agent(end_above=1e9)
 
     def run(max_steps):
-        _, _, stats = rl.grid_episode(jax.random.key(3), q, jax.tree.map(jnp.zeros_like, q),
-                                      net, world, path, gp, agent, best=0, explore=False,
-                                      learn=False, max_steps=max_steps)
+        _, _, stats = rl.grid_episode(
+            jax.random.key(3),
+            q,
+            jax.tree.map(jnp.zeros_like, q),
+            net,
+            world,
+            path,
+            gp,
+            agent,
+            best=0,
+            explore=False,
+            learn=False,
+            max_steps=max_steps,
+        )
         return {k: int(v) for k, v in stats.items()}
 
     assert run(20) == {"distance": 20, "completed": 0, "moved": 20, "steps": 20}
@@ -104,9 +117,20 @@ def test_a_large_error_ends_the_episode_at_once():
     zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
     q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
     # Every prediction is sigmoid(0) = 0.5: the command part alone errs by 4 * 0.25 / 2.
-    _, _, stats = rl.grid_episode(jax.random.key(3), q, jax.tree.map(jnp.zeros_like, q),
-                                  zero_net, world, path, gp, rl.Agent(), best=0, explore=True,
-                                  learn=True, max_steps=50)
+    _, _, stats = rl.grid_episode(
+        jax.random.key(3),
+        q,
+        jax.tree.map(jnp.zeros_like, q),
+        zero_net,
+        world,
+        path,
+        gp,
+        rl.Agent(),
+        best=0,
+        explore=True,
+        learn=True,
+        max_steps=50,
+    )
     assert int(stats["steps"]) == 2
 
 
@@ -115,15 +139,28 @@ def test_an_error_on_the_last_allowed_step_counts_as_ending_the_episode():
     episode allowed 2 steps ends by error, one allowed 1 step or with no limit does not."""
     zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
     q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
-    task = rl.Task(observe=lambda k, env: jnp.zeros(gw.N_IN - gw.N_ACTIONS),
-                   motor=lambda env, action: jax.nn.one_hot(action, gw.N_ACTIONS),
-                   move=lambda k, env, action: env, track=lambda stats, t, old, env: stats,
-                   n_motor=gw.N_ACTIONS)
+    task = rl.Task(
+        observe=lambda k, env: jnp.zeros(gw.N_IN - gw.N_ACTIONS),
+        motor=lambda env, action: jax.nn.one_hot(action, gw.N_ACTIONS),
+        move=lambda k, env, action: env,
+        track=lambda stats, t, old, env: stats,
+        n_motor=gw.N_ACTIONS,
+    )
 
     def run(agent, max_steps):
-        *_, steps, ended = rl.q_episode(jax.random.key(3), q, jax.tree.map(jnp.zeros_like, q),
-                                        zero_net, agent, task, jnp.int32(0), {},
-                                        lambda t: 0.0, False, max_steps)
+        *_, steps, ended = rl.q_episode(
+            jax.random.key(3),
+            q,
+            jax.tree.map(jnp.zeros_like, q),
+            zero_net,
+            agent,
+            task,
+            jnp.int32(0),
+            {},
+            lambda t: 0.0,
+            False,
+            max_steps,
+        )
         return int(steps), bool(ended)
 
     assert run(rl.Agent(), 2) == (2, True)
@@ -132,6 +169,7 @@ def test_an_error_on_the_last_allowed_step_counts_as_ending_the_episode():
 
 
 # --- the grid_world_rl sweep on the networks of a tiny grid-world run ---------------------
+
 
 def tiny_rl_file(source, tmp_path, extra=""):
     text = f"""
@@ -165,8 +203,9 @@ def test_checkpoint_loading_round_trip(source_run):
     for g in groups:
         for i, (cid, seed) in enumerate(zip(g["config_id"], g["seed"])):
             params = {k: jnp.asarray(v[i]) for k, v in g["params"].items()}
-            error = grid_world.mean_offline_error(params, data["test_x"][seed],
-                                                  data["test_len"][seed])
+            error = grid_world.mean_offline_error(
+                params, data["test_x"][seed], data["test_len"][seed]
+            )
             row = np.flatnonzero((saved["config_id"] == cid) & (saved["seed"] == seed))[0]
             np.testing.assert_allclose(error, saved["metrics"][row, -1, test], rtol=1e-5)
 
@@ -176,8 +215,10 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path,
     source_run = tmp_path / "grid" / "run"  # a copy: this test resumes it
     cfg_path = tiny_rl_file(source_run, tmp_path)
     out = tmp_path / "rl"
-    assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out),
-                       "--no-figures"]) == 0
+    assert (
+        sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(out), "--no-figures"])
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["unit"] == "episode" and summary["passes"] == 60
     assert [c["horizon"] for c in summary["configurations"]] == [3] * 4
@@ -186,13 +227,27 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path,
     # The record names the grid-world run the networks came from ...
     provenance = json.loads((out / "provenance.json").read_text())
     source = json.loads((source_run / "provenance.json").read_text())
-    assert provenance["source"] == {"folder": str(source_run.resolve()),
-                                    "git_commit": source["git_commit"],
-                                    "finished": source["finished"]}
+    assert provenance["source"] == {
+        "folder": str(source_run.resolve()),
+        "git_commit": source["git_commit"],
+        "finished": source["finished"],
+    }
     # ... a resume goes on after the source was only resumed (its networks unchanged) ...
     resume = ["--config", str(cfg_path), "--out", str(out), "--resume", "--no-figures"]
-    assert sweep.main(["grid_world", "--config", str(tmp_path / "grid" / "sweep.toml"),
-                       "--out", str(source_run), "--resume", "--no-figures"]) == 0
+    assert (
+        sweep.main(
+            [
+                "grid_world",
+                "--config",
+                str(tmp_path / "grid" / "sweep.toml"),
+                "--out",
+                str(source_run),
+                "--resume",
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
     assert sweep.main(["grid_world_rl", *resume]) == 0
     # ... and refuses to go on from another run.
     provenance = json.loads((out / "provenance.json").read_text())
@@ -210,8 +265,9 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path,
         for chunk in range(3):
             states, values = program.chunk(states, chunk * program.evals_per_chunk)
             chunks.append(np.concatenate(values))
-        np.testing.assert_allclose(np.concatenate(chunks, axis=1), saved["metrics"],
-                                   rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(
+            np.concatenate(chunks, axis=1), saved["metrics"], rtol=1e-6, atol=1e-6
+        )
 
 
 def test_missing_grid_world_results_name_the_command(tmp_path, capsys):
@@ -226,14 +282,17 @@ def test_missing_grid_world_results_name_the_command(tmp_path, capsys):
 def test_the_source_run_is_never_the_output(source_run, tmp_path, capsys):
     cfg_path = tiny_rl_file(source_run, tmp_path)
     before = {p: p.read_bytes() for p in source_run.glob("*") if p.is_file()}
-    assert sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(source_run),
-                       "--force"]) == 2
+    assert (
+        sweep.main(
+            ["grid_world_rl", "--config", str(cfg_path), "--out", str(source_run), "--force"]
+        )
+        == 2
+    )
     assert "is the run this sweep reads" in capsys.readouterr().err
     assert {p: p.read_bytes() for p in source_run.glob("*") if p.is_file()} == before
 
 
-def test_another_sweeps_run_as_source_is_named_and_not_offered_for_replacing(tmp_path,
-                                                                            capsys):
+def test_another_sweeps_run_as_source_is_named_and_not_offered_for_replacing(tmp_path, capsys):
     from jaxloc import config
     from jaxloc.experiments import alternating
 
@@ -243,8 +302,9 @@ def test_another_sweeps_run_as_source_is_named_and_not_offered_for_replacing(tmp
     (other / "config.json").write_text(json.dumps(config.to_dict(cfg)))
     (other / "metrics.npz").write_bytes(b"")
     cfg_path = tiny_rl_file(other, tmp_path)
-    assert sweep.main(["grid_world_rl", "--config", str(cfg_path),
-                       "--out", str(tmp_path / "rl")]) == 2
+    assert (
+        sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(tmp_path / "rl")]) == 2
+    )
     err = capsys.readouterr().err
     assert "holds a run that is not a grid_world run" in err and "--force" not in err, err
 
@@ -252,6 +312,7 @@ def test_another_sweeps_run_as_source_is_named_and_not_offered_for_replacing(tmp
 def test_a_horizon_the_source_lacks_is_refused(source_run, tmp_path, capsys):
     cfg_path = tiny_rl_file(source_run, tmp_path)
     cfg_path.write_text(cfg_path.read_text().replace("horizons = [3]", "horizons = [10]"))
-    assert sweep.main(["grid_world_rl", "--config", str(cfg_path),
-                       "--out", str(tmp_path / "rl")]) == 2
+    assert (
+        sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(tmp_path / "rl")]) == 2
+    )
     assert "source.horizons [10] are not in the grid-world run" in capsys.readouterr().err

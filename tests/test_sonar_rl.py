@@ -32,8 +32,10 @@ max_steps = 50
 
 def test_sonar_q_learning_runs_and_drives_greedily(source_run, tmp_path):
     out = tmp_path / "rl"
-    assert sweep.main(["sonar_rl", "--config", str(rl_file(tmp_path, source_run)),
-                       "--out", str(out)]) == 0
+    assert (
+        sweep.main(["sonar_rl", "--config", str(rl_file(tmp_path, source_run)), "--out", str(out)])
+        == 0
+    )
     saved = np.load(out / "metrics.npz")
     assert saved["metrics"].shape == (2, 2, 4)  # 2 agents, 2 epochs, 4 metrics
     steps = saved["metrics"][:, :, 0]
@@ -50,7 +52,11 @@ def test_sonar_q_learning_runs_and_drives_greedily(source_run, tmp_path):
 
 def test_missing_sonar_run_names_the_command(tmp_path, capsys):
     out = tmp_path / "rl"
-    assert sweep.main(["sonar_rl", "--config", str(rl_file(tmp_path, tmp_path / "none")),
-                       "--out", str(out)]) == 2
+    assert (
+        sweep.main(
+            ["sonar_rl", "--config", str(rl_file(tmp_path, tmp_path / "none")), "--out", str(out)]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "python -m jaxloc.sweep sonar" in err and not out.exists()

@@ -72,19 +72,29 @@ def test_open_loop_replay_without_noise_retraces_the_teacher():
     walls = jnp.asarray(hospital.walls())
     route = jnp.asarray(hospital.routes()["training"])
     _, motor, poses, collisions, length = sonar.teacher_log(jax.random.key(0), route, walls, sp)
-    commands = jnp.argmax(motor[:, -sonar.N_COMMANDS:], axis=1)
+    commands = jnp.argmax(motor[:, -sonar.N_COMMANDS :], axis=1)
     policy, p_state = control.replay_policy(commands, length)
     n = int(length)
     driven, collided, arrived_at = control.sonar_drive(
-        jax.random.key(1), poses[0], walls, sp, commands[0], policy, p_state, route[-1],
-        arrive_radius=0.5, max_steps=n + 50)
+        jax.random.key(1),
+        poses[0],
+        walls,
+        sp,
+        commands[0],
+        policy,
+        p_state,
+        route[-1],
+        arrive_radius=0.5,
+        max_steps=n + 50,
+    )
     # Row t of the log is the pose at t; the drive records the pose after step t, and
     # stops once within the arrival radius.
     arrived = int(arrived_at)
     assert arrived <= n
-    np.testing.assert_allclose(driven[:arrived], poses[1:arrived + 1], atol=1e-4)
-    np.testing.assert_array_equal(driven[arrived:], np.repeat(driven[arrived - 1:arrived],
-                                                              n + 50 - arrived, axis=0))
+    np.testing.assert_allclose(driven[:arrived], poses[1 : arrived + 1], atol=1e-4)
+    np.testing.assert_array_equal(
+        driven[arrived:], np.repeat(driven[arrived - 1 : arrived], n + 50 - arrived, axis=0)
+    )
     assert not bool(collided.any()) and not bool(collisions.any())
 
 
@@ -94,8 +104,9 @@ def test_perturbed_starts_follow_the_spec(tiny):
     starts = sonar_sweep.control_starts(cfg)
     nominal = hospital.start_pose(hospital.routes()["training"])  # facing east
     assert np.all(np.abs(starts[:, 2] - nominal[2]) <= np.deg2rad(4) + 1e-6)
-    assert np.all((starts[:, 0] - nominal[0] >= -0.5 - 1e-5)
-                  & (starts[:, 0] - nominal[0] <= 2.0 + 1e-5))
+    assert np.all(
+        (starts[:, 0] - nominal[0] >= -0.5 - 1e-5) & (starts[:, 0] - nominal[0] <= 2.0 + 1e-5)
+    )
     assert np.all(np.abs(starts[:, 1] - nominal[1]) <= 0.1 + 1e-5)
     np.testing.assert_array_equal(starts, sonar_sweep.control_starts(cfg))  # always the same
 
@@ -132,14 +143,16 @@ def test_cli_writes_control_outcomes_and_figures(tiny, tmp_path):
     for what in ("arrivals", "collisions", "runs_with_collisions", "first_corner_missed"):
         assert first[f"replay_{what}"] == second[f"replay_{what}"]
         assert summary["totals"][f"replay_{what}"] == first[f"replay_{what}"]
-        assert summary["totals"][f"predictive_{what}"] == (first[f"predictive_{what}"]
-                                                           + second[f"predictive_{what}"])
+        assert summary["totals"][f"predictive_{what}"] == (
+            first[f"predictive_{what}"] + second[f"predictive_{what}"]
+        )
     with np.load(out / "control.npz") as f:
         assert f["predictive_poses"].shape == (2, 3, 60, 3)
         # No step ends inside a wall.
         poses = f["predictive_poses"].reshape(-1, 3)
         clearance = jax.vmap(lambda p: sonar.wall_distances(p[:2], jnp.asarray(f["walls"])).min())(
-            jnp.asarray(poses))
+            jnp.asarray(poses)
+        )
         assert float(clearance.min()) >= 0.3 - 1e-4
     for name in ("training_curves", "map", "abstraction", "per_step", "control"):
         assert (out / "figures" / f"{name}.png").is_file()
@@ -184,8 +197,7 @@ def test_keys_come_from_configuration_and_seed(tiny):
         return sonar_sweep.init(spec, {"config_id": config_id, "seed": seed}, plan.data)["params"]
 
     key = jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.sweep.root_seed), 1), 1)
-    expected = elman.init_params(jax.random.fold_in(key, 0), spec.n_in, spec.hidden,
-                                 spec.horizon)
+    expected = elman.init_params(jax.random.fold_in(key, 0), spec.n_in, spec.hidden, spec.horizon)
     for name, value in weights(1, 1).items():
         np.testing.assert_array_equal(value, expected[name])
     for other in ((1, 0), (0, 1)):

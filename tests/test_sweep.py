@@ -50,8 +50,9 @@ def test_strategies_agree(tiny_cfg, reference, strategy):
 
 def test_chunk_size_and_device_count_do_not_matter(tiny_cfg, reference):
     assert len(jax.devices()) == 2
-    one_chunk = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep,
-                                                                        chunk_passes=40))
+    one_chunk = dataclasses.replace(
+        tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, chunk_passes=40)
+    )
     metrics, _ = run_program(one_chunk, "map", devices=jax.devices()[:1])
     np.testing.assert_allclose(metrics, reference[0], rtol=1e-6, atol=1e-6)
 
@@ -88,8 +89,9 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch, capsy
     unreported = []
     gc.collect()  # what earlier tests left behind is reported now, not below
     monkeypatch.setattr(sys, "unraisablehook", unreported.append)
-    steps = sorted((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
-                   key=lambda p: int(p.name))
+    steps = sorted(
+        (p for p in (out / "checkpoints").iterdir() if p.name.isdigit()), key=lambda p: int(p.name)
+    )
     assert [p.name for p in steps] == ["1", "2"]
     for damaged in ("arrays", "everything"):
         for f in steps[-1].rglob("*"):
@@ -124,8 +126,9 @@ def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
     rows = dict(group.rows)
     rows["lr"] = rows["lr"].copy()
     rows["lr"][1] = np.inf  # absurd: this one experiment turns to NaN
-    poisoned = dataclasses.replace(plan, groups=(dataclasses.replace(group, rows=rows),
-                                                 *plan.groups[1:]))
+    poisoned = dataclasses.replace(
+        plan, groups=(dataclasses.replace(group, rows=rows), *plan.groups[1:])
+    )
     program = Program(grid_world, poisoned, ["map"] * len(plan.groups))
     states = program.init()
     chunks = []
@@ -137,9 +140,13 @@ def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
     assert bad.tolist() == [i == 1 for i in range(len(bad))]
     np.testing.assert_allclose(metrics[~bad], reference[0][~bad], rtol=1e-6, atol=1e-6)
     arrays = results.metrics_arrays(
-        metrics, plan.metric_names, plan.eval_every * np.arange(1, plan.n_evals + 1),
+        metrics,
+        plan.metric_names,
+        plan.eval_every * np.arange(1, plan.n_evals + 1),
         np.concatenate([g.rows["config_id"] for g in plan.groups]),
-        np.concatenate([g.rows["seed"] for g in plan.groups]), plan.configurations)
+        np.concatenate([g.rows["seed"] for g in plan.groups]),
+        plan.configurations,
+    )
     summary = results.summarize(arrays)
     culprit = {"config_id": int(group.rows["config_id"][1]), "seed": int(group.rows["seed"][1])}
     assert [{k: f[k] for k in culprit} for f in summary["non_finite"]] == [culprit]
@@ -147,9 +154,11 @@ def test_a_diverging_experiment_is_reported_and_isolated(tiny_cfg, reference):
 
 def test_a_checkpoint_moves_between_device_counts(tiny_cfg):
     # One group of three experiments: padded to four on two devices, not padded on one.
-    odd = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=3),
-                              grid=grid_world.GridSection(horizons=(3,), hidden=(5,),
-                                                          train_logs=(1,)))
+    odd = dataclasses.replace(
+        tiny_cfg,
+        sweep=dataclasses.replace(tiny_cfg.sweep, seeds=3),
+        grid=grid_world.GridSection(horizons=(3,), hidden=(5,), train_logs=(1,)),
+    )
     plan = grid_world.make_plan(odd)
     one = Program(grid_world, plan, ["map"] * len(plan.groups), devices=jax.devices()[:1])
     two = Program(grid_world, plan, ["map"] * len(plan.groups))
@@ -168,16 +177,18 @@ def test_auto_chunks_divide_each_devices_share(tiny_cfg, monkeypatch):
 
     cfg = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=6))
     plan = grid_world.make_plan(cfg)  # groups of 12 experiments: 6 per device on 2 devices
-    state = grid_world.init(plan.groups[-1].static,
-                            jax.tree.map(lambda c: c[0], plan.groups[-1].rows), plan.data)
+    state = grid_world.init(
+        plan.groups[-1].static, jax.tree.map(lambda c: c[0], plan.groups[-1].rows), plan.data
+    )
     state_bytes = sum(leaf.nbytes for leaf in jax.tree.leaves(state))
     monkeypatch.setattr(program, "CPU_CACHE_BUDGET", 4 * state_bytes)  # room for 4
     strategies = program.auto_strategies(grid_world, plan, "cpu", n_devices=2)
     assert strategies[-1] == "chunk3"  # 4 would leave a remainder of 2
     # One device: 6 experiments with 1 training log, then 6 with 2; a chunk of 4 would mix them.
     assert program.auto_strategies(grid_world, plan, "cpu", n_devices=1)[-1] == "chunk3"
-    unsorted = dataclasses.replace(plan, groups=tuple(
-        dataclasses.replace(g, cost_column=None) for g in plan.groups))
+    unsorted = dataclasses.replace(
+        plan, groups=tuple(dataclasses.replace(g, cost_column=None) for g in plan.groups)
+    )
     assert program.auto_strategies(grid_world, unsorted, "cpu", n_devices=1)[-1] == "chunk4"
     assert program.auto_strategies(grid_world, plan, "gpu") == ["vmap"] * len(plan.groups)
 
@@ -186,17 +197,30 @@ def test_auto_pads_batches_of_narrow_networks_to_whole_vectors(tiny_cfg):
     from jaxloc import program
 
     # One group per hidden size of 30 experiments (one training-log count): 15 per device.
-    cfg = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=30),
-                              grid=grid_world.GridSection(horizons=(1,), hidden=(20, 40),
-                                                          train_logs=(1,)))
+    cfg = dataclasses.replace(
+        tiny_cfg,
+        sweep=dataclasses.replace(tiny_cfg.sweep, seeds=30),
+        grid=grid_world.GridSection(horizons=(1,), hidden=(20, 40), train_logs=(1,)),
+    )
     plan = grid_world.make_plan(cfg)
     assert [g.static.hidden for g in plan.groups] == [20, 40]
     assert program.auto_strategies(grid_world, plan, "cpu", n_devices=2) == ["vmap+1", "vmap"]
     assert program.auto_strategies(grid_world, plan, "cpu", n_devices=1) == ["vmap", "chunk15"]
     narrow = plan.groups[0]
     # Up to the next multiple of 8 where that adds at most one copy per 7 experiments.
-    assert [program.vector_padding(narrow, k) for k in (1, 5, 6, 7, 8, 12, 13, 14, 15, 16,
-                                                        17)] == [0, 0, 0, 1, 0, 0, 0, 2, 1, 0, 0]
+    assert [program.vector_padding(narrow, k) for k in (1, 5, 6, 7, 8, 12, 13, 14, 15, 16, 17)] == [
+        0,
+        0,
+        0,
+        1,
+        0,
+        0,
+        0,
+        2,
+        1,
+        0,
+        0,
+    ]
 
 
 def test_padded_chunks_must_divide_each_devices_share(tiny_cfg):

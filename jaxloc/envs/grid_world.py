@@ -31,8 +31,16 @@ START = (1, 1)
 # spiral. "overlapping" follows its first 42 cells, then leaves. "different" shares only
 # the start cell and, from its second step on, keeps at least two cells away.
 PATH_RUNS: dict[str, tuple[tuple[int, int], ...]] = {
-    "original": ((RIGHT, 29), (DOWN, 29), (LEFT, 25), (UP, 20), (RIGHT, 19), (DOWN, 14),
-                 (LEFT, 10), (UP, 3)),
+    "original": (
+        (RIGHT, 29),
+        (DOWN, 29),
+        (LEFT, 25),
+        (UP, 20),
+        (RIGHT, 19),
+        (DOWN, 14),
+        (LEFT, 10),
+        (UP, 3),
+    ),
     "overlapping": ((RIGHT, 29), (DOWN, 12), (LEFT, 4), (DOWN, 15), (LEFT, 18)),
     "different": ((DOWN, 28), (RIGHT, 2), (UP, 21), (RIGHT, 18), (UP, 4), (LEFT, 14)),
     "cross": ((RIGHT, 15), (DOWN, 20), (RIGHT, 5)),
@@ -71,9 +79,7 @@ def _blur_axis(image: jax.Array, kernel: np.ndarray, axis: int) -> jax.Array:
     pad[axis] = (radius, radius)
     padded = jnp.pad(image, pad, mode="reflect")
     n = image.shape[axis]
-    return sum(
-        w * jax.lax.slice_in_dim(padded, i, i + n, axis=axis) for i, w in enumerate(kernel)
-    )
+    return sum(w * jax.lax.slice_in_dim(padded, i, i + n, axis=axis) for i, w in enumerate(kernel))
 
 
 def make_world(key: jax.Array, params: GridWorldParams) -> jax.Array:
@@ -157,8 +163,13 @@ def direction(pos: jax.Array, target: jax.Array) -> jax.Array:
     return jnp.argmax(jnp.all(jnp.asarray(MOVES) == delta[None, :], axis=-1))
 
 
-def teacher_log(key: jax.Array, world: jax.Array, path: jax.Array, params: GridWorldParams,
-                with_index: bool = False):
+def teacher_log(
+    key: jax.Array,
+    world: jax.Array,
+    path: jax.Array,
+    params: GridWorldParams,
+    with_index: bool = False,
+):
     """Teacher traversal of `path` `[N, 2]`: returns `(x [max_log_len, 7], length)`, and
     with `with_index` also the path index of the robot's cell at every step (`[max_log_len]`,
     int32, -1 past `length`).

@@ -25,8 +25,16 @@ DOOR = 1.1
 # its room partitions, and per room the doors as (x centre, "A" and/or "B").
 _MIDDLE_BLOCKS = ((0.0, 12.0), (14.2, 28.0), (30.2, WIDTH))
 _MIDDLE_PARTITIONS = (4.0, 8.0, 18.8, 23.4, 35.1)
-_MIDDLE_DOORS = ((2.0, "AB"), (6.0, "A"), (10.0, "B"), (16.5, "A"), (21.1, "B"),
-                 (25.7, "A"), (32.65, "B"), (37.55, "A"))
+_MIDDLE_DOORS = (
+    (2.0, "AB"),
+    (6.0, "A"),
+    (10.0, "B"),
+    (16.5, "A"),
+    (21.1, "B"),
+    (25.7, "A"),
+    (32.65, "B"),
+    (37.55, "A"),
+)
 _NORTH_ROOM_WIDTH = 4.0  # ten rooms, doors in their middle
 _SOUTH_ROOM_WIDTH = 5.0  # eight rooms, doors in their middle
 
@@ -62,20 +70,28 @@ def _line_with_doors(fixed: float, start: float, end: float, doors, horizontal: 
 
 def walls() -> np.ndarray:
     """All wall segments `[S, 4]` float32 as (x0, y0, x1, y1) in metres."""
-    segs = [(0.0, 0.0, WIDTH, 0.0), (WIDTH, 0.0, WIDTH, HEIGHT),
-            (WIDTH, HEIGHT, 0.0, HEIGHT), (0.0, HEIGHT, 0.0, 0.0)]
+    segs = [
+        (0.0, 0.0, WIDTH, 0.0),
+        (WIDTH, 0.0, WIDTH, HEIGHT),
+        (WIDTH, HEIGHT, 0.0, HEIGHT),
+        (0.0, HEIGHT, 0.0, 0.0),
+    ]
     # North rooms: the wall along corridor A with one door per room, and partitions.
     n_north = int(round(WIDTH / _NORTH_ROOM_WIDTH))
     north_doors = [(i + 0.5) * _NORTH_ROOM_WIDTH for i in range(n_north)]
     segs += _line_with_doors(CORRIDOR_A[1], 0.0, WIDTH, north_doors, horizontal=True)
-    segs += [(i * _NORTH_ROOM_WIDTH, CORRIDOR_A[1], i * _NORTH_ROOM_WIDTH, HEIGHT)
-             for i in range(1, n_north)]
+    segs += [
+        (i * _NORTH_ROOM_WIDTH, CORRIDOR_A[1], i * _NORTH_ROOM_WIDTH, HEIGHT)
+        for i in range(1, n_north)
+    ]
     # South rooms likewise along corridor B.
     n_south = int(round(WIDTH / _SOUTH_ROOM_WIDTH))
     south_doors = [(i + 0.5) * _SOUTH_ROOM_WIDTH for i in range(n_south)]
     segs += _line_with_doors(CORRIDOR_B[0], 0.0, WIDTH, south_doors, horizontal=True)
-    segs += [(i * _SOUTH_ROOM_WIDTH, 0.0, i * _SOUTH_ROOM_WIDTH, CORRIDOR_B[0])
-             for i in range(1, n_south)]
+    segs += [
+        (i * _SOUTH_ROOM_WIDTH, 0.0, i * _SOUTH_ROOM_WIDTH, CORRIDOR_B[0])
+        for i in range(1, n_south)
+    ]
     # Middle blocks: walls along both corridors (with their doors), cross-corridor walls
     # and partitions.
     for x0, x1 in _MIDDLE_BLOCKS:

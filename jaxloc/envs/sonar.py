@@ -26,14 +26,30 @@ N_MOTOR = 2 + N_COMMANDS
 MAX_RANGE = 5.0
 
 # Pioneer sonar ring (protocol §4): (x m, y m, heading deg) in the robot frame, x forward.
-_SONAR_DEG = np.array([
-    (0.147, 0.136, 90), (0.193, 0.119, 50), (0.227, 0.079, 30), (0.245, 0.027, 10),
-    (0.245, -0.027, -10), (0.227, -0.079, -30), (0.193, -0.119, -50), (0.147, -0.136, -90),
-    (-0.144, -0.136, -90), (-0.189, -0.119, -130), (-0.223, -0.079, -150),
-    (-0.241, -0.027, -170), (-0.241, 0.027, 170), (-0.223, 0.079, 150),
-    (-0.189, 0.119, 130), (-0.144, 0.136, 90)], dtype=np.float64)
-SONAR_POSES = np.concatenate([_SONAR_DEG[:, :2], np.deg2rad(_SONAR_DEG[:, 2:])],
-                             axis=1).astype(np.float32)  # [16, 3] (x, y, heading rad)
+_SONAR_DEG = np.array(
+    [
+        (0.147, 0.136, 90),
+        (0.193, 0.119, 50),
+        (0.227, 0.079, 30),
+        (0.245, 0.027, 10),
+        (0.245, -0.027, -10),
+        (0.227, -0.079, -30),
+        (0.193, -0.119, -50),
+        (0.147, -0.136, -90),
+        (-0.144, -0.136, -90),
+        (-0.189, -0.119, -130),
+        (-0.223, -0.079, -150),
+        (-0.241, -0.027, -170),
+        (-0.241, 0.027, 170),
+        (-0.223, 0.079, 150),
+        (-0.189, 0.119, 130),
+        (-0.144, 0.136, 90),
+    ],
+    dtype=np.float64,
+)
+SONAR_POSES = np.concatenate([_SONAR_DEG[:, :2], np.deg2rad(_SONAR_DEG[:, 2:])], axis=1).astype(
+    np.float32
+)  # [16, 3] (x, y, heading rad)
 # A 15-degree cone as three rays: its two edges and its axis.
 CONE_OFFSETS = np.deg2rad(np.array([-7.5, 0.0, 7.5])).astype(np.float32)  # [3]
 # [ours] A ray passing within this distance (m) of a segment end hits it, so corners and
@@ -84,8 +100,9 @@ def command_targets(params: SonarParams) -> jax.Array:
     v, w = params.forward_speed, params.turn_rate
     va, wa = params.arc_speed, params.arc_turn_rate
     rows = ((0.0, 0.0), (v, 0.0), (0.0, w), (0.0, -w), (va, wa), (va, -wa))
-    return jnp.stack([jnp.stack([jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)])
-                      for a, b in rows])
+    return jnp.stack(
+        [jnp.stack([jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)]) for a, b in rows]
+    )
 
 
 def wrap_angle(angle: jax.Array) -> jax.Array:
@@ -122,8 +139,9 @@ def _ray_wall_hit(ox, oy, dx, dy, wall):
     return hit
 
 
-def ray_distances(origins: jax.Array, angles: jax.Array, walls: jax.Array,
-                  max_range: float = MAX_RANGE) -> jax.Array:
+def ray_distances(
+    origins: jax.Array, angles: jax.Array, walls: jax.Array, max_range: float = MAX_RANGE
+) -> jax.Array:
     """Distance along each ray to the nearest wall, at most `max_range`.
 
     `origins` `[R, 2]`, `angles` `[R]`, `walls` `[S, 4]` -> `[R]`. Exact parametric
@@ -193,13 +211,19 @@ def motion_clearance(start: jax.Array, end: jax.Array, walls: jax.Array) -> jax.
     def orient(x0, y0, x1, y1, x, y):
         return _cross(x1 - x0, y1 - y0, x - x0, y - y0)
 
-    crosses = ((orient(px0, py0, px1, py1, ax, ay) * orient(px0, py0, px1, py1, bx, by) < 0)
-               & (orient(ax, ay, bx, by, px0, py0) * orient(ax, ay, bx, by, px1, py1) < 0))
+    crosses = (orient(px0, py0, px1, py1, ax, ay) * orient(px0, py0, px1, py1, bx, by) < 0) & (
+        orient(ax, ay, bx, by, px0, py0) * orient(ax, ay, bx, by, px1, py1) < 0
+    )
     d = jnp.minimum(
-        jnp.minimum(_point_segment_distance(px0, py0, ax, ay, bx, by),
-                    _point_segment_distance(px1, py1, ax, ay, bx, by)),
-        jnp.minimum(_point_segment_distance(ax, ay, px0, py0, px1, py1),
-                    _point_segment_distance(bx, by, px0, py0, px1, py1)))
+        jnp.minimum(
+            _point_segment_distance(px0, py0, ax, ay, bx, by),
+            _point_segment_distance(px1, py1, ax, ay, bx, by),
+        ),
+        jnp.minimum(
+            _point_segment_distance(ax, ay, px0, py0, px1, py1),
+            _point_segment_distance(bx, by, px0, py0, px1, py1),
+        ),
+    )
     return jnp.where(crosses, 0.0, d).min()
 
 
@@ -208,8 +232,9 @@ def motion_clearance(start: jax.Array, end: jax.Array, walls: jax.Array) -> jax.
 # --------------------------------------------------------------------------------------
 
 
-def move(key: jax.Array, state: SonarState, command: jax.Array, walls: jax.Array,
-         params: SonarParams) -> tuple[SonarState, jax.Array]:
+def move(
+    key: jax.Array, state: SonarState, command: jax.Array, walls: jax.Array, params: SonarParams
+) -> tuple[SonarState, jax.Array]:
     """One control period: `(state, collided)`.
 
     The measured velocity moves toward the command's target by at most max acceleration
@@ -226,8 +251,13 @@ def move(key: jax.Array, state: SonarState, command: jax.Array, walls: jax.Array
     v, w = velocity[0], velocity[1]
     x, y, theta = state.pose[0], state.pose[1], state.pose[2]
     mid = theta + 0.5 * w * params.dt
-    pose = jnp.stack([x + v * params.dt * jnp.cos(mid), y + v * params.dt * jnp.sin(mid),
-                      wrap_angle(theta + w * params.dt)])
+    pose = jnp.stack(
+        [
+            x + v * params.dt * jnp.cos(mid),
+            y + v * params.dt * jnp.sin(mid),
+            wrap_angle(theta + w * params.dt),
+        ]
+    )
     collided = motion_clearance(state.pose[:2], pose[:2], walls) < params.radius
     pose = jnp.where(collided, state.pose, pose)
     velocity = jnp.where(collided, jnp.zeros_like(velocity), velocity)
@@ -241,8 +271,9 @@ def reset(key: jax.Array, pose: jax.Array, walls: jax.Array, params: SonarParams
     return sense(key, state.pose, walls, params), state
 
 
-def step(key: jax.Array, state: SonarState, command: jax.Array, walls: jax.Array,
-         params: SonarParams):
+def step(
+    key: jax.Array, state: SonarState, command: jax.Array, walls: jax.Array, params: SonarParams
+):
     """Gymnax-style step: `(readings [16], state, collided, info)`; readings are sensed at
     the new pose. `collided` tells the caller to record the place (the pose is unchanged)."""
     key_move, key_sense = jax.random.split(key)
@@ -266,8 +297,7 @@ def motor_vector(velocity: jax.Array, command: jax.Array, params: SonarParams) -
 # --------------------------------------------------------------------------------------
 
 
-def teacher_command(pose: jax.Array, waypoint_target: jax.Array,
-                    params: SonarParams) -> jax.Array:
+def teacher_command(pose: jax.Array, waypoint_target: jax.Array, params: SonarParams) -> jax.Array:
     """Command (int32) steering `pose` `[3]` toward `waypoint_target` `[2]`: turn in place
     for a large heading error, arc for a moderate one, straight ahead for a small one."""
     delta = waypoint_target - pose[:2]
@@ -276,12 +306,12 @@ def teacher_command(pose: jax.Array, waypoint_target: jax.Array,
     turn = jnp.where(left, TURN_LEFT, TURN_RIGHT)
     arc = jnp.where(left, FORWARD_LEFT, FORWARD_RIGHT)
     size = jnp.abs(error)
-    return jnp.where(size > params.teacher_turn, turn,
-                     jnp.where(size > params.teacher_straight, arc, FORWARD)).astype(jnp.int32)
+    return jnp.where(
+        size > params.teacher_turn, turn, jnp.where(size > params.teacher_straight, arc, FORWARD)
+    ).astype(jnp.int32)
 
 
-def pursuit_point(position: jax.Array, a: jax.Array, b: jax.Array,
-                  lookahead: float) -> jax.Array:
+def pursuit_point(position: jax.Array, a: jax.Array, b: jax.Array, lookahead: float) -> jax.Array:
     """Point `[2]` `lookahead` metres past the projection of `position` onto the segment
     a -> b, capped at b: steering to it pulls the robot back onto the route line."""
     seg = b - a
@@ -297,8 +327,13 @@ def route_start(route: jax.Array) -> jax.Array:
     return jnp.concatenate([route[0], jnp.arctan2(delta[1], delta[0])[None]])
 
 
-def teacher_log(key: jax.Array, route: jax.Array, walls: jax.Array, params: SonarParams,
-                start: jax.Array | None = None):
+def teacher_log(
+    key: jax.Array,
+    route: jax.Array,
+    walls: jax.Array,
+    params: SonarParams,
+    start: jax.Array | None = None,
+):
     """Teacher drive along `route` `[K, 2]` from `start` (default: `route_start(route)`).
 
     Returns `(readings [T, 16], motor [T, 8], poses [T, 3], collisions [T] bool, length)`
@@ -325,8 +360,9 @@ def teacher_log(key: jax.Array, route: jax.Array, walls: jax.Array, params: Sona
         row = (readings, motor, state.pose)
         new_state, collided = move(key_move, state, command, walls, params)
         braking = new_state.velocity[0] ** 2 / (2 * params.max_accel)
-        near = jnp.linalg.norm(new_state.pose[:2] - b) < jnp.maximum(params.teacher_advance,
-                                                                      braking)
+        near = jnp.linalg.norm(new_state.pose[:2] - b) < jnp.maximum(
+            params.teacher_advance, braking
+        )
         index = index + (near & ~complete).astype(jnp.int32)
         row = jax.tree.map(lambda r: jnp.where(done, jnp.zeros_like(r), r), row)
         out = (*row, collided & ~done, ~done)

@@ -6,6 +6,10 @@ run once on the final (host) states, and `EXTRA_FILES`, the files it writes."""
 
 from jaxloc.experiments import alternating, grid_world, grid_world_rl, sonar, sonar_rl
 
-EXPERIMENTS = {"grid_world": grid_world, "alternating": alternating,
-               "grid_world_rl": grid_world_rl, "sonar": sonar,
-               "sonar_rl": sonar_rl}
+EXPERIMENTS = {
+    "grid_world": grid_world,
+    "alternating": alternating,
+    "grid_world_rl": grid_world_rl,
+    "sonar": sonar,
+    "sonar_rl": sonar_rl,
+}

@@ -57,9 +57,11 @@ def validate(cfg: Config) -> None:
         common.check_sizes(f"grid.{name}", getattr(g, name))
     require(s.block > 0, f"sequence.block must be > 0, got {s.block}")
     require(s.length > 1, f"sequence.length must be > 1, got {s.length}")
-    require(max(g.horizons) < s.length,
-            f"grid.horizons: a horizon of {max(g.horizons)} is longer than the sequence "
-            f"({s.length} steps)")
+    require(
+        max(g.horizons) < s.length,
+        f"grid.horizons: a horizon of {max(g.horizons)} is longer than the sequence "
+        f"({s.length} steps)",
+    )
 
 
 def sequence(block: int, length: int) -> jax.Array:
@@ -68,20 +70,36 @@ def sequence(block: int, length: int) -> jax.Array:
 
 
 def configurations(cfg: Config) -> list[dict]:
-    return [{"horizon": n, "hidden": h}
-            for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden)]
+    return [
+        {"horizon": n, "hidden": h}
+        for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden)
+    ]
 
 
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
     confs = configurations(cfg)
-    groups = common.seed_groups(confs, cfg.sweep, cfg.training, lambda c: GroupSpec(
-        hidden=c["hidden"], horizon=c["horizon"], root_seed=cfg.sweep.root_seed,
-        eval_every=cfg.sweep.eval_every))
+    groups = common.seed_groups(
+        confs,
+        cfg.sweep,
+        cfg.training,
+        lambda c: GroupSpec(
+            hidden=c["hidden"],
+            horizon=c["horizon"],
+            root_seed=cfg.sweep.root_seed,
+            eval_every=cfg.sweep.eval_every,
+        ),
+    )
     data = {"x": sequence(cfg.sequence.block, cfg.sequence.length)}
-    return common.Plan(groups=groups, data=data, metric_names=METRICS,
-                       passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
-                       chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
+    return common.Plan(
+        groups=groups,
+        data=data,
+        metric_names=METRICS,
+        passes=cfg.sweep.passes,
+        eval_every=cfg.sweep.eval_every,
+        chunk_passes=cfg.sweep.chunk_passes,
+        configurations=tuple(confs),
+    )
 
 
 def init(spec: GroupSpec, row, data):
@@ -94,12 +112,21 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     length = x.shape[0]
 
     params, velocity, losses = elman.train_passes(
-        state["params"], state["velocity"], x[None], jnp.array([length]), spec.eval_every,
-        lr=row["lr"], momentum=row["momentum"])
+        state["params"],
+        state["velocity"],
+        x[None],
+        jnp.array([length]),
+        spec.eval_every,
+        lr=row["lr"],
+        momentum=row["momentum"],
+    )
     preds, _ = elman.predict_log(params, x, length)
     error = metrics.masked_mean(metrics.offline_prediction_error(preds, x, length), length)
     correct = (preds[:-1, 0, 0] > 0.5) == (x[1:, 0] > 0.5)
     values = jnp.stack([error, correct.mean(), losses.mean()])
-    new_state = {"params": params, "velocity": velocity,
-                 "passes": state["passes"] + spec.eval_every}
+    new_state = {
+        "params": params,
+        "velocity": velocity,
+        "passes": state["passes"] + spec.eval_every,
+    }
     return new_state, values

@@ -108,16 +108,20 @@ class Plan:
         return self.passes // self.eval_every
 
 
-def seed_groups(configurations: list[dict], sweep: SweepSection, training: TrainingSection,
-                make_spec) -> tuple[Group, ...]:
+def seed_groups(
+    configurations: list[dict], sweep: SweepSection, training: TrainingSection, make_spec
+) -> tuple[Group, ...]:
     """One group per `{"horizon", "hidden"}` configuration, its seeds as the rows;
     `make_spec(configuration)` gives the group's static spec."""
     groups = []
     for cid, c in enumerate(configurations):
-        records = [{"config_id": cid, "seed": seed, "lr": training.lr,
-                    "momentum": training.momentum} for seed in range(sweep.seeds)]
-        groups.append(Group(name=f"n{c['horizon']}_h{c['hidden']}", static=make_spec(c),
-                            rows=table(records)))
+        records = [
+            {"config_id": cid, "seed": seed, "lr": training.lr, "momentum": training.momentum}
+            for seed in range(sweep.seeds)
+        ]
+        groups.append(
+            Group(name=f"n{c['horizon']}_h{c['hidden']}", static=make_spec(c), rows=table(records))
+        )
     return tuple(groups)
 
 
@@ -157,19 +161,24 @@ def finished_run_config(folder: Path, sweep_name: str, cls):
                 raise ConfigError("not a table")
             cfg = config_lib.from_dict(cls, saved)
         except ConfigError as err:
-            raise ConfigError(f"{folder} holds a run that is not a {sweep_name} run "
-                              f"({folder / 'config.json'}: {err})") from None
+            raise ConfigError(
+                f"{folder} holds a run that is not a {sweep_name} run "
+                f"({folder / 'config.json'}: {err})"
+            ) from None
     make = make_command(folder, sweep_name, cls, saved)
     if saved is None or not (folder / "checkpoints").is_dir():
         missing = "checkpoints/ is" if saved is not None else "config.json and checkpoints/ are"
         # Committed results come without their checkpoints: rerunning replaces them. A
         # folder without config.json may hold anything: no --force is suggested there.
         force = " --force" if saved is not None else ""
-        raise ConfigError(f"no {sweep_name} run with checkpoints in {folder} ({missing} "
-                          f"missing); make it with: {make}{force}")
+        raise ConfigError(
+            f"no {sweep_name} run with checkpoints in {folder} ({missing} "
+            f"missing); make it with: {make}{force}"
+        )
     if not (folder / "metrics.npz").is_file():
-        raise ConfigError(f"the {sweep_name} run in {folder} is unfinished; finish it with: "
-                          f"{make} --resume")
+        raise ConfigError(
+            f"the {sweep_name} run in {folder} is unfinished; finish it with: {make} --resume"
+        )
     return cfg
 
 
@@ -179,8 +188,11 @@ def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
     config.json), else from the sweep's own file."""
     sweep_file, quick = results.REPO / "sweeps" / f"{sweep_name}.toml", folder.name == "quick"
     if saved is not None:
-        candidates = [(path, q) for path in sorted((results.REPO / "sweeps").glob("*.toml"))
-                      for q in (False, True)]
+        candidates = [
+            (path, q)
+            for path in sorted((results.REPO / "sweeps").glob("*.toml"))
+            for q in (False, True)
+        ]
         for path, q in candidates:
             try:
                 cfg = config_lib.load(path, cls, quick=q)
@@ -216,6 +228,8 @@ def final_states(folder: Path, sweep: SweepSection) -> list:
         store.close()
     n_chunks = sweep.passes // sweep.chunk_passes
     if int(saved["next_chunk"]) != n_chunks:
-        raise ConfigError(f"the newest checkpoint in {folder} is from chunk "
-                          f"{int(saved['next_chunk'])} of {n_chunks}, not the end of the run")
+        raise ConfigError(
+            f"the newest checkpoint in {folder} is from chunk "
+            f"{int(saved['next_chunk'])} of {n_chunks}, not the end of the run"
+        )
     return saved["states"]

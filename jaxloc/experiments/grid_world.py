@@ -23,8 +23,15 @@ from jaxloc.config import ConfigError, require
 from jaxloc.envs import grid_world
 from jaxloc.experiments import common
 
-METRICS = ("train", "test", "overlapping", "different", "control_distance",
-           "control_completion", "train_loss")
+METRICS = (
+    "train",
+    "test",
+    "overlapping",
+    "different",
+    "control_distance",
+    "control_completion",
+    "train_loss",
+)
 EVAL_SETS = ("test", "overlapping", "different")
 
 
@@ -76,9 +83,13 @@ class GroupSpec:
 
 
 def world_params(w: WorldSection) -> grid_world.GridWorldParams:
-    return grid_world.GridWorldParams(size=w.size, max_log_len=w.max_log_len,
-                                      blur_sigma=w.blur_sigma, move_prob=w.move_prob,
-                                      sensor_noise=w.sensor_noise)
+    return grid_world.GridWorldParams(
+        size=w.size,
+        max_log_len=w.max_log_len,
+        blur_sigma=w.blur_sigma,
+        move_prob=w.move_prob,
+        sensor_noise=w.sensor_noise,
+    )
 
 
 def validate(cfg: Config) -> None:
@@ -97,18 +108,30 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"world.size {w.size}: {err}") from None
     logged = ("original", "overlapping", "different")  # the others are only pictured
     shortest = min(logged, key=lambda name: len(paths[name]))
-    require(w.max_log_len >= len(paths["original"]),
-            f"world.max_log_len ({w.max_log_len}) is shorter than the original path "
-            f"({len(paths['original'])} cells)")
-    require(max(g.horizons) < len(paths[shortest]),
-            f"grid.horizons: a horizon of {max(g.horizons)} is longer than the shortest "
-            f"logs (the {shortest} path: {len(paths[shortest])} cells)")
-    for name in ("test_logs", "overlapping_logs", "different_logs", "control_attempts",
-                 "control_max_steps", "control_lookahead"):
+    require(
+        w.max_log_len >= len(paths["original"]),
+        f"world.max_log_len ({w.max_log_len}) is shorter than the original path "
+        f"({len(paths['original'])} cells)",
+    )
+    require(
+        max(g.horizons) < len(paths[shortest]),
+        f"grid.horizons: a horizon of {max(g.horizons)} is longer than the shortest "
+        f"logs (the {shortest} path: {len(paths[shortest])} cells)",
+    )
+    for name in (
+        "test_logs",
+        "overlapping_logs",
+        "different_logs",
+        "control_attempts",
+        "control_max_steps",
+        "control_lookahead",
+    ):
         require(getattr(e, name) > 0, f"eval.{name} must be > 0, got {getattr(e, name)}")
-    require(e.control_lookahead <= min(g.horizons),
-            f"eval.control_lookahead ({e.control_lookahead}) exceeds the smallest horizon "
-            f"({min(g.horizons)})")
+    require(
+        e.control_lookahead <= min(g.horizons),
+        f"eval.control_lookahead ({e.control_lookahead}) exceeds the smallest horizon "
+        f"({min(g.horizons)})",
+    )
 
 
 def configurations(cfg: Config) -> list[dict]:
@@ -124,10 +147,18 @@ def make_data(cfg: Config):
     (`world`; per log set `_x`, `_len` and `_index`, the path index at every step)."""
     gp = world_params(cfg.world)
     paths = grid_world.make_paths(gp)
-    counts = {"train": max(cfg.grid.train_logs), "test": cfg.eval.test_logs,
-              "overlapping": cfg.eval.overlapping_logs, "different": cfg.eval.different_logs}
-    path_of = {"train": "original", "test": "original", "overlapping": "overlapping",
-               "different": "different"}
+    counts = {
+        "train": max(cfg.grid.train_logs),
+        "test": cfg.eval.test_logs,
+        "overlapping": cfg.eval.overlapping_logs,
+        "different": cfg.eval.different_logs,
+    }
+    path_of = {
+        "train": "original",
+        "test": "original",
+        "overlapping": "overlapping",
+        "different": "different",
+    }
 
     def one_seed(seed):
         key_world, key_logs = jax.random.split(common.data_key(cfg.sweep.root_seed, seed))
@@ -137,14 +168,16 @@ def make_data(cfg: Config):
             keys = jax.random.split(jax.random.fold_in(key_logs, i), count)
             path = paths[path_of[name]]
             x, length, index = jax.vmap(
-                lambda k, p=path: grid_world.teacher_log(k, world, p, gp, with_index=True))(keys)
+                lambda k, p=path: grid_world.teacher_log(k, world, p, gp, with_index=True)
+            )(keys)
             data[f"{name}_x"], data[f"{name}_len"], data[f"{name}_index"] = x, length, index
         return data
 
     data = jax.jit(jax.vmap(one_seed))(jnp.arange(cfg.sweep.seeds))
     for name, path in path_of.items():
-        check_complete(cfg.world, name, data[f"{name}_index"], data[f"{name}_len"],
-                       len(paths[path]))
+        check_complete(
+            cfg.world, name, data[f"{name}_index"], data[f"{name}_len"], len(paths[path])
+        )
     return data
 
 
@@ -154,9 +187,12 @@ def check_complete(w: WorldSection, name: str, index, length, path_cells: int) -
     index, length = np.asarray(index), np.asarray(length)
     last = np.take_along_axis(index, np.maximum(length - 1, 0)[..., None], axis=-1)[..., 0]
     cut = int((last != path_cells - 1).sum())
-    require(cut == 0, f"world.max_log_len ({w.max_log_len}) cuts {cut} of {last.size} "
-            f"{name} logs before the end of their path (world.move_prob {w.move_prob}); "
-            "raise it")
+    require(
+        cut == 0,
+        f"world.max_log_len ({w.max_log_len}) cuts {cut} of {last.size} "
+        f"{name} logs before the end of their path (world.move_prob {w.move_prob}); "
+        "raise it",
+    )
 
 
 def trim_logs(data):
@@ -175,10 +211,21 @@ def group_records(cfg: Config) -> list[tuple[tuple[int, int], list[dict]]]:
     """Shape groups in plan order: `((horizon, hidden), one record per experiment)`."""
     confs = configurations(cfg)
     return [
-        ((n, h), [{"config_id": cid, "seed": seed, "train_logs": c["train_logs"],
-                   "lr": cfg.training.lr, "momentum": cfg.training.momentum}
-                  for cid, c in enumerate(confs) if (c["horizon"], c["hidden"]) == (n, h)
-                  for seed in range(cfg.sweep.seeds)])
+        (
+            (n, h),
+            [
+                {
+                    "config_id": cid,
+                    "seed": seed,
+                    "train_logs": c["train_logs"],
+                    "lr": cfg.training.lr,
+                    "momentum": cfg.training.momentum,
+                }
+                for cid, c in enumerate(confs)
+                if (c["horizon"], c["hidden"]) == (n, h)
+                for seed in range(cfg.sweep.seeds)
+            ],
+        )
         for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden)
     ]
 
@@ -188,14 +235,28 @@ def make_plan(cfg: Config) -> common.Plan:
     gp = world_params(cfg.world)
     groups = []
     for (n, h), records in group_records(cfg):
-        spec = GroupSpec(hidden=h, horizon=n, world=gp, eval=cfg.eval,
-                         root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every)
-        groups.append(common.Group(name=f"n{n}_h{h}", static=spec, rows=common.table(records),
-                                   cost_column="train_logs"))
-    return common.Plan(groups=tuple(groups), data=trim_logs(make_data(cfg)), metric_names=METRICS,
-                       passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
-                       chunk_passes=cfg.sweep.chunk_passes,
-                       configurations=tuple(configurations(cfg)))
+        spec = GroupSpec(
+            hidden=h,
+            horizon=n,
+            world=gp,
+            eval=cfg.eval,
+            root_seed=cfg.sweep.root_seed,
+            eval_every=cfg.sweep.eval_every,
+        )
+        groups.append(
+            common.Group(
+                name=f"n{n}_h{h}", static=spec, rows=common.table(records), cost_column="train_logs"
+            )
+        )
+    return common.Plan(
+        groups=tuple(groups),
+        data=trim_logs(make_data(cfg)),
+        metric_names=METRICS,
+        passes=cfg.sweep.passes,
+        eval_every=cfg.sweep.eval_every,
+        chunk_passes=cfg.sweep.chunk_passes,
+        configurations=tuple(configurations(cfg)),
+    )
 
 
 def check_finished_run(folder: Path) -> Config:
@@ -217,9 +278,15 @@ def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
         params = {k: np.asarray(v) for k, v in state["params"].items()}
         if params["w_in"].shape != (len(records), grid_world.N_IN, h):
             raise ConfigError(f"checkpoint in {folder} does not match its config.json")
-        groups.append({"horizon": n, "hidden": h, "params": params,
-                       "config_id": np.array([r["config_id"] for r in records], np.int32),
-                       "seed": np.array([r["seed"] for r in records], np.int32)})
+        groups.append(
+            {
+                "horizon": n,
+                "hidden": h,
+                "params": params,
+                "config_id": np.array([r["config_id"] for r in records], np.int32),
+                "seed": np.array([r["seed"] for r in records], np.int32),
+            }
+        )
     return cfg, groups
 
 
@@ -228,11 +295,11 @@ def init(spec: GroupSpec, row, data):
     return common.init_network(spec.root_seed, row, grid_world.N_IN, spec.hidden, spec.horizon)
 
 
-def mean_offline_error(params, x, length, count=None, active_hidden=None, horizon=None,
-                       block=10):
+def mean_offline_error(params, x, length, count=None, active_hidden=None, horizon=None, block=10):
     """Mean over logs `x [L, T, d]` of each log's mean offline error; with `count` (traced)
     over the first `count` logs only, `block` logs at a time, at a cost that grows with
     `count`, not `L`. `active_hidden` / `horizon` give the true shape of a padded model."""
+
     def one(x_log, n):
         preds, _ = elman.predict_log(params, x_log, n, active_hidden=active_hidden)
         errors = metrics.offline_prediction_error(preds, x_log, n, horizon=horizon)
@@ -248,8 +315,10 @@ def mean_offline_error(params, x, length, count=None, active_hidden=None, horizo
 
     def add_block(b, total):
         first = b * block
-        errors = jax.vmap(one)(jax.lax.dynamic_slice_in_dim(x, first, block),
-                               jax.lax.dynamic_slice_in_dim(length, first, block))
+        errors = jax.vmap(one)(
+            jax.lax.dynamic_slice_in_dim(x, first, block),
+            jax.lax.dynamic_slice_in_dim(length, first, block),
+        )
         counted = first + jnp.arange(block) < count
         return total + jnp.sum(jnp.where(counted, errors, 0.0))
 
@@ -267,19 +336,32 @@ def train(spec: GroupSpec, state, row, seed_data, data):
     """`eval_every` passes of faithful training (cycling through the experiment's
     training logs). Returns `(state, losses [eval_every])`."""
     params, velocity, losses = elman.train_passes(
-        state["params"], state["velocity"], seed_data["train_x"], seed_data["train_len"],
-        spec.eval_every, first_pass=state["passes"], n_logs=row["train_logs"], lr=row["lr"],
-        momentum=row["momentum"], steps=longest_log(data) - 1)
-    return {"params": params, "velocity": velocity,
-            "passes": state["passes"] + spec.eval_every}, losses
+        state["params"],
+        state["velocity"],
+        seed_data["train_x"],
+        seed_data["train_len"],
+        spec.eval_every,
+        first_pass=state["passes"],
+        n_logs=row["train_logs"],
+        lr=row["lr"],
+        momentum=row["momentum"],
+        steps=longest_log(data) - 1,
+    )
+    return {
+        "params": params,
+        "velocity": velocity,
+        "passes": state["passes"] + spec.eval_every,
+    }, losses
 
 
 def offline_errors(params, row, seed_data) -> list:
     """Mean offline error on the experiment's training logs and on each of `EVAL_SETS`."""
-    errors = [mean_offline_error(params, seed_data["train_x"], seed_data["train_len"],
-                                 row["train_logs"])]
-    return errors + [mean_offline_error(params, seed_data[f"{s}_x"], seed_data[f"{s}_len"])
-                     for s in EVAL_SETS]
+    errors = [
+        mean_offline_error(params, seed_data["train_x"], seed_data["train_len"], row["train_logs"])
+    ]
+    return errors + [
+        mean_offline_error(params, seed_data[f"{s}_x"], seed_data[f"{s}_len"]) for s in EVAL_SETS
+    ]
 
 
 def control_scores(spec: GroupSpec, params, row, seed_data, eval_index):
@@ -288,8 +370,15 @@ def control_scores(spec: GroupSpec, params, row, seed_data, eval_index):
     key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
     path = grid_world.make_paths(spec.world)["original"]
     return control.grid_control(
-        jax.random.fold_in(key, 1 + eval_index), params, seed_data["world"], path, spec.world,
-        spec.eval.control_attempts, spec.eval.control_lookahead, spec.eval.control_max_steps)
+        jax.random.fold_in(key, 1 + eval_index),
+        params,
+        seed_data["world"],
+        path,
+        spec.world,
+        spec.eval.control_attempts,
+        spec.eval.control_lookahead,
+        spec.eval.control_max_steps,
+    )
 
 
 def seed_data_of(row, data):
@@ -303,6 +392,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     state, losses = train(spec, state, row, seed_data, data)
     errors = offline_errors(state["params"], row, seed_data)
     distance, completion = control_scores(spec, state["params"], row, seed_data, eval_index)
-    values = jnp.stack(errors + [distance.astype(jnp.float32), completion.astype(jnp.float32),
-                                 losses.mean()])
+    values = jnp.stack(
+        errors + [distance.astype(jnp.float32), completion.astype(jnp.float32), losses.mean()]
+    )
     return state, values

@@ -87,16 +87,25 @@ def validate(cfg: Config) -> None:
     for name in ("greedy_episodes", "root_seed"):
         require(getattr(s, name) >= 0, f"schedule.{name} must be >= 0, got {getattr(s, name)}")
     total = s.training_episodes + s.greedy_episodes
-    require(s.chunk_episodes % s.epoch == 0, f"schedule.chunk_episodes ({s.chunk_episodes}) "
-            f"must be a multiple of schedule.epoch ({s.epoch})")
-    require(total % s.chunk_episodes == 0, f"schedule: training + greedy episodes ({total}) "
-            f"must be a multiple of schedule.chunk_episodes ({s.chunk_episodes})")
+    require(
+        s.chunk_episodes % s.epoch == 0,
+        f"schedule.chunk_episodes ({s.chunk_episodes}) "
+        f"must be a multiple of schedule.epoch ({s.epoch})",
+    )
+    require(
+        total % s.chunk_episodes == 0,
+        f"schedule: training + greedy episodes ({total}) "
+        f"must be a multiple of schedule.chunk_episodes ({s.chunk_episodes})",
+    )
     check_agent(a)
     source = results.source_folder(cfg.source.results)
     source_cfg = source_sweep.check_finished_run(source)
     missing = sorted(set(cfg.source.horizons) - set(source_cfg.grid.horizons))
-    require(not missing, f"source.horizons {missing} are not in the grid-world run in "
-            f"{source} (it has {list(source_cfg.grid.horizons)})")
+    require(
+        not missing,
+        f"source.horizons {missing} are not in the grid-world run in "
+        f"{source} (it has {list(source_cfg.grid.horizons)})",
+    )
 
 
 def check_q_agent(a: QAgentSection) -> None:
@@ -104,15 +113,18 @@ def check_q_agent(a: QAgentSection) -> None:
     require(a.lr > 0, f"agent.lr must be > 0, got {a.lr}")
     require(0 <= a.momentum < 1, f"agent.momentum must be in [0, 1), got {a.momentum}")
     require(0 <= a.discount < 1, f"agent.discount must be in [0, 1), got {a.discount}")
-    require(a.good_below <= a.end_above, f"agent.good_below ({a.good_below}) exceeds "
-            f"agent.end_above ({a.end_above})")
+    require(
+        a.good_below <= a.end_above,
+        f"agent.good_below ({a.good_below}) exceeds agent.end_above ({a.end_above})",
+    )
 
 
 def check_agent(a: AgentSection) -> None:
     check_q_agent(a)
-    require(0 < a.epsilon_min <= a.epsilon_max <= 1,
-            f"agent: need 0 < epsilon_min <= epsilon_max <= 1, got {a.epsilon_min}, "
-            f"{a.epsilon_max}")
+    require(
+        0 < a.epsilon_min <= a.epsilon_max <= 1,
+        f"agent: need 0 < epsilon_min <= epsilon_max <= 1, got {a.epsilon_min}, {a.epsilon_max}",
+    )
 
 
 def agent_params(a: QAgentSection) -> rl.Agent:
@@ -133,29 +145,44 @@ def make_plan(cfg: Config) -> common.Plan:
     for net in networks:
         if net["horizon"] not in cfg.source.horizons:
             continue
-        rows = {"config_id": np.array([new_id[c] for c in net["config_id"]], np.int32),
-                "seed": net["seed"], **{f"net_{k}": v for k, v in net["params"].items()}}
-        spec = GroupSpec(hidden=net["hidden"], horizon=net["horizon"],
-                         q_hidden=cfg.agent.q_hidden, world=gp, schedule=cfg.schedule)
-        groups.append(common.Group(name=f"n{net['horizon']}_h{net['hidden']}", static=spec,
-                                   rows=rows))
+        rows = {
+            "config_id": np.array([new_id[c] for c in net["config_id"]], np.int32),
+            "seed": net["seed"],
+            **{f"net_{k}": v for k, v in net["params"].items()},
+        }
+        spec = GroupSpec(
+            hidden=net["hidden"],
+            horizon=net["horizon"],
+            q_hidden=cfg.agent.q_hidden,
+            world=gp,
+            schedule=cfg.schedule,
+        )
+        groups.append(
+            common.Group(name=f"n{net['horizon']}_h{net['hidden']}", static=spec, rows=rows)
+        )
     worlds = source_sweep.make_data(source_cfg)["world"]
     data = {"world": worlds, "agent": agent_params(cfg.agent)}
     s = cfg.schedule
-    return common.Plan(groups=tuple(groups), data=data, metric_names=METRICS,
-                       passes=s.training_episodes + s.greedy_episodes, eval_every=s.epoch,
-                       chunk_passes=s.chunk_episodes, configurations=confs, unit="episode")
+    return common.Plan(
+        groups=tuple(groups),
+        data=data,
+        metric_names=METRICS,
+        passes=s.training_episodes + s.greedy_episodes,
+        eval_every=s.epoch,
+        chunk_passes=s.chunk_episodes,
+        configurations=confs,
+        unit="episode",
+    )
 
 
 def network(row) -> dict:
-    return {k[len("net_"):]: v for k, v in row.items() if k.startswith("net_")}
+    return {k[len("net_") :]: v for k, v in row.items() if k.startswith("net_")}
 
 
 def init(spec: GroupSpec, row, data):
     """Per-agent state: Q network, its velocity, the best distance so far."""
     key = common.experiment_key(spec.schedule.root_seed, row["config_id"], row["seed"])
-    q = rl.init_q(jax.random.fold_in(key, 0), gw.N_IN + spec.hidden, spec.q_hidden,
-                  gw.N_ACTIONS)
+    q = rl.init_q(jax.random.fold_in(key, 0), gw.N_IN + spec.hidden, spec.q_hidden, gw.N_ACTIONS)
     return {"q": q, "velocity": jax.tree.map(jnp.zeros_like, q), "best": jnp.int32(0)}
 
 
@@ -163,8 +190,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     """One epoch of `spec.schedule.epoch` episodes. Returns `(state, metrics)`, the means
     over the epoch of distance, completion, cells moved and episode length."""
     s = spec.schedule
-    key = jax.random.fold_in(
-        common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
+    key = jax.random.fold_in(common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
     world = data["world"][row["seed"]]
     path = gw.make_paths(spec.world)["original"]
     net = network(row)
@@ -174,14 +200,28 @@ def block(spec: GroupSpec, state, row, data, eval_index):
         episode = eval_index * s.epoch + i
         training = episode < s.training_episodes
         q, velocity, stats = rl.grid_episode(
-            jax.random.fold_in(key, episode), q, velocity, net, world, path, spec.world,
-            data["agent"], best, explore=training, learn=training | s.learn_while_greedy,
-            max_steps=s.max_steps)
+            jax.random.fold_in(key, episode),
+            q,
+            velocity,
+            net,
+            world,
+            path,
+            spec.world,
+            data["agent"],
+            best,
+            explore=training,
+            learn=training | s.learn_while_greedy,
+            max_steps=s.max_steps,
+        )
         best = jnp.where(training, jnp.maximum(best, stats["distance"]), best)
-        values = jnp.stack([stats["distance"].astype(jnp.float32),
-                            stats["completed"].astype(jnp.float32),
-                            stats["moved"].astype(jnp.float32),
-                            stats["steps"].astype(jnp.float32)])
+        values = jnp.stack(
+            [
+                stats["distance"].astype(jnp.float32),
+                stats["completed"].astype(jnp.float32),
+                stats["moved"].astype(jnp.float32),
+                stats["steps"].astype(jnp.float32),
+            ]
+        )
         return (q, velocity, best), values
 
     carry = (state["q"], state["velocity"], state["best"])

@@ -89,9 +89,12 @@ class GroupSpec:
 
 
 def sonar_params(r: RobotSection) -> sonar.SonarParams:
-    return sonar.SonarParams(max_log_len=r.max_log_len, velocity_noise=r.velocity_noise,
-                             angular_velocity_noise=r.angular_velocity_noise,
-                             range_noise=r.range_noise)
+    return sonar.SonarParams(
+        max_log_len=r.max_log_len,
+        velocity_noise=r.velocity_noise,
+        angular_velocity_noise=r.angular_velocity_noise,
+        range_noise=r.range_noise,
+    )
 
 
 def validate(cfg: Config) -> None:
@@ -102,8 +105,11 @@ def validate(cfg: Config) -> None:
     common.check_sizes("grid.hidden", g.hidden)
     for name in ("code", "passes", "eval_every"):
         require(getattr(a, name) > 0, f"abstraction.{name} must be > 0, got {getattr(a, name)}")
-    require(a.passes % a.eval_every == 0, f"abstraction.passes ({a.passes}) must be a "
-            f"multiple of abstraction.eval_every ({a.eval_every})")
+    require(
+        a.passes % a.eval_every == 0,
+        f"abstraction.passes ({a.passes}) must be a "
+        f"multiple of abstraction.eval_every ({a.eval_every})",
+    )
     require(a.lr > 0, f"abstraction.lr must be > 0, got {a.lr}")
     require(0 <= a.momentum < 1, f"abstraction.momentum must be in [0, 1), got {a.momentum}")
     require(r.max_log_len >= 100, f"robot.max_log_len must be >= 100, got {r.max_log_len}")
@@ -111,15 +117,19 @@ def validate(cfg: Config) -> None:
         require(getattr(r, name) >= 0, f"robot.{name} must be >= 0, got {getattr(r, name)}")
     for name in ("starts", "lookahead", "max_steps", "arrive_radius", "corner_radius"):
         require(getattr(c, name) > 0, f"control.{name} must be > 0, got {getattr(c, name)}")
-    require(c.lookahead <= max(g.horizons), f"control.lookahead ({c.lookahead}) exceeds the "
-            f"longest horizon ({max(g.horizons)})")
+    require(
+        c.lookahead <= max(g.horizons),
+        f"control.lookahead ({c.lookahead}) exceeds the longest horizon ({max(g.horizons)})",
+    )
     for name in ("heading_deg", "forward", "back", "sideways"):
         require(getattr(c, name) >= 0, f"control.{name} must be >= 0, got {getattr(c, name)}")
 
 
 def configurations(cfg: Config) -> list[dict]:
-    return [{"horizon": n, "hidden": h}
-            for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden)]
+    return [
+        {"horizon": n, "hidden": h}
+        for n, h in itertools.product(cfg.grid.horizons, cfg.grid.hidden)
+    ]
 
 
 def drive_routes(cfg: Config):
@@ -131,19 +141,29 @@ def drive_routes(cfg: Config):
     out = {}
     for i, name in enumerate(ROUTES):
         route = jnp.asarray(hospital.routes()[name])
-        readings, motor, poses, collisions, length = jax.jit(
-            sonar.teacher_log, static_argnums=3)(jax.random.fold_in(key, i), route, walls, sp)
+        readings, motor, poses, collisions, length = jax.jit(sonar.teacher_log, static_argnums=3)(
+            jax.random.fold_in(key, i), route, walls, sp
+        )
         # A drive that fills the whole log did not reach its STOP: the log would be cut.
-        require(int(length) < cfg.robot.max_log_len,
-                f"robot.max_log_len ({cfg.robot.max_log_len}) is too short for the teacher's "
-                f"drive of the {name} route; raise it")
-        for field, value in (("readings", readings), ("motor", motor), ("poses", poses),
-                             ("collisions", collisions), ("len", length)):
+        require(
+            int(length) < cfg.robot.max_log_len,
+            f"robot.max_log_len ({cfg.robot.max_log_len}) is too short for the teacher's "
+            f"drive of the {name} route; raise it",
+        )
+        for field, value in (
+            ("readings", readings),
+            ("motor", motor),
+            ("poses", poses),
+            ("collisions", collisions),
+            ("len", length),
+        ):
             out[f"{name}_{field}"] = np.asarray(value)
     shortest = min(int(out[f"{name}_len"]) for name in ROUTES)
-    require(max(cfg.grid.horizons) < shortest,
-            f"grid.horizons: a horizon of {max(cfg.grid.horizons)} needs teacher drives "
-            f"longer than that; the shortest has {shortest} steps")
+    require(
+        max(cfg.grid.horizons) < shortest,
+        f"grid.horizons: a horizon of {max(cfg.grid.horizons)} needs teacher drives "
+        f"longer than that; the shortest has {shortest} steps",
+    )
     return out
 
 
@@ -162,8 +182,12 @@ def train_abstraction(cfg: Config, readings, length):
             carry, _ = jax.lax.scan(one, carry, None, length=a.eval_every)
             return carry, autoencoder.log_error(carry[0], readings, length)
 
-        (params, _), curve = jax.lax.scan(block, (params, jax.tree.map(jnp.zeros_like, params)),
-                                          None, length=a.passes // a.eval_every)
+        (params, _), curve = jax.lax.scan(
+            block,
+            (params, jax.tree.map(jnp.zeros_like, params)),
+            None,
+            length=a.passes // a.eval_every,
+        )
         return params, curve
 
     return run(params)
@@ -172,16 +196,19 @@ def train_abstraction(cfg: Config, readings, length):
 def make_data(cfg: Config):
     """Routes, the trained autoencoder and every log's sensorimotor vectors `x`."""
     drives = drive_routes(cfg)
-    ae, curve = train_abstraction(cfg, jnp.asarray(drives["training_readings"]),
-                                  jnp.asarray(drives["training_len"]))
+    ae, curve = train_abstraction(
+        cfg, jnp.asarray(drives["training_readings"]), jnp.asarray(drives["training_len"])
+    )
     data = {"autoencoder": ae, "abstraction_curve": curve}
     for name in ROUTES:
         code = jax.vmap(lambda r: autoencoder.encode(ae, r))(
-            jnp.asarray(drives[f"{name}_readings"]))
+            jnp.asarray(drives[f"{name}_readings"])
+        )
         length = drives[f"{name}_len"]
         valid = (np.arange(cfg.robot.max_log_len) < length)[:, None]
-        data[f"{name}_x"] = jnp.where(valid, jnp.concatenate(
-            [code, jnp.asarray(drives[f"{name}_motor"])], axis=1), 0.0)
+        data[f"{name}_x"] = jnp.where(
+            valid, jnp.concatenate([code, jnp.asarray(drives[f"{name}_motor"])], axis=1), 0.0
+        )
         data[f"{name}_len"] = jnp.asarray(length)
         data[f"{name}_poses"] = jnp.asarray(drives[f"{name}_poses"])
     return data
@@ -190,12 +217,27 @@ def make_data(cfg: Config):
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
     confs = configurations(cfg)
-    groups = common.seed_groups(confs, cfg.sweep, cfg.training, lambda c: GroupSpec(
-        n_in=cfg.abstraction.code + sonar.N_MOTOR, hidden=c["hidden"], horizon=c["horizon"],
-        root_seed=cfg.sweep.root_seed, eval_every=cfg.sweep.eval_every))
-    return common.Plan(groups=groups, data=make_data(cfg), metric_names=METRICS,
-                       passes=cfg.sweep.passes, eval_every=cfg.sweep.eval_every,
-                       chunk_passes=cfg.sweep.chunk_passes, configurations=tuple(confs))
+    groups = common.seed_groups(
+        confs,
+        cfg.sweep,
+        cfg.training,
+        lambda c: GroupSpec(
+            n_in=cfg.abstraction.code + sonar.N_MOTOR,
+            hidden=c["hidden"],
+            horizon=c["horizon"],
+            root_seed=cfg.sweep.root_seed,
+            eval_every=cfg.sweep.eval_every,
+        ),
+    )
+    return common.Plan(
+        groups=groups,
+        data=make_data(cfg),
+        metric_names=METRICS,
+        passes=cfg.sweep.passes,
+        eval_every=cfg.sweep.eval_every,
+        chunk_passes=cfg.sweep.chunk_passes,
+        configurations=tuple(confs),
+    )
 
 
 def check_finished_run(folder: Path) -> Config:
@@ -209,8 +251,9 @@ def trained_networks(folder: Path, horizon: int, hidden: int) -> tuple[Config, d
     confs = configurations(cfg)
     wanted = {"horizon": horizon, "hidden": hidden}
     if wanted not in confs:
-        raise ConfigError(f"the sonar run in {folder} has no {horizon}-step {hidden}-hidden "
-                          "networks")
+        raise ConfigError(
+            f"the sonar run in {folder} has no {horizon}-step {hidden}-hidden networks"
+        )
     state = common.final_states(folder, cfg.sweep)[confs.index(wanted)]
     return cfg, {k: np.asarray(v) for k, v in state["params"].items()}
 
@@ -227,15 +270,23 @@ def offline_error(params, x, length):
 def block(spec: GroupSpec, state, row, data, eval_index):
     """Train `eval_every` passes over the training log, then the offline errors."""
     params, velocity, losses = elman.train_passes(
-        state["params"], state["velocity"], data["training_x"][None],
-        data["training_len"][None], spec.eval_every, lr=row["lr"], momentum=row["momentum"])
+        state["params"],
+        state["velocity"],
+        data["training_x"][None],
+        data["training_len"][None],
+        spec.eval_every,
+        lr=row["lr"],
+        momentum=row["momentum"],
+    )
     passes = state["passes"] + spec.eval_every
-    values = jnp.stack([offline_error(params, data[f"{r}_x"], data[f"{r}_len"])
-                        for r in ROUTES] + [losses.mean()])
+    values = jnp.stack(
+        [offline_error(params, data[f"{r}_x"], data[f"{r}_len"]) for r in ROUTES] + [losses.mean()]
+    )
     return {"params": params, "velocity": velocity, "passes": passes}, values
 
 
 # --- after training: online error and control -------------------------------------------
+
 
 def perturbed_starts(c: ControlSection, key, n: int, nominal=None) -> jax.Array:
     """`[n, 3]` poses around `nominal` (default: the training route's start; protocol §4):
@@ -259,8 +310,9 @@ def control_starts(cfg: Config) -> np.ndarray:
     return np.asarray(perturbed_starts(cfg.control, key, cfg.control.starts))
 
 
-def control_outcomes(cfg: Config, data, params, methods=("replay", "predictive")
-                     ) -> dict[str, np.ndarray]:
+def control_outcomes(
+    cfg: Config, data, params, methods=("replay", "predictive")
+) -> dict[str, np.ndarray]:
     """Replay and/or predictive control of one network from every perturbed start (replay
     does not use the network: `params` may then be None)."""
     c = cfg.control
@@ -269,7 +321,7 @@ def control_outcomes(cfg: Config, data, params, methods=("replay", "predictive")
     route = hospital.routes()["training"]
     goal = jnp.asarray(route[-1])
     second_leg = jnp.asarray(0.5 * (route[1] + route[2]))
-    commands = jnp.argmax(data["training_x"][:, -sonar.N_COMMANDS:], axis=1)
+    commands = jnp.argmax(data["training_x"][:, -sonar.N_COMMANDS :], axis=1)
     first = commands[0]
     key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), 300)
     starts = jnp.asarray(control_starts(cfg))
@@ -278,17 +330,21 @@ def control_outcomes(cfg: Config, data, params, methods=("replay", "predictive")
         return autoencoder.encode(data["autoencoder"], readings)
 
     def drive(policy, p_state, start, k):
-        return control.sonar_drive(k, start, walls, sp, first, policy, p_state, goal,
-                                   c.arrive_radius, c.max_steps)
+        return control.sonar_drive(
+            k, start, walls, sp, first, policy, p_state, goal, c.arrive_radius, c.max_steps
+        )
 
     keys = jax.random.split(key, c.starts)
     out = {}
     for name in methods:
-        policy, p_init = (control.replay_policy(commands, data["training_len"])
-                          if name == "replay" else
-                          control.predictive_policy(params, encoder, sp, c.lookahead))
-        poses, collided, arrived_at = jax.jit(jax.vmap(
-            lambda s, k, policy=policy, p_init=p_init: drive(policy, p_init, s, k)))(starts, keys)
+        policy, p_init = (
+            control.replay_policy(commands, data["training_len"])
+            if name == "replay"
+            else control.predictive_policy(params, encoder, sp, c.lookahead)
+        )
+        poses, collided, arrived_at = jax.jit(
+            jax.vmap(lambda s, k, policy=policy, p_init=p_init: drive(policy, p_init, s, k))
+        )(starts, keys)
         near_leg = jnp.linalg.norm(poses[..., :2] - second_leg[None, None, :], axis=-1)
         out[f"{name}_poses"] = np.asarray(poses)
         out[f"{name}_collided"] = np.asarray(collided)
@@ -303,9 +359,11 @@ def online_errors(data, params) -> dict[str, np.ndarray]:
     for r in ROUTES:
         preds, _ = elman.predict_log(params, data[f"{r}_x"], data[f"{r}_len"])
         out[f"online_{r}"] = np.asarray(
-            metrics.online_prediction_error(preds, data[f"{r}_x"], data[f"{r}_len"]))
+            metrics.online_prediction_error(preds, data[f"{r}_x"], data[f"{r}_len"])
+        )
         out[f"offline_{r}"] = np.asarray(
-            metrics.offline_prediction_error(preds, data[f"{r}_x"], data[f"{r}_len"]))
+            metrics.offline_prediction_error(preds, data[f"{r}_x"], data[f"{r}_len"])
+        )
     return out
 
 
@@ -313,8 +371,9 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
     """Control and per-step errors of every longest-horizon, largest network; writes
     `control.npz` (with the per-step errors) and `control.json` into `out`."""
     n, h = max(cfg.grid.horizons), max(cfg.grid.hidden)
-    index = next(i for i, g in enumerate(plan.groups) if (g.static.horizon, g.static.hidden)
-                 == (n, h))
+    index = next(
+        i for i, g in enumerate(plan.groups) if (g.static.horizon, g.static.hidden) == (n, h)
+    )
     params_all = states[index]["params"]
     data = plan.data
     arrays, summary = {}, {"network": {"horizon": n, "hidden": h}, "per_seed": []}
@@ -326,17 +385,26 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
         for k, v in {**outcome, **errors}.items():
             arrays.setdefault(k, []).append(v)
         lengths = {r: int(data[f"{r}_len"]) for r in ROUTES}
-        summary["per_seed"].append({
-            "seed": seed,
-            **{f"{m}_{what}": int(v) for m in ("replay", "predictive") for what, v in (
-                ("arrivals", (outcome[f"{m}_arrived_at"] < cfg.control.max_steps).sum()),
-                ("collisions", outcome[f"{m}_collided"].sum()),
-                ("runs_with_collisions", outcome[f"{m}_collided"].any(axis=1).sum()),
-                ("first_corner_missed", outcome[f"{m}_corner_missed"].sum()))},
-            **{f"online_total_{r}": float(errors[f"online_{r}"].sum()) for r in ROUTES},
-            **{f"online_mean_{r}": float(errors[f"online_{r}"].sum() / lengths[r])
-               for r in ROUTES},
-        })
+        summary["per_seed"].append(
+            {
+                "seed": seed,
+                **{
+                    f"{m}_{what}": int(v)
+                    for m in ("replay", "predictive")
+                    for what, v in (
+                        ("arrivals", (outcome[f"{m}_arrived_at"] < cfg.control.max_steps).sum()),
+                        ("collisions", outcome[f"{m}_collided"].sum()),
+                        ("runs_with_collisions", outcome[f"{m}_collided"].any(axis=1).sum()),
+                        ("first_corner_missed", outcome[f"{m}_corner_missed"].sum()),
+                    )
+                },
+                **{f"online_total_{r}": float(errors[f"online_{r}"].sum()) for r in ROUTES},
+                **{
+                    f"online_mean_{r}": float(errors[f"online_{r}"].sum() / lengths[r])
+                    for r in ROUTES
+                },
+            }
+        )
     stacked = {k: np.stack(v) for k, v in arrays.items()}
     for r in ROUTES:
         stacked[f"{r}_len"] = np.asarray(data[f"{r}_len"])
@@ -350,9 +418,11 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
     summary["starts"], summary["lookahead"] = cfg.control.starts, cfg.control.lookahead
     per_seed = summary["per_seed"]
     # Replay's counts are those of one set of runs, repeated in every seed's entry.
-    summary["totals"] = {k: per_seed[0][k] if k.startswith("replay") else
-                         sum(s[k] for s in per_seed) for k in per_seed[0]
-                         if k.endswith(("arrivals", "collisions", "first_corner_missed"))}
+    summary["totals"] = {
+        k: per_seed[0][k] if k.startswith("replay") else sum(s[k] for s in per_seed)
+        for k in per_seed[0]
+        if k.endswith(("arrivals", "collisions", "first_corner_missed"))
+    }
     summary["abstraction_final_error"] = float(np.asarray(data["abstraction_curve"])[-1])
     results.atomic_write_npz(out / "control.npz", **stacked)
     results.atomic_write_json(out / "control.json", summary)

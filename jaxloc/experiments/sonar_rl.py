@@ -75,13 +75,20 @@ def validate(cfg: Config) -> None:
     for name in ("episodes", "epoch", "chunk_episodes", "max_steps"):
         require(getattr(s, name) > 0, f"schedule.{name} must be > 0, got {getattr(s, name)}")
     require(s.root_seed >= 0, f"schedule.root_seed must be >= 0, got {s.root_seed}")
-    require(s.chunk_episodes % s.epoch == 0, f"schedule.chunk_episodes ({s.chunk_episodes}) "
-            f"must be a multiple of schedule.epoch ({s.epoch})")
-    require(s.episodes % s.chunk_episodes == 0, f"schedule.episodes ({s.episodes}) must be a "
-            f"multiple of schedule.chunk_episodes ({s.chunk_episodes})")
+    require(
+        s.chunk_episodes % s.epoch == 0,
+        f"schedule.chunk_episodes ({s.chunk_episodes}) "
+        f"must be a multiple of schedule.epoch ({s.epoch})",
+    )
+    require(
+        s.episodes % s.chunk_episodes == 0,
+        f"schedule.episodes ({s.episodes}) must be a "
+        f"multiple of schedule.chunk_episodes ({s.chunk_episodes})",
+    )
     grid_world_rl.check_q_agent(cfg.agent)
-    require(0 <= cfg.agent.epsilon <= 1, f"agent.epsilon must be in [0, 1], got "
-            f"{cfg.agent.epsilon}")
+    require(
+        0 <= cfg.agent.epsilon <= 1, f"agent.epsilon must be in [0, 1], got {cfg.agent.epsilon}"
+    )
     source_sweep.check_finished_run(results.source_folder(cfg.source.results))
 
 
@@ -92,22 +99,40 @@ def make_plan(cfg: Config) -> common.Plan:
     n, h = max(source_cfg.grid.horizons), max(source_cfg.grid.hidden)
     _, params = source_sweep.trained_networks(source, n, h)
     seeds = params["w_in"].shape[0]
-    rows = {"config_id": np.zeros(seeds, np.int32), "seed": np.arange(seeds, dtype=np.int32),
-            **{f"net_{k}": v for k, v in params.items()}}
+    rows = {
+        "config_id": np.zeros(seeds, np.int32),
+        "seed": np.arange(seeds, dtype=np.int32),
+        **{f"net_{k}": v for k, v in params.items()},
+    }
     source_data = source_sweep.make_data(source_cfg)
-    data = {"autoencoder": source_data["autoencoder"], "walls": jnp.asarray(hospital.walls()),
-            "goal": jnp.asarray(hospital.routes()["training"][-1]),
-            "sonar": source_sweep.sonar_params(source_cfg.robot),
-            "agent": grid_world_rl.agent_params(cfg.agent),
-            "epsilon": jnp.float32(cfg.agent.epsilon),
-            "starts": jnp.asarray(source_sweep.control_starts(source_cfg))}
-    spec = GroupSpec(hidden=h, q_hidden=cfg.agent.q_hidden, schedule=cfg.schedule,
-                     control=source_cfg.control, robot=source_cfg.robot)
+    data = {
+        "autoencoder": source_data["autoencoder"],
+        "walls": jnp.asarray(hospital.walls()),
+        "goal": jnp.asarray(hospital.routes()["training"][-1]),
+        "sonar": source_sweep.sonar_params(source_cfg.robot),
+        "agent": grid_world_rl.agent_params(cfg.agent),
+        "epsilon": jnp.float32(cfg.agent.epsilon),
+        "starts": jnp.asarray(source_sweep.control_starts(source_cfg)),
+    }
+    spec = GroupSpec(
+        hidden=h,
+        q_hidden=cfg.agent.q_hidden,
+        schedule=cfg.schedule,
+        control=source_cfg.control,
+        robot=source_cfg.robot,
+    )
     group = common.Group(name=f"n{n}_h{h}", static=spec, rows=rows)
     s = cfg.schedule
-    return common.Plan(groups=(group,), data=data, metric_names=METRICS, passes=s.episodes,
-                       eval_every=s.epoch, chunk_passes=s.chunk_episodes,
-                       configurations=({"horizon": n, "hidden": h},), unit="episode")
+    return common.Plan(
+        groups=(group,),
+        data=data,
+        metric_names=METRICS,
+        passes=s.episodes,
+        eval_every=s.epoch,
+        chunk_passes=s.chunk_episodes,
+        configurations=({"horizon": n, "hidden": h},),
+        unit="episode",
+    )
 
 
 def init(spec: GroupSpec, row, data):
@@ -121,35 +146,55 @@ def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, rec
     def encoder(readings):
         return autoencoder.encode(data["autoencoder"], readings)
 
-    task = rl.sonar_task(data["walls"], data["sonar"], encoder, data["goal"],
-                         spec.control.arrive_radius, record_steps=record)
+    task = rl.sonar_task(
+        data["walls"],
+        data["sonar"],
+        encoder,
+        data["goal"],
+        spec.control.arrive_radius,
+        record_steps=record,
+    )
     env, stats = rl.sonar_start(start, record_steps=record)
     net = grid_world_rl.network(row)
-    return rl.q_episode(key, q, velocity, net, data["agent"], task, env, stats,
-                        lambda t: eps, learn, spec.schedule.max_steps)
+    return rl.q_episode(
+        key,
+        q,
+        velocity,
+        net,
+        data["agent"],
+        task,
+        env,
+        stats,
+        lambda t: eps,
+        learn,
+        spec.schedule.max_steps,
+    )
 
 
 def block(spec: GroupSpec, state, row, data, eval_index):
     """One epoch: `(state, means of steps, arrived, collisions, ended_by_error)`."""
     s = spec.schedule
-    key = jax.random.fold_in(
-        common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
+    key = jax.random.fold_in(common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
 
     def one(carry, i):
         q, velocity = carry
         k = jax.random.fold_in(key, eval_index * s.epoch + i)
         k_start, k_run = jax.random.split(k)
         start = source_sweep.perturbed_starts(spec.control, k_start, 1)[0]
-        q, velocity, stats, steps, ended = episode(spec, q, velocity, row, data, k_run,
-                                                   start, data["epsilon"], True)
-        values = jnp.stack([steps.astype(jnp.float32),
-                            (stats["arrived_at"] >= 0).astype(jnp.float32),
-                            stats["collisions"].astype(jnp.float32),
-                            ended.astype(jnp.float32)])
+        q, velocity, stats, steps, ended = episode(
+            spec, q, velocity, row, data, k_run, start, data["epsilon"], True
+        )
+        values = jnp.stack(
+            [
+                steps.astype(jnp.float32),
+                (stats["arrived_at"] >= 0).astype(jnp.float32),
+                stats["collisions"].astype(jnp.float32),
+                ended.astype(jnp.float32),
+            ]
+        )
         return (q, velocity), values
 
-    (q, velocity), values = jax.lax.scan(one, (state["q"], state["velocity"]),
-                                         jnp.arange(s.epoch))
+    (q, velocity), values = jax.lax.scan(one, (state["q"], state["velocity"]), jnp.arange(s.epoch))
     return {"q": q, "velocity": velocity}, values.mean(axis=0)
 
 
@@ -163,14 +208,26 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
 
     @jax.jit
     def drive_all(q, row):
-        keys = jax.random.split(jax.random.fold_in(
-            common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 2),
-            data["starts"].shape[0])
+        keys = jax.random.split(
+            jax.random.fold_in(
+                common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 2
+            ),
+            data["starts"].shape[0],
+        )
 
         def one(start, key):
-            _, _, stats, steps, ended = episode(spec, q, jax.tree.map(jnp.zeros_like, q), row,
-                                                data, key, start, 0.0, False,
-                                                record=s.max_steps)
+            _, _, stats, steps, ended = episode(
+                spec,
+                q,
+                jax.tree.map(jnp.zeros_like, q),
+                row,
+                data,
+                key,
+                start,
+                0.0,
+                False,
+                record=s.max_steps,
+            )
             return stats, steps, ended
 
         return jax.vmap(one)(data["starts"], keys)
@@ -183,22 +240,37 @@ def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
         visited = np.arange(s.max_steps)[None, :] < steps[:, None]
         near = np.linalg.norm(stats["positions"] - np.asarray(second_leg), axis=-1)
         missed = np.where(visited, near, np.inf).min(axis=1) > spec.control.corner_radius
-        per_agent.append({
-            "seed": i, "not_ended_by_error": int((~ended).sum()),
-            "arrivals": int((stats["arrived_at"] >= 0).sum()),
-            "runs_with_collisions": int((stats["collisions"] > 0).sum()),
-            "collisions": int(stats["collisions"].sum()),
-            "first_corner_missed": int(missed.sum()), "mean_steps": float(steps.mean())})
-        for k, v in (("positions", stats["positions"]), ("collided", stats["collided"]),
-                     ("steps", steps), ("collisions", stats["collisions"]),
-                     ("arrived_at", stats["arrived_at"])):
+        per_agent.append(
+            {
+                "seed": i,
+                "not_ended_by_error": int((~ended).sum()),
+                "arrivals": int((stats["arrived_at"] >= 0).sum()),
+                "runs_with_collisions": int((stats["collisions"] > 0).sum()),
+                "collisions": int(stats["collisions"].sum()),
+                "first_corner_missed": int(missed.sum()),
+                "mean_steps": float(steps.mean()),
+            }
+        )
+        for k, v in (
+            ("positions", stats["positions"]),
+            ("collided", stats["collided"]),
+            ("steps", steps),
+            ("collisions", stats["collisions"]),
+            ("arrived_at", stats["arrived_at"]),
+        ):
             arrays.setdefault(k, []).append(v)
     stacked = {k: np.stack(v) for k, v in arrays.items()}
-    stacked.update(starts=np.asarray(data["starts"]), walls=hospital.walls(),
-                   route_training=route)
-    totals = {k: sum(a[k] for a in per_agent) for k in per_agent[0]
-              if k not in ("seed", "mean_steps")}
+    stacked.update(starts=np.asarray(data["starts"]), walls=hospital.walls(), route_training=route)
+    totals = {
+        k: sum(a[k] for a in per_agent) for k in per_agent[0] if k not in ("seed", "mean_steps")
+    }
     results.atomic_write_npz(out / "greedy.npz", **stacked)
-    results.atomic_write_json(out / "greedy.json", {
-        "starts": int(data["starts"].shape[0]), "max_steps": s.max_steps, "per_agent": per_agent,
-        "totals": totals})
+    results.atomic_write_json(
+        out / "greedy.json",
+        {
+            "starts": int(data["starts"].shape[0]),
+            "max_steps": s.max_steps,
+            "per_agent": per_agent,
+            "totals": totals,
+        },
+    )
