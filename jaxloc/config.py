@@ -62,11 +62,12 @@ def _build(cls, table: dict, prefix: str):
     return cls(**values)
 
 
-def _merge(base: dict, override: dict) -> dict:
+def merge(base: dict, override: dict) -> dict:
+    """`base` with the tables and values of `override` laid over it, table by table."""
     merged = dict(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(base.get(key), dict):
-            merged[key] = _merge(base[key], value)
+            merged[key] = merge(base[key], value)
         else:
             merged[key] = value
     return merged
@@ -90,7 +91,7 @@ def load(path: Path, cls, quick: bool = False):
         raise ConfigError(f"{path} has no [quick] profile")
     config = _build(cls, table, "")  # first: another sweep's file fails on its own keys
     _build(cls, quick_table, "quick")  # reject unknown keys even when not used
-    return _build(cls, _merge(table, quick_table), "") if quick else config
+    return _build(cls, merge(table, quick_table), "") if quick else config
 
 
 def from_dict(cls, table: dict):
@@ -107,6 +108,44 @@ def as_saved(config) -> dict:
     """`to_dict(config)` as a run's config.json reads back (tuples become lists), to compare
     a configuration with a saved run's."""
     return json.loads(json.dumps(to_dict(config)))
+
+
+def to_toml(table: dict) -> str:
+    """A sweep file's text from its nested table (numbers, strings, booleans, lists of
+    them): `tomllib.loads(to_toml(t)) == t`."""
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a TOML basic string
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, int | float):
+            return repr(v)
+        raise ConfigError(f"cannot write {v!r} to a sweep file")
+
+    def section(t: dict, prefix: str) -> list[str]:
+        lines = [f"{k} = {value(v)}" for k, v in t.items() if not isinstance(v, dict)]
+        if prefix and lines:
+            lines.insert(0, f"[{prefix}]")
+        for k, v in t.items():
+            if isinstance(v, dict):
+                lines += ["", *section(v, f"{prefix}.{k}" if prefix else k)]
+        return lines
+
+    return "\n".join(section(table, "")).strip() + "\n"
+
+
+def matches(saved, config) -> bool:
+    """Whether `saved` (a run's config.json) is the configuration `config`. A key that the
+    file lacks reads as its default: options added later default to what runs did before."""
+    if not isinstance(saved, dict):
+        return False
+    try:
+        return as_saved(from_dict(type(config), saved)) == as_saved(config)
+    except ConfigError:
+        return False
 
 
 def require(condition: bool, message: str) -> None:

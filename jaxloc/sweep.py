@@ -119,7 +119,7 @@ def resolve(args):
             saved = json.loads((out / "config.json").read_text())
         except (ValueError, UnicodeDecodeError) as err:
             raise UsageError(f"--resume: {out / 'config.json'} is unreadable ({err})") from None
-        if saved != config_lib.as_saved(cfg):
+        if not config_lib.matches(saved, cfg):
             raise UsageError(f"--resume: the configuration differs from the run in {out}")
         began_on = (earlier_runs(out) or [{}])[-1].get("source")
         if source is not None and isinstance(began_on, dict):

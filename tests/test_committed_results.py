@@ -29,7 +29,7 @@ def test_committed_run_matches_its_sweep_file(run):
     args = sweep.parse_args(command[3:])  # the CLI's own reading of the recorded command
     sweep_file = results.REPO / args.config if args.config else sweep.SWEEPS / f"{args.name}.toml"
     cfg = config.load(sweep_file, EXPERIMENTS[args.name].Config, quick=args.quick)
-    assert json.loads((run / "config.json").read_text()) == config.as_saved(cfg)
+    assert config.matches(json.loads((run / "config.json").read_text()), cfg)
 
 
 def test_replacing_results_leaves_the_commit_clean(tmp_path):

@@ -34,6 +34,10 @@ class SweepSection:
 class TrainingSection:
     lr: float = 0.001
     momentum: float = 0.5
+    # The conventions of the thesis' toolkits, for ablation (protocol §4): a constant added
+    # to the sigmoid's derivative in backprop, and biases drawn like the weights.
+    derivative_offset: float = 0.0
+    bias_init: str = "zero"  # or "uniform": U(-0.1, 0.1)
 
 
 def check_sizes(name: str, values) -> None:
@@ -45,12 +49,32 @@ def check_sizes(name: str, values) -> None:
 def check_training(t: TrainingSection) -> None:
     require(t.lr > 0, f"training.lr must be > 0, got {t.lr}")
     require(0 <= t.momentum < 1, f"training.momentum must be in [0, 1), got {t.momentum}")
+    require(
+        t.derivative_offset >= 0,
+        f"training.derivative_offset must be >= 0, got {t.derivative_offset}",
+    )
+    require(
+        t.bias_init in elman.BIAS_INITS,
+        f"training.bias_init must be one of {', '.join(elman.BIAS_INITS)}, got {t.bias_init!r}",
+    )
 
 
-def init_network(root_seed: int, row, n_in: int, n_hidden: int, horizon: int):
+def require_plain_training(t: TrainingSection, sweep_name: str) -> None:
+    """Refuse the ablation options of `TrainingSection` in a sweep that does not run them."""
+    plain = TrainingSection(lr=t.lr, momentum=t.momentum)
+    for name in ("derivative_offset", "bias_init"):
+        require(
+            getattr(t, name) == getattr(plain, name),
+            f"training.{name} is not supported by the {sweep_name} sweep (only by grid_world)",
+        )
+
+
+def init_network(
+    root_seed: int, row, n_in: int, n_hidden: int, horizon: int, bias_init: str = "zero"
+):
     """Training state of one experiment: its Elman network, zero velocity, pass counter."""
     key = experiment_key(root_seed, row["config_id"], row["seed"])
-    params = elman.init_params(jax.random.fold_in(key, 0), n_in, n_hidden, horizon)
+    params = elman.init_params(jax.random.fold_in(key, 0), n_in, n_hidden, horizon, bias_init)
     return {"params": params, "velocity": elman.zeros_like(params), "passes": jnp.int32(0)}
 
 
@@ -198,7 +222,7 @@ def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
                 cfg = config_lib.load(path, cls, quick=q)
             except ConfigError:
                 continue  # another experiment's sweep file
-            if config_lib.as_saved(cfg) == saved:
+            if config_lib.matches(saved, cfg):
                 sweep_file, quick = path, q
                 break
     words = ["python -m jaxloc.sweep", sweep_name]
