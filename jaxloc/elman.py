@@ -19,20 +19,34 @@ import jax.numpy as jnp
 Params = dict[str, jax.Array]
 
 
-def init_params(key: jax.Array, n_in: int, n_hidden: int, horizon: int) -> Params:
-    """Weights U(-0.1, 0.1) [ours], biases zero."""
+BIAS_INITS = ("zero", "uniform")
+
+
+def init_params(
+    key: jax.Array, n_in: int, n_hidden: int, horizon: int, bias_init: str = "zero"
+) -> Params:
+    """Weights U(-0.1, 0.1) [ours]; biases zero, or U(-0.1, 0.1) with `bias_init="uniform"`
+    (the toolkits of the thesis' time, protocol §4). The weights do not depend on
+    `bias_init`: the biases draw from keys of their own."""
+    if bias_init not in BIAS_INITS:
+        raise ValueError(f"bias_init must be one of {BIAS_INITS}, got {bias_init!r}")
     k_in, k_ctx, k_out = jax.random.split(key, 3)
     n_out = horizon * n_in
 
     def uniform(k, shape):
         return jax.random.uniform(k, shape, jnp.float32, -0.1, 0.1)
 
+    def bias(i, size):
+        if bias_init == "zero":
+            return jnp.zeros((size,), jnp.float32)
+        return uniform(jax.random.fold_in(key, i), (size,))
+
     return {
         "w_in": uniform(k_in, (n_in, n_hidden)),
         "w_ctx": uniform(k_ctx, (n_hidden, n_hidden)),
-        "b_hidden": jnp.zeros((n_hidden,), jnp.float32),
+        "b_hidden": bias(1, n_hidden),
         "w_out": uniform(k_out, (n_hidden, n_out)),
-        "b_out": jnp.zeros((n_out,), jnp.float32),
+        "b_out": bias(2, n_out),
     }
 
 
@@ -135,7 +149,7 @@ def _step_input(x_t: jax.Array, h_prev: jax.Array) -> jax.Array:
     return jnp.concatenate([x_t, h_prev, jnp.ones((1,), x_t.dtype)])
 
 
-def _step_deltas(w_hidden, w_out, b_out, z, target, mask, hidden_mask):
+def _step_deltas(w_hidden, w_out, b_out, z, target, mask, hidden_mask, derivative_offset=0.0):
     """Forward and hand-written backprop of one step's loss `0.5 * sum mask * (out -
     target)^2`, the hidden layer as `hidden_matrix` with input `z = _step_input(x_t,
     h_prev)`, the outputs flat (`target`, `mask`: `[n_out]`). Returns `(hidden,
@@ -144,16 +158,25 @@ def _step_deltas(w_hidden, w_out, b_out, z, target, mask, hidden_mask):
 
     A switched-off unit gets -inf added to its input sum, so that the sigmoid gives exactly
     0 and the masking costs no kernel of its own; its delta is then 0 too (`hidden * (1 -
-    hidden)`). For the units that are on this computes exactly `sigmoid(...) * mask`."""
+    hidden)`). For the units that are on this computes exactly `sigmoid(...) * mask`.
+
+    `derivative_offset` (a Python float) is added to every sigmoid's derivative, as the
+    toolkits of the thesis' time did so that saturated units still learn (protocol §4); it
+    is not the gradient of the loss then. 0 computes the plain rule, bit for bit."""
     hidden = jax.nn.sigmoid(z @ w_hidden + jnp.where(hidden_mask > 0, 0.0, -jnp.inf))
     out = jax.nn.sigmoid(hidden @ w_out + b_out)
     err = (out - target) * mask
-    delta_out = err * out * (1.0 - out)
-    delta_hidden = (w_out @ delta_out) * hidden * (1.0 - hidden)
+    if derivative_offset:
+        delta_out = err * (out * (1.0 - out) + derivative_offset)
+        slope = hidden * (1.0 - hidden) + derivative_offset * hidden_mask
+        delta_hidden = (w_out @ delta_out) * slope
+    else:
+        delta_out = err * out * (1.0 - out)
+        delta_hidden = (w_out @ delta_out) * hidden * (1.0 - hidden)
     return hidden, delta_hidden, delta_out, 0.5 * jnp.sum(err * err)
 
 
-def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
+def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask, derivative_offset=0.0):
     """Hand-written backprop of one step's loss `0.5 * sum mask * (out - target)^2`.
 
     Returns `(grads, hidden, loss)`; the context `h_prev` is a constant input.
@@ -168,6 +191,7 @@ def step_gradient(params: Params, x_t, h_prev, target, mask, hidden_mask):
         target.reshape(-1),
         jnp.repeat(mask, n_in),
         hidden_mask,
+        derivative_offset,
     )
     grads = dict(
         hidden_layer_params(jnp.outer(z, delta_hidden), n_in),
@@ -214,6 +238,7 @@ def train_pass(
     active_hidden=None,
     active_horizon=None,
     steps=None,
+    derivative_offset: float = 0.0,
 ):
     """One TRAINANTICIPATION pass over a log (protocol §1).
 
@@ -221,6 +246,7 @@ def train_pass(
     multi-step loss, and update, `v = -lr * g + momentum * v; w = w + v`, before the next
     step. Steps with no target (the last step, padding) change nothing. Returns
     `(params, velocity, loss)`, `loss` the mean per-step loss over the steps that trained.
+    `derivative_offset` (static) is added to each sigmoid's derivative (`_step_deltas`).
 
     The loop runs `length - 1` steps, or `steps` (at least `length - 1`) when given. Give
     `steps` when this pass is vmapped over logs of different lengths: pass one bound for
@@ -267,6 +293,7 @@ def train_pass(
         _hidden_mask(n_hidden, active_hidden, _lanes(n_hidden)),
         active_horizon,
         steps,
+        derivative_offset,
     )
     n_out = horizon * n_in
     return (_unpadded(padded, n_hidden, n_out), _unpadded(padded_velocity, n_hidden, n_out), loss)
@@ -313,7 +340,18 @@ def _flat_targets_and_mask(x, length, horizon: int, active_horizon, n_out: int):
 
 
 def _padded_pass(
-    params, velocity, x, length, n_in, horizon, lr, momentum, hidden_mask, active_horizon, steps
+    params,
+    velocity,
+    x,
+    length,
+    n_in,
+    horizon,
+    lr,
+    momentum,
+    hidden_mask,
+    active_horizon,
+    steps,
+    derivative_offset=0.0,
 ):
     """`train_pass` on a `_lane_padded` model."""
     targets, mask = _flat_targets_and_mask(
@@ -344,6 +382,7 @@ def _padded_pass(
             targets[t],
             mask[t],
             hidden_mask,
+            derivative_offset,
         )
         w_hidden_previous = heavy_ball_update(
             w_hidden, w_hidden_previous, jnp.outer(z, delta_hidden), trains(t), lr, momentum
@@ -417,6 +456,7 @@ def train_passes(
     active_hidden=None,
     active_horizon=None,
     steps=None,
+    derivative_offset: float = 0.0,
 ):
     """`passes` calls of `train_pass`, cycling through the logs `logs_x [L, T, d]`:
     pass number `p` (counted on from `first_pass`) trains on log `p mod n_logs`
@@ -441,6 +481,7 @@ def train_passes(
             hidden_mask,
             active_horizon,
             steps,
+            derivative_offset,
         )
         return (params, velocity), loss
 

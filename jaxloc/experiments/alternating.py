@@ -52,6 +52,7 @@ class GroupSpec:
 def validate(cfg: Config) -> None:
     common.check_sweep(cfg.sweep)
     common.check_training(cfg.training)
+    common.require_plain_training(cfg.training, "alternating")
     g, s = cfg.grid, cfg.sequence
     for name in ("horizons", "hidden"):
         common.check_sizes(f"grid.{name}", getattr(g, name))

@@ -100,6 +100,7 @@ def sonar_params(r: RobotSection) -> sonar.SonarParams:
 def validate(cfg: Config) -> None:
     common.check_sweep(cfg.sweep)
     common.check_training(cfg.training)
+    common.require_plain_training(cfg.training, "sonar")
     g, a, r, c = cfg.grid, cfg.abstraction, cfg.robot, cfg.control
     common.check_sizes("grid.horizons", g.horizons)
     common.check_sizes("grid.hidden", g.hidden)
