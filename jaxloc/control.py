@@ -58,7 +58,11 @@ def grid_attempt(
     """One predictive-control attempt along `path [N, 2]` from its first cell.
 
     The attempt runs while the robot is within one cell (Chebyshev) of some path cell;
-    it ends when it leaves, reaches the last cell, or after `max_steps` moves.
+    it ends when it leaves, reaches the last cell, or after `max_steps` moves. With
+    `gp.command_chosen="before_sensing"` the network's input at step `i` carries the
+    command executed from there, predicted at step `i - 1`; with "after_sensing" it
+    carries the last command executed (zero at the start), and the command predicted at
+    step `i` is executed at once.
     Returns `(distance, completed)`: the furthest path index occupied and whether the
     last cell was reached.
     """
@@ -78,18 +82,26 @@ def grid_attempt(
         step, *_, alive = carry
         return alive & (step <= max_steps)
 
+    after_sensing = gp.command_chosen == "after_sensing"
+
     def body(carry):
+        # `action`: the command part of this step's input (see the docstring).
         step, pos, h_prev, pending, action, best, alive = carry
         best = jnp.maximum(best, index_at[pos[0], pos[1]])
         alive = near_path[pos[0], pos[1]] & (best < last) & (step < max_steps)
         r = grid_world.sense_given(sense_draws[step], world, pos, gp)
-        x = jnp.concatenate([r, jax.nn.one_hot(action, grid_world.N_ACTIONS)])
+        command = jax.nn.one_hot(action, grid_world.N_ACTIONS)
+        if after_sensing:
+            command = jnp.where(step == 0, 0.0, command)
+        x = jnp.concatenate([r, command])
         hidden = elman.hidden_step(params, x, h_prev)
         commands = elman.some_predictions(
             params, hidden, lookahead, slice(grid_world.N_SENSORS, None)
         )
         pending = shift_and_add(pending, commands)
         next_action = jnp.argmax(pending[0])
+        if after_sensing:  # executed now; the first command is the teacher's
+            next_action = action = jnp.where(step == 0, first_action, next_action)
         moved = grid_world.move_given(move_draws[step], pos, action, gp)
         pos = jnp.where(alive, moved, pos)
         return step + 1, pos, hidden, pending, next_action, best, alive

@@ -58,6 +58,14 @@ class GridWorldParams:
     blur_sigma: float = struct.field(pytree_node=False, default=2.0)
     move_prob: float = 0.95
     sensor_noise: float = 0.05
+    # Which command `x_t` carries (protocol §3, "Order of sensing and acting"):
+    # "before_sensing" [ours]: the command executed from cell `t`, chosen before cell `t`
+    # is sensed; "after_sensing": the command that brought the robot to cell `t` (zero
+    # at `t = 0`), so the command executed from `t` is the one predicted after sensing it.
+    command_chosen: str = struct.field(pytree_node=False, default="before_sensing")
+
+
+COMMAND_CHOICES = ("before_sensing", "after_sensing")
 
 
 @struct.dataclass
@@ -175,29 +183,35 @@ def teacher_log(
     int32, -1 past `length`).
 
     At each step the teacher commands the move toward the next path cell, repeating it
-    after a failed move. The last recorded step is the arrival at the final cell; its
-    command part is zero (no command is executed after it) [ours]. Rows past `length`
-    are zero. A log that would not fit is cut at `max_log_len`.
+    after a failed move. The last recorded step is the arrival at the final cell. With
+    `command_chosen="before_sensing"` row `t` carries the command executed from it, and the
+    last row's command part is zero (no command is executed after it) [ours]; with
+    "after_sensing" row `t` carries the command executed before it, zero in row 0. Rows
+    past `length` are zero. A log that would not fit is cut at `max_log_len`.
     """
+    if params.command_chosen not in COMMAND_CHOICES:
+        raise ValueError(f"command_chosen must be one of {COMMAND_CHOICES}")
+    after_sensing = params.command_chosen == "after_sensing"
     path = jnp.asarray(path, dtype=jnp.int32)
     last = path.shape[0] - 1
 
     def body(carry, key_t):
-        pos, index, done = carry
+        pos, index, done, previous = carry
         key_sense, key_move = jax.random.split(key_t)
         arrived = index == last
         target = path[jnp.minimum(index + 1, last)]
         action = direction(pos, target)
         command = jnp.where(arrived, 0.0, jax.nn.one_hot(action, N_ACTIONS))
-        x_t = jnp.concatenate([sense(key_sense, world, pos, params), command])
+        logged = previous if after_sensing else command
+        x_t = jnp.concatenate([sense(key_sense, world, pos, params), logged])
         x_t = jnp.where(done, 0.0, x_t)
         new_pos = move(key_move, pos, action, params)
         at = jnp.where(done, -1, index)
         index = jnp.where(jnp.all(new_pos == target) & ~arrived, index + 1, index)
-        return (new_pos, index, done | arrived), (x_t, ~done, at)
+        return (new_pos, index, done | arrived, command), (x_t, ~done, at)
 
     keys = jax.random.split(key, params.max_log_len)
-    init = (path[0], jnp.int32(0), jnp.bool_(False))
+    init = (path[0], jnp.int32(0), jnp.bool_(False), jnp.zeros(N_ACTIONS, jnp.float32))
     _, (x, recorded, at) = jax.lax.scan(body, init, keys)
     length = recorded.sum().astype(jnp.int32)
     return (x, length, at) if with_index else (x, length)

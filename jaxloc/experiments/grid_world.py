@@ -49,6 +49,7 @@ class WorldSection:
     blur_sigma: float = 2.0
     move_prob: float = 0.95
     sensor_noise: float = 0.05
+    command_chosen: str = "before_sensing"  # [ours]; or "after_sensing" (protocol §3)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +81,8 @@ class GroupSpec:
     eval: EvalSection
     root_seed: int
     eval_every: int
+    derivative_offset: float = 0.0
+    bias_init: str = "zero"
 
 
 def world_params(w: WorldSection) -> grid_world.GridWorldParams:
@@ -89,6 +92,7 @@ def world_params(w: WorldSection) -> grid_world.GridWorldParams:
         blur_sigma=w.blur_sigma,
         move_prob=w.move_prob,
         sensor_noise=w.sensor_noise,
+        command_chosen=w.command_chosen,
     )
 
 
@@ -102,6 +106,11 @@ def validate(cfg: Config) -> None:
     require(w.blur_sigma > 0, f"world.blur_sigma must be > 0, got {w.blur_sigma}")
     require(0 < w.move_prob <= 1, f"world.move_prob must be in (0, 1], got {w.move_prob}")
     require(w.sensor_noise >= 0, f"world.sensor_noise must be >= 0, got {w.sensor_noise}")
+    require(
+        w.command_chosen in grid_world.COMMAND_CHOICES,
+        f"world.command_chosen must be one of {', '.join(grid_world.COMMAND_CHOICES)}, "
+        f"got {w.command_chosen!r}",
+    )
     try:
         paths = grid_world.make_paths(world_params(w))
     except ValueError as err:
@@ -242,6 +251,8 @@ def make_plan(cfg: Config) -> common.Plan:
             eval=cfg.eval,
             root_seed=cfg.sweep.root_seed,
             eval_every=cfg.sweep.eval_every,
+            derivative_offset=cfg.training.derivative_offset,
+            bias_init=cfg.training.bias_init,
         )
         groups.append(
             common.Group(
@@ -292,7 +303,9 @@ def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
 
 def init(spec: GroupSpec, row, data):
     """Per-experiment training state: params, velocity and the pass counter."""
-    return common.init_network(spec.root_seed, row, grid_world.N_IN, spec.hidden, spec.horizon)
+    return common.init_network(
+        spec.root_seed, row, grid_world.N_IN, spec.hidden, spec.horizon, spec.bias_init
+    )
 
 
 def mean_offline_error(params, x, length, count=None, active_hidden=None, horizon=None, block=10):
@@ -343,6 +356,7 @@ def train(spec: GroupSpec, state, row, seed_data, data):
         spec.eval_every,
         first_pass=state["passes"],
         n_logs=row["train_logs"],
+        derivative_offset=spec.derivative_offset,
         lr=row["lr"],
         momentum=row["momentum"],
         steps=longest_log(data) - 1,

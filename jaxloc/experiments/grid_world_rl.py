@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxloc import results, rl
-from jaxloc.config import require
+from jaxloc.config import ConfigError, require
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
 from jaxloc.experiments import grid_world as source_sweep
@@ -141,6 +141,12 @@ def make_plan(cfg: Config) -> common.Plan:
     confs = tuple(source_confs[cid] for cid in chosen)
     new_id = {cid: i for i, cid in enumerate(chosen)}
     gp = source_sweep.world_params(source_cfg.world)
+    # The agent's state and the network's input follow the "before_sensing" order (rl.py).
+    if gp.command_chosen != "before_sensing":
+        raise ConfigError(
+            f"{source}: Q-learning runs on networks trained with world.command_chosen = "
+            f'"before_sensing" only, not {gp.command_chosen!r}'
+        )
     groups = []
     for net in networks:
         if net["horizon"] not in cfg.source.horizons:
