@@ -1,0 +1,303 @@
+"""Paired ablations: `python -m jaxloc.ablation NAME [--quick] [--only A,B] [--resume] ...`.
+
+An ablation file (`sweeps/NAME.toml`) names a sweep (`sweep`), the sweep file its variants
+start from (`base`, beside it), overrides that every variant shares (`[common]`), one table
+per variant (`[variants.VARIANT]`, with the sections of a sweep file) and a `[quick]` table
+applied to every variant with `--quick`. The first variant is the reference.
+
+Each variant runs as a sweep of its own in `OUT/VARIANT/`, with its whole sweep file
+written beside it (`sweep.toml`): `python -m jaxloc.sweep SWEEP --config
+OUT/VARIANT/sweep.toml --out OUT/VARIANT` makes the same run, and an interrupted variant
+resumes like any sweep. All variants run the same configurations on the same seeds, so
+their worlds, logs, initial weights and evaluation noise are the same wherever a variant
+does not change them, and the summary compares each variant seed by seed with the
+reference: `OUT/summary.json`, `OUT/summary.md` and `OUT/figures/`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import shlex
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from jaxloc import config as config_lib
+from jaxloc import results
+from jaxloc.cli import Parser, UsageError, check_out_folder
+from jaxloc.config import ConfigError, require
+from jaxloc.experiments import EXPERIMENTS
+from jaxloc.experiments.common import shown
+
+SWEEPS = results.REPO / "sweeps"
+KEYS = ("sweep", "base", "common", "variants", "quick")
+# The final metrics the summary compares (those a variant's sweep records).
+COMPARED = ("control_completion", "control_distance", "test", "train")
+
+
+@dataclasses.dataclass(frozen=True)
+class Ablation:
+    sweep: str  # the sweep every variant runs
+    variants: dict  # name -> (full sweep-file table, config)
+
+
+def load(path: Path, quick: bool = False) -> Ablation:
+    """Read and check an ablation file; every variant's configuration is checked like a
+    sweep file, and all must share their configurations and seeds."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"ablation file {path} does not exist")
+    try:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path} is not valid TOML: {err}") from None
+    unknown = sorted(set(table) - set(KEYS))
+    require(not unknown, f"{path}: unknown key {unknown[:1]} (known: {', '.join(KEYS)})")
+    sweep = table.get("sweep")
+    require(sweep in EXPERIMENTS, f"{path}: sweep must be one of {', '.join(EXPERIMENTS)}")
+    require(isinstance(table.get("base"), str), f"{path}: base must name a sweep file")
+    base_path = path.parent / table["base"]
+    require(base_path.is_file(), f"{path}: base sweep file {base_path} does not exist")
+    base = tomllib.loads(base_path.read_text(encoding="utf-8"))
+    base.pop("quick", None)
+    variants = table.get("variants")
+    require(
+        isinstance(variants, dict)
+        and variants
+        and all(isinstance(v, dict) for v in variants.values()),
+        f"{path}: [variants] must hold one table per variant",
+    )
+    for name in ("common", "quick"):
+        require(isinstance(table.get(name, {}), dict), f"{path}: [{name}] must be a table")
+    experiment = EXPERIMENTS[sweep]
+    loaded = {}
+    for name, overrides in variants.items():
+        require(
+            name.replace("_", "").isalnum(), f"{path}: variant name {name!r} is not a plain word"
+        )
+        merged = config_lib.merge(config_lib.merge(base, table.get("common", {})), overrides)
+        if quick:
+            merged = config_lib.merge(merged, table.get("quick", {}))
+        try:
+            cfg = config_lib.from_dict(experiment.Config, merged)
+            experiment.validate(cfg)
+        except ConfigError as err:
+            raise ConfigError(f"{path}, variant {name}: {err}") from None
+        loaded[name] = (merged, cfg)
+    first_name, (_, first) = next(iter(loaded.items()))
+    for name, (_, cfg) in loaded.items():
+        for field in ("seeds", "root_seed"):
+            require(
+                getattr(cfg.sweep, field) == getattr(first.sweep, field),
+                f"{path}: variant {name} changes sweep.{field}; variants are compared seed by "
+                "seed and must share it",
+            )
+        require(
+            experiment.configurations(cfg) == experiment.configurations(first),
+            f"{path}: variant {name} runs other configurations than {first_name}",
+        )
+    return Ablation(sweep=sweep, variants=loaded)
+
+
+def variant_state(folder: Path, cfg) -> str:
+    """'new', 'finished' or 'unfinished': what `folder` holds of the variant `cfg`; a
+    `UsageError` when it holds another run."""
+    if not (folder / "config.json").is_file():
+        return "new"
+    try:
+        saved = json.loads((folder / "config.json").read_text())
+    except (ValueError, UnicodeDecodeError):
+        saved = None
+    if not config_lib.matches(saved, cfg):
+        raise UsageError(f"{folder} holds a run of another configuration")
+    return "finished" if (folder / "metrics.npz").is_file() else "unfinished"
+
+
+def paired_summary(folders: dict[str, Path]) -> dict:
+    """Per configuration and variant, the final value of each of `COMPARED` over seeds, and
+    its difference from the reference variant (the first), seed by seed."""
+    arrays = {name: results.load_metrics(folder) for name, folder in folders.items()}
+    reference = next(iter(arrays.values()))
+    confs = results.configurations_of(reference)
+    summary = []
+    for cid, labels in enumerate(confs):
+        rows = {}
+        base_final = None
+        for name, a in arrays.items():
+            order = np.argsort(a["seed"][a["config_id"] == cid])
+            names = [str(n) for n in a["metric_names"]]
+            final = a["metrics"][a["config_id"] == cid][order, -1, :]
+            values = {m: final[:, names.index(m)] for m in COMPARED if m in names}
+            base_final = values if base_final is None else base_final
+            stats = {"passes": int(a["passes"][-1]), "seeds": int(len(order))}
+            for m, v in values.items():
+                diff = v - base_final[m]
+                stats[m] = {
+                    "mean": float(v.mean()),
+                    "std": float(v.std()),
+                    "diff_mean": float(diff.mean()),
+                    "diff_sem": float(diff.std(ddof=1) / np.sqrt(len(diff)))
+                    if len(diff) > 1
+                    else 0.0,
+                    "higher": int((diff > 0).sum()),
+                    "lower": int((diff < 0).sum()),
+                }
+            rows[name] = stats
+        summary.append({"configuration": labels, "variants": rows})
+    return {"reference": next(iter(arrays)), "configurations": summary}
+
+
+def summary_markdown(summary: dict) -> str:
+    lines = [
+        f"Final values over seeds (mean ± sd); Δ: paired difference from `{summary['reference']}` "
+        "(mean ± sem over seeds), and on how many seeds the variant is higher / lower.",
+        "",
+    ]
+    for entry in summary["configurations"]:
+        labels = ", ".join(f"{k} {v}" for k, v in entry["configuration"].items())
+        lines += [
+            f"## {labels}",
+            "",
+            "| variant | passes | completion % | Δ completion | higher/lower | distance | "
+            "test error |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, s in entry["variants"].items():
+            c, d, t = s["control_completion"], s["control_distance"], s["test"]
+            lines.append(
+                f"| {name} | {s['passes']} | {100 * c['mean']:.1f} ± {100 * c['std']:.1f} | "
+                f"{100 * c['diff_mean']:+.1f} ± {100 * c['diff_sem']:.1f} | "
+                f"{c['higher']}/{c['lower']} | {d['mean']:.1f} | {t['mean']:.4f} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def parse_args(argv):
+    parser = Parser(
+        prog="python -m jaxloc.ablation",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("name", help="ablation file sweeps/NAME.toml (e.g. fidelity)")
+    parser.add_argument("--config", type=Path, help="ablation file (default sweeps/NAME.toml)")
+    parser.add_argument("--quick", action="store_true", help="apply the file's [quick] table")
+    parser.add_argument(
+        "--out", type=Path, help="results folder (default results/NAME, results/NAME/quick)"
+    )
+    parser.add_argument("--only", help="comma-separated variants to run (default: all)")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue unfinished variants, keep finished ones"
+    )
+    parser.add_argument("--force", action="store_true", help="replace the variants' results")
+    parser.add_argument("--strategy", default="auto", help="batch strategy (see jaxloc.sweep)")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    return parser.parse_args(argv)
+
+
+def resolve(args):
+    """Everything checked before anything is written: `(ablation, out, chosen, states)`."""
+    if args.resume and args.force:
+        raise UsageError("--resume and --force exclude each other")
+    path = args.config or SWEEPS / f"{args.name}.toml"
+    ablation = load(path, quick=args.quick)
+    out = (args.out or results.default_folder(path, args.quick)).resolve()
+    check_out_folder(out)
+    chosen = list(ablation.variants)
+    if args.only:
+        chosen = [v.strip() for v in args.only.split(",")]
+        unknown = [v for v in chosen if v not in ablation.variants]
+        if unknown:
+            raise UsageError(
+                f"--only: unknown variant {unknown[0]!r} (known: {', '.join(ablation.variants)})"
+            )
+    states = {name: variant_state(out / name, ablation.variants[name][1]) for name in chosen}
+    held = [name for name, state in states.items() if state != "new"]
+    if held and not (args.resume or args.force):
+        raise UsageError(
+            f"{out} already holds variants ({', '.join(held)}); use --resume to continue "
+            "or --force to replace them"
+        )
+    return ablation, out, chosen, states
+
+
+def run(args, argv: list[str]) -> Path:
+    ablation, out, chosen, states = resolve(args)
+    from jaxloc import sweep
+
+    started = time.perf_counter()
+    for name in chosen:
+        if states[name] == "finished" and not args.force:
+            print(f"{name}: finished, kept", file=sys.stderr)
+            continue
+        folder = out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        sweep_file = folder / "sweep.toml"
+        results.atomic_write_bytes(
+            sweep_file, config_lib.to_toml(ablation.variants[name][0]).encode()
+        )
+        words = [ablation.sweep, "--config", shown(sweep_file), "--out", shown(folder)]
+        words += ["--strategy", args.strategy] if args.strategy != "auto" else []
+        words += ["--no-figures"] if args.no_figures else []
+        if args.force and states[name] != "new":
+            words.append("--force")
+        elif states[name] == "unfinished":
+            words.append("--resume")
+        print(f"{name}: python -m jaxloc.sweep {shlex.join(words)}", file=sys.stderr)
+        try:
+            sweep.run(sweep.parse_args(words), words)
+        except sweep.Interrupted:
+            again = [a for a in argv if a != "--force"] + (
+                [] if "--resume" in argv else ["--resume"]
+            )
+            raise sweep.Interrupted(
+                f"interrupted in variant {name}: continue with python -m jaxloc.ablation "
+                f"{shlex.join(again)}"
+            ) from None
+    finished = {
+        name: out / name
+        for name in ablation.variants
+        if (out / name / "metrics.npz").is_file()
+        and variant_state(out / name, ablation.variants[name][1]) == "finished"
+    }
+    summary = paired_summary(finished)
+    summary["provenance"] = {
+        "command": "python -m jaxloc.ablation " + shlex.join(argv),
+        "git_commit": results.git_commit(),
+        "machine": {"cpu": results.cpu_model(), "node": platform.node()},
+        "wall_seconds": round(time.perf_counter() - started, 1),
+        "variants": {name: str(folder.relative_to(out)) for name, folder in finished.items()},
+    }
+    results.atomic_write_json(out / "summary.json", summary)
+    results.atomic_write_bytes(out / "summary.md", summary_markdown(summary).encode())
+    if not args.no_figures:
+        from jaxloc import ablation_figures
+
+        ablation_figures.plot_ablation(out, finished)
+    return out
+
+
+def main(argv=None) -> int:
+    from jaxloc import sweep
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        out = run(parse_args(argv), argv)
+    except (ConfigError, UsageError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, sweep.Interrupted) as err:
+        print(str(err) or "interrupted", file=sys.stderr)
+        return 130
+    print(f"results in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
