@@ -297,15 +297,20 @@ def motor_vector(velocity: jax.Array, command: jax.Array, params: SonarParams) -
 # --------------------------------------------------------------------------------------
 
 
-def teacher_command(pose: jax.Array, waypoint_target: jax.Array, params: SonarParams) -> jax.Array:
+def teacher_command(
+    pose: jax.Array, waypoint_target: jax.Array, params: SonarParams, forward_only: bool = False
+) -> jax.Array:
     """Command (int32) steering `pose` `[3]` toward `waypoint_target` `[2]`: turn in place
-    for a large heading error, arc for a moderate one, straight ahead for a small one."""
+    for a large heading error (an arc with `forward_only`), arc for a moderate one,
+    straight ahead for a small one."""
     delta = waypoint_target - pose[:2]
     error = wrap_angle(jnp.arctan2(delta[1], delta[0]) - pose[2])
     left = error > 0
     turn = jnp.where(left, TURN_LEFT, TURN_RIGHT)
     arc = jnp.where(left, FORWARD_LEFT, FORWARD_RIGHT)
     size = jnp.abs(error)
+    if forward_only:
+        turn = arc
     return jnp.where(
         size > params.teacher_turn, turn, jnp.where(size > params.teacher_straight, arc, FORWARD)
     ).astype(jnp.int32)
@@ -333,6 +338,7 @@ def teacher_log(
     walls: jax.Array,
     params: SonarParams,
     start: jax.Array | None = None,
+    forward_only: bool = False,
 ):
     """Teacher drive along `route` `[K, 2]` from `start` (default: `route_start(route)`).
 
@@ -341,6 +347,10 @@ def teacher_log(
     from t to t+1 (protocol §1). The last row is the first STOP, issued once the final
     waypoint is reached [ours]; rows past `length` are zero; a log that does not finish
     is cut at `max_log_len`.
+
+    `forward_only` drives as protocol §4 says the training route was driven: only
+    FORWARD, FORWARD_LEFT and FORWARD_RIGHT, never a turn in place or STOP; its last row
+    repeats the command before it [ours].
     """
     route = jnp.asarray(route, jnp.float32)
     walls = jnp.asarray(walls, jnp.float32)
@@ -348,13 +358,16 @@ def teacher_log(
     pose0 = route_start(route) if start is None else jnp.asarray(start, jnp.float32)
 
     def body(carry, key_t):
-        state, index, done = carry
+        state, index, done, previous = carry
         key_sense, key_move = jax.random.split(key_t)
         complete = index >= n_points
         a = route[jnp.clip(index - 1, 0, n_points - 1)]
         b = route[jnp.minimum(index, n_points - 1)]
         target = pursuit_point(state.pose[:2], a, b, params.teacher_lookahead)
-        command = jnp.where(complete, STOP, teacher_command(state.pose, target, params))
+        last = previous if forward_only else STOP
+        command = jnp.where(
+            complete, last, teacher_command(state.pose, target, params, forward_only)
+        )
         readings = sense(key_sense, state.pose, walls, params)
         motor = motor_vector(state.velocity, command, params)
         row = (readings, motor, state.pose)
@@ -366,10 +379,10 @@ def teacher_log(
         index = index + (near & ~complete).astype(jnp.int32)
         row = jax.tree.map(lambda r: jnp.where(done, jnp.zeros_like(r), r), row)
         out = (*row, collided & ~done, ~done)
-        return (new_state, index, done | complete), out
+        return (new_state, index, done | complete, command), out
 
     state = SonarState(pose=pose0, velocity=jnp.zeros(2, jnp.float32))
     keys = jax.random.split(key, params.max_log_len)
-    init = (state, jnp.int32(1), jnp.bool_(False))
+    init = (state, jnp.int32(1), jnp.bool_(False), jnp.int32(FORWARD))
     _, (readings, motor, poses, collisions, recorded) = jax.lax.scan(body, init, keys)
     return readings, motor, poses, collisions, recorded.sum().astype(jnp.int32)

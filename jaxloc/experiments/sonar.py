@@ -135,17 +135,19 @@ def configurations(cfg: Config) -> list[dict]:
 
 def drive_routes(cfg: Config):
     """Teacher drives of the three routes (numpy dict of `{route}_{readings, motor, poses,
-    collisions, len}`)."""
+    collisions, len}`). The training route is driven forward only (protocol §4); the thesis
+    says nothing of how the other two were driven, and they need turns in place [ours]."""
     sp = sonar_params(cfg.robot)
     walls = jnp.asarray(hospital.walls())
     key = common.data_key(cfg.sweep.root_seed, 0)
     out = {}
     for i, name in enumerate(ROUTES):
         route = jnp.asarray(hospital.routes()[name])
-        readings, motor, poses, collisions, length = jax.jit(sonar.teacher_log, static_argnums=3)(
-            jax.random.fold_in(key, i), route, walls, sp
+        drive = jax.jit(sonar.teacher_log, static_argnums=(3, 5))
+        readings, motor, poses, collisions, length = drive(
+            jax.random.fold_in(key, i), route, walls, sp, None, name == "training"
         )
-        # A drive that fills the whole log did not reach its STOP: the log would be cut.
+        # A drive that fills the whole log did not reach its end: the log would be cut.
         require(
             int(length) < cfg.robot.max_log_len,
             f"robot.max_log_len ({cfg.robot.max_log_len}) is too short for the teacher's "
