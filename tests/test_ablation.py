@@ -1,0 +1,118 @@
+"""`python -m jaxloc.ablation`: variants of a sweep run on the same seeds, each a sweep run
+of its own, and a summary that compares them seed by seed."""
+
+import json
+import tomllib
+
+import numpy as np
+
+from jaxloc import ablation, config, results
+from jaxloc.experiments import grid_world
+
+BASE = """
+[sweep]
+seeds = 2
+passes = 20
+eval_every = 10
+chunk_passes = 20
+root_seed = 3
+
+[grid]
+horizons = [1]
+hidden = [3]
+train_logs = [1, 2]
+
+[training]
+lr = 0.05
+
+[eval]
+test_logs = 2
+overlapping_logs = 2
+different_logs = 2
+control_attempts = 4
+control_max_steps = 40
+"""
+
+ABLATION = """
+sweep = "grid_world"
+base = "base.toml"
+
+[common.sweep]
+passes = 40
+
+[variants.paper]
+
+[variants.after_sensing.world]
+command_chosen = "after_sensing"
+"""
+
+
+def write(tmp_path, ablation_text):
+    (tmp_path / "base.toml").write_text(BASE)
+    (tmp_path / "ablation.toml").write_text(ablation_text)
+    return ["x", "--config", str(tmp_path / "ablation.toml"), "--out", str(tmp_path / "out")]
+
+
+def test_variants_run_as_sweeps_and_compare_seed_by_seed(tmp_path, capsys):
+    args = write(tmp_path, ABLATION)
+    assert ablation.main(args + ["--no-figures"]) == 0
+    out = tmp_path / "out"
+    finals = {}
+    for name in ("paper", "after_sensing"):
+        folder = out / name
+        # The sweep file written beside the run is the run's configuration.
+        written = tomllib.loads((folder / "sweep.toml").read_text())
+        cfg = config.from_dict(grid_world.Config, written)
+        assert config.matches(json.loads((folder / "config.json").read_text()), cfg)
+        assert cfg.sweep.passes == 40
+        arrays = results.load_metrics(folder)
+        names = list(arrays["metric_names"])
+        finals[name] = arrays["metrics"][:, -1, names.index("test")]
+        assert json.loads((folder / "provenance.json").read_text())["command"].startswith(
+            "python -m jaxloc.sweep grid_world --config"
+        )
+    assert (
+        tomllib.loads((out / "after_sensing" / "sweep.toml").read_text())["world"]["command_chosen"]
+        == "after_sensing"
+    )
+    assert not np.array_equal(finals["paper"], finals["after_sensing"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reference"] == "paper"
+    arrays = results.load_metrics(out / "paper")
+    for cid, entry in enumerate(summary["configurations"]):
+        rows = arrays["config_id"] == cid
+        diff = finals["after_sensing"][rows] - finals["paper"][rows]
+        stats = entry["variants"]["after_sensing"]["test"]
+        np.testing.assert_allclose(stats["diff_mean"], diff.mean(), rtol=1e-5)
+        assert stats["higher"] + stats["lower"] <= 2
+        assert entry["variants"]["paper"]["test"]["diff_mean"] == 0.0
+    assert "after_sensing" in (out / "summary.md").read_text()
+
+    # Nothing is replaced without a flag; --resume keeps finished variants as they are.
+    before = (out / "paper" / "metrics.npz").read_bytes()
+    assert ablation.main(args) == 2
+    assert "already holds variants" in capsys.readouterr().err
+    assert ablation.main(args + ["--resume", "--only", "paper"]) == 0
+    assert "paper: finished, kept" in capsys.readouterr().err
+    assert (out / "paper" / "metrics.npz").read_bytes() == before
+    assert (out / "figures").is_dir()  # the summary's figures (drawn without --no-figures)
+
+
+def test_variants_that_break_the_pairing_are_refused_before_anything_is_written(tmp_path, capsys):
+    args = write(tmp_path, ABLATION + "\n[variants.more_seeds.sweep]\nseeds = 3\n")
+    assert ablation.main(args) == 2
+    assert "changes sweep.seeds" in capsys.readouterr().err
+    args = write(tmp_path, ABLATION + "\n[variants.bad.world]\ncommand_chosen = 'never'\n")
+    assert ablation.main(args) == 2
+    assert "variant bad: world.command_chosen" in capsys.readouterr().err
+    assert ablation.main(args[:3] + ["--only", "nope", "--out", str(tmp_path / "out")]) == 2
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_shipped_ablation_file_loads_in_both_profiles():
+    for quick in (False, True):
+        loaded = ablation.load(ablation.SWEEPS / "fidelity.toml", quick=quick)
+        assert next(iter(loaded.variants)) == "paper"
+        paper = loaded.variants["paper"][1]
+        assert paper.training == grid_world.Config().training  # the reference is the protocol
+        assert paper.world == grid_world.Config().world
