@@ -7,8 +7,10 @@ colour of its cell with Gaussian noise. A teacher drives it along fixed paths an
 sensorimotor log `x_t = (r_t, c_t)` (3 sensor + 4 command values) is what the
 anticipation networks learn from.
 
-Pure functions in the gymnax style: `reset(key, world, params)` and
-`step(key, state, action, params)` with `flax.struct` dataclasses.
+The dynamics are pure functions, `reset(key, world, params)` and
+`step(key, state, action, params)`, with `flax.struct` dataclasses. `GridWorld` wraps them
+as a gymnax environment (`gymnax.environments.environment.Environment`, with
+`GridEnvParams` and `GridEnvState`), so gymnax wrappers and rollout code run on it.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from gymnax.environments import environment, spaces
 
 N_SENSORS = 3
 N_ACTIONS = 4
@@ -215,3 +218,155 @@ def teacher_log(
     _, (x, recorded, at) = jax.lax.scan(body, init, keys)
     length = recorded.sum().astype(jnp.int32)
     return (x, length, at) if with_index else (x, length)
+
+
+# --------------------------------------------------------------------------------------
+# gymnax environment
+# --------------------------------------------------------------------------------------
+
+_GRID_DEFAULTS = GridWorldParams()
+
+
+@struct.dataclass
+class GridEnvState(environment.EnvState):
+    """State of `GridWorld`: the robot's cell and the steps taken in the episode."""
+
+    pos: jax.Array  # [2] int32 (row, col)
+    time: jax.Array  # int32
+
+
+@struct.dataclass(kw_only=True)
+class GridEnvParams(environment.EnvParams):
+    """Parameters of `GridWorld`. The grid size is the (static) shape of `world`.
+
+    `max_steps_in_episode` defaults to 180, the step limit of protocol §3's control
+    attempts and Q-learning episodes. Build them with `GridWorld.params_for`.
+    """
+
+    world: jax.Array  # [size, size, 3]
+    start: jax.Array  # [2] int32 (row, col)
+    move_prob: float = _GRID_DEFAULTS.move_prob
+    sensor_noise: float = _GRID_DEFAULTS.sensor_noise
+    max_steps_in_episode: int = 180
+
+
+class GridWorld(environment.Environment[GridEnvState, GridEnvParams]):
+    """The grid world of protocol §3 as a gymnax environment.
+
+    - Observation: `Box(0, 1, (3,))`, the noisy colour of the robot's cell (`sense`).
+    - Actions: `Discrete(4)`: UP, DOWN, LEFT, RIGHT (`move`).
+    - Reward: always 0; the task reward (from prediction error) belongs to the learner.
+    - Termination: never. Truncation: after `params.max_steps_in_episode` steps, when
+      gymnax's `step` puts the robot back on `params.start`.
+
+    `reset_env` and `step_env` call the module's `reset` and `step`, so the dynamics are
+    the same code: `Environment.step` splits its key into `(key_step, key_reset)`, and
+    `step(key_step, ...)` splits `key_step` into `(key_move, key_sense)`.
+
+    `default_params` holds the world `make_world(jax.random.key(world_seed),
+    world_params)`, the robot parameters of `world_params` and the start cell START;
+    `params_for(world, ...)` builds the parameters for any other world (such as a seed's
+    own). Parameters are pytrees, so they can be batched with `jax.vmap` (one world per
+    environment).
+
+    Args:
+        world_params: Size, blur and robot parameters of the default world
+            (`GridWorldParams()` when None).
+        world_seed: Seed of the default world.
+    """
+
+    def __init__(self, world_params: GridWorldParams | None = None, world_seed: int = 0):
+        super().__init__()
+        self.world_params = GridWorldParams() if world_params is None else world_params
+        self.world_seed = world_seed
+
+    @staticmethod
+    def params_for(world: jax.Array, start=START, **fields) -> GridEnvParams:
+        """Parameters for the colour image `world` `[size, size, 3]` with the robot
+        starting on `start` (row, col); `fields` override the other `GridEnvParams`
+        defaults (`move_prob`, `sensor_noise`, `max_steps_in_episode`)."""
+        world = jnp.asarray(world, jnp.float32)
+        if world.ndim != 3 or world.shape[0] != world.shape[1] or world.shape[2] != N_SENSORS:
+            raise ValueError(f"world must be [size, size, {N_SENSORS}], got {world.shape}")
+        return GridEnvParams(world=world, start=jnp.asarray(start, jnp.int32), **fields)
+
+    @property
+    def default_params(self) -> GridEnvParams:
+        """The world drawn from `world_seed`, robot parameters from `world_params`."""
+        with jax.ensure_compile_time_eval():  # a concrete world, also inside a trace
+            world = make_world(jax.random.key(self.world_seed), self.world_params)
+        return self.params_for(
+            world,
+            move_prob=self.world_params.move_prob,
+            sensor_noise=self.world_params.sensor_noise,
+        )
+
+    def grid_params(self, params: GridEnvParams) -> GridWorldParams:
+        """The `GridWorldParams` that the module's functions get for `params`."""
+        return self.world_params.replace(
+            size=params.world.shape[0],
+            move_prob=params.move_prob,
+            sensor_noise=params.sensor_noise,
+        )
+
+    def step_env(
+        self, key: jax.Array, state: GridEnvState, action: int | jax.Array, params: GridEnvParams
+    ):
+        """One move and the sensing after it (the module's `step`), without reset."""
+        world_state = GridWorldState(world=params.world, pos=state.pos)
+        obs, world_state, reward, terminated, info = step(
+            key, world_state, action, self.grid_params(params)
+        )
+        state = GridEnvState(pos=world_state.pos, time=state.time + 1)
+        obs, state = self._apply_transition_gradient_policy(obs, state)
+        return obs, state, reward, terminated, info
+
+    def reset_env(self, key: jax.Array, params: GridEnvParams):
+        """Robot on `params.start` (the module's `reset`): `(obs, state)`."""
+        obs, world_state = reset(key, params.world, self.grid_params(params), params.start)
+        return obs, GridEnvState(pos=world_state.pos, time=jnp.int32(0))
+
+    def observe(self, key: jax.Array, state: GridEnvState, action, params: GridEnvParams):
+        """The noisy colour `[3]` of the robot's cell, sensed with `key` (`sense`)."""
+        del action
+        return sense(key, params.world, state.pos, self.grid_params(params))
+
+    def get_obs(self, state: GridEnvState, params: GridEnvParams | None = None, key=None):
+        """Legacy gymnax hook: `observe` without an action. The sensor is noisy, so it
+        needs `key`."""
+        if key is None:
+            raise ValueError("GridWorld senses with noise: get_obs needs a key")
+        return self.observe(key, state, None, self.default_params if params is None else params)
+
+    def is_terminated(self, state: GridEnvState, params: GridEnvParams) -> jax.Array:
+        """Never: episodes end only by the step limit."""
+        del state, params
+        return jnp.bool_(False)
+
+    @property
+    def name(self) -> str:
+        return "GridWorld-jaxloc"
+
+    @property
+    def num_actions(self) -> int:
+        return N_ACTIONS
+
+    def action_space(self, params: GridEnvParams | None = None) -> spaces.Discrete:
+        """UP, DOWN, LEFT, RIGHT."""
+        del params
+        return spaces.Discrete(N_ACTIONS)
+
+    def observation_space(self, params: GridEnvParams | None = None) -> spaces.Box:
+        """The sensed colour, three values in [0, 1]."""
+        del params
+        return spaces.Box(0.0, 1.0, (N_SENSORS,), jnp.float32)
+
+    def state_space(self, params: GridEnvParams) -> spaces.Dict:
+        """The robot's cell and the step count."""
+        size = params.world.shape[0]
+        return spaces.Dict(
+            {
+                "pos": spaces.Box(0, size - 1, (2,), jnp.int32),
+                "time": spaces.Discrete(int(params.max_steps_in_episode) + 1),
+            }
+        )

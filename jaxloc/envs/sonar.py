@@ -6,10 +6,13 @@ The sonar ring has the Pioneer transducer poses; each transducer is a 15-degree 
 as three rays, and reads the nearest wall within 5 m. A scripted teacher drives routes of
 waypoints and records the sensorimotor log the anticipation networks learn from.
 
-Pure functions in the gymnax style, `reset(key, pose, walls, params)` and
+The dynamics are pure functions, `reset(key, pose, walls, params)` and
 `step(key, state, command, walls, params)`, with `flax.struct` dataclasses. Walls are
 `[S, 4]` segments (x0, y0, x1, y1) in metres (see `hospital.walls`); poses are
 (x, y, heading) with the heading in radians, counter-clockwise from the x axis.
+`SonarRobot` wraps them as a gymnax environment
+(`gymnax.environments.environment.Environment`, with `SonarEnvParams` and
+`SonarEnvState`), so gymnax wrappers and rollout code run on it.
 """
 
 from __future__ import annotations
@@ -18,6 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from gymnax.environments import environment, spaces
+
+from jaxloc.envs import hospital
 
 STOP, FORWARD, TURN_LEFT, TURN_RIGHT, FORWARD_LEFT, FORWARD_RIGHT = range(6)
 N_COMMANDS = 6
@@ -386,3 +392,152 @@ def teacher_log(
     init = (state, jnp.int32(1), jnp.bool_(False), jnp.int32(FORWARD))
     _, (readings, motor, poses, collisions, recorded) = jax.lax.scan(body, init, keys)
     return readings, motor, poses, collisions, recorded.sum().astype(jnp.int32)
+
+
+# --------------------------------------------------------------------------------------
+# gymnax environment
+# --------------------------------------------------------------------------------------
+
+N_OBS = N_SONARS + 2
+
+
+@struct.dataclass
+class SonarEnvState(environment.EnvState):
+    """State of `SonarRobot`: the robot's pose and measured velocity (as `SonarState`)
+    and the steps taken in the episode."""
+
+    pose: jax.Array  # [3] (x, y, heading)
+    velocity: jax.Array  # [2] measured (v m/s, w rad/s)
+    time: jax.Array  # int32
+
+
+@struct.dataclass(kw_only=True)
+class SonarEnvParams(environment.EnvParams):
+    """Parameters of `SonarRobot`: the walls `[S, 4]`, the start pose `[3]`, the robot
+    and sonar parameters and the step limit.
+
+    `max_steps_in_episode` defaults to 600, the length of the teacher's logs
+    (`SonarParams.max_log_len`). Build them with `SonarRobot.params_for`.
+    """
+
+    walls: jax.Array  # [S, 4]
+    start: jax.Array  # [3] (x, y, heading)
+    robot: SonarParams = struct.field(default_factory=SonarParams)
+    max_steps_in_episode: int = 600
+
+
+class SonarRobot(environment.Environment[SonarEnvState, SonarEnvParams]):
+    """The sonar robot of protocol §4 as a gymnax environment.
+
+    - Observation: `Box(0, 1, (18,))`: the 16 sonar readings divided by the range
+      (`sense`), then the measured velocity scaled as the first two values of
+      `motor_vector`: v / forward_speed and (w / turn_rate + 1) / 2, clipped to [0, 1].
+    - Actions: `Discrete(6)`: STOP, FORWARD, TURN_LEFT, TURN_RIGHT, FORWARD_LEFT,
+      FORWARD_RIGHT (`move`).
+    - Reward: always 0; the task reward (from prediction error) belongs to the learner.
+    - Collisions: `info["collided"]`; the robot stays where it was with zero velocity and
+      the episode goes on.
+    - Termination: never. Truncation: after `params.max_steps_in_episode` steps, when
+      gymnax's `step` puts the robot back on `params.start`, at rest.
+
+    `reset_env` and `step_env` call the module's `reset` and `step`, so the dynamics are
+    the same code: `Environment.step` splits its key into `(key_step, key_reset)`, and
+    `step(key_step, ...)` splits `key_step` into `(key_move, key_sense)`.
+
+    `default_params` holds the hospital floor (`hospital.walls()`), the start of its
+    training route (`hospital.start_pose`) and `robot_params`; `params_for(walls, start,
+    ...)` builds the parameters for any other floor or start.
+
+    Args:
+        robot_params: Robot and sonar parameters of the default parameters
+            (`SonarParams()` when None).
+    """
+
+    def __init__(self, robot_params: SonarParams | None = None):
+        super().__init__()
+        self.robot_params = SonarParams() if robot_params is None else robot_params
+
+    @staticmethod
+    def params_for(walls: jax.Array, start: jax.Array, **fields) -> SonarEnvParams:
+        """Parameters for the wall segments `walls` `[S, 4]` with the robot starting at
+        rest at `start` `[3]` (clear of the walls); `fields` override the other
+        `SonarEnvParams` defaults (`robot`, `max_steps_in_episode`)."""
+        walls = jnp.asarray(walls, jnp.float32)
+        start = jnp.asarray(start, jnp.float32)
+        if walls.ndim != 2 or walls.shape[1] != 4:
+            raise ValueError(f"walls must be [S, 4], got {walls.shape}")
+        if start.shape != (3,):
+            raise ValueError(f"start must be a pose [3], got {start.shape}")
+        return SonarEnvParams(walls=walls, start=start, **fields)
+
+    @property
+    def default_params(self) -> SonarEnvParams:
+        """The hospital floor, the start of its training route and `robot_params`."""
+        start = hospital.start_pose(hospital.routes()["training"])
+        return self.params_for(hospital.walls(), start, robot=self.robot_params)
+
+    @staticmethod
+    def _observation(readings: jax.Array, velocity: jax.Array, params: SonarEnvParams):
+        """Readings `[16]` and the scaled measured velocity: `[18]`."""
+        scaled = motor_vector(velocity, jnp.int32(STOP), params.robot)[:2]
+        return jnp.concatenate([readings, scaled])
+
+    def step_env(
+        self,
+        key: jax.Array,
+        state: SonarEnvState,
+        action: int | jax.Array,
+        params: SonarEnvParams,
+    ):
+        """One control period and the sensing after it (the module's `step`), without
+        reset; `info["collided"]` tells whether the motion was refused."""
+        robot = SonarState(pose=state.pose, velocity=state.velocity)
+        readings, robot, collided, info = step(key, robot, action, params.walls, params.robot)
+        obs = self._observation(readings, robot.velocity, params)
+        state = SonarEnvState(pose=robot.pose, velocity=robot.velocity, time=state.time + 1)
+        obs, state = self._apply_transition_gradient_policy(obs, state)
+        return obs, state, jnp.float32(0.0), jnp.bool_(False), {**info, "collided": collided}
+
+    def reset_env(self, key: jax.Array, params: SonarEnvParams):
+        """Robot at rest at `params.start` (the module's `reset`): `(obs, state)`."""
+        readings, robot = reset(key, params.start, params.walls, params.robot)
+        obs = self._observation(readings, robot.velocity, params)
+        return obs, SonarEnvState(pose=robot.pose, velocity=robot.velocity, time=jnp.int32(0))
+
+    def observe(self, key: jax.Array, state: SonarEnvState, action, params: SonarEnvParams):
+        """Readings sensed with `key` at the robot's pose (`sense`) and its scaled
+        measured velocity: `[18]`."""
+        del action
+        readings = sense(key, state.pose, params.walls, params.robot)
+        return self._observation(readings, state.velocity, params)
+
+    def get_obs(self, state: SonarEnvState, params: SonarEnvParams | None = None, key=None):
+        """Legacy gymnax hook: `observe` without an action. The sonar is noisy, so it
+        needs `key`."""
+        if key is None:
+            raise ValueError("SonarRobot senses with noise: get_obs needs a key")
+        return self.observe(key, state, None, self.default_params if params is None else params)
+
+    def is_terminated(self, state: SonarEnvState, params: SonarEnvParams) -> jax.Array:
+        """Never: a collision stops the robot but not the episode, which ends only by the
+        step limit."""
+        del state, params
+        return jnp.bool_(False)
+
+    @property
+    def name(self) -> str:
+        return "SonarRobot-jaxloc"
+
+    @property
+    def num_actions(self) -> int:
+        return N_COMMANDS
+
+    def action_space(self, params: SonarEnvParams | None = None) -> spaces.Discrete:
+        """The six commands, STOP to FORWARD_RIGHT."""
+        del params
+        return spaces.Discrete(N_COMMANDS)
+
+    def observation_space(self, params: SonarEnvParams | None = None) -> spaces.Box:
+        """16 scaled sonar readings and 2 scaled velocities, all in [0, 1]."""
+        del params
+        return spaces.Box(0.0, 1.0, (N_OBS,), jnp.float32)
