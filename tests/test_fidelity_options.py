@@ -203,3 +203,19 @@ def test_the_training_route_is_driven_forward_only():
     data = sonar.drive_routes(sonar.Config())
     n = int(data["training_len"])
     assert set(data["training_motor"][:n, 2:].argmax(1).tolist()) <= forward
+
+
+def test_equalized_worlds_cover_the_range_evenly_in_the_same_order():
+    key = jax.random.key(9)
+    stretched = np.asarray(gw.make_world(key, BEFORE)).reshape(-1, 3)
+    equalized = np.asarray(gw.make_world(key, gw.GridWorldParams(contrast="equalize"))).reshape(
+        -1, 3
+    )
+    n = len(equalized)
+    for c in range(3):
+        # Every rank once: the values are k / (n - 1), k = 0 .. n - 1 ...
+        np.testing.assert_allclose(np.sort(equalized[:, c]), np.arange(n) / (n - 1), atol=1e-6)
+        # ... in the order of the stretched image's values (no ties in a blurred image).
+        np.testing.assert_array_equal(np.argsort(equalized[:, c]), np.argsort(stretched[:, c]))
+    with pytest.raises(ValueError, match="contrast"):
+        gw.make_world(key, gw.GridWorldParams(contrast="gamma"))

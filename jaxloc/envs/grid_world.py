@@ -66,9 +66,14 @@ class GridWorldParams:
     # is sensed; "after_sensing": the command that brought the robot to cell `t` (zero
     # at `t = 0`), so the command executed from `t` is the one predicted after sensing it.
     command_chosen: str = struct.field(pytree_node=False, default="before_sensing")
+    # How the blurred colours are "adjusted so that all colors are still represented"
+    # (protocol §3): "stretch" [ours] maps each channel's range onto [0, 1]; "equalize"
+    # maps each channel's values to their ranks, so that [0, 1] is evenly covered.
+    contrast: str = struct.field(pytree_node=False, default="stretch")
 
 
 COMMAND_CHOICES = ("before_sensing", "after_sensing")
+CONTRASTS = ("stretch", "equalize")
 
 
 @struct.dataclass
@@ -94,13 +99,20 @@ def _blur_axis(image: jax.Array, kernel: np.ndarray, axis: int) -> jax.Array:
 
 
 def make_world(key: jax.Array, params: GridWorldParams) -> jax.Array:
-    """Random smooth colour image `[size, size, 3]`, each channel stretched to [0, 1].
+    """Random smooth colour image `[size, size, 3]`, each channel stretched (or, with
+    `contrast="equalize"`, equalised) to [0, 1].
 
     [ours] Uniform noise blurred by a Gaussian of `blur_sigma` cells, reflected at the
     edges."""
+    if params.contrast not in CONTRASTS:
+        raise ValueError(f"contrast must be one of {CONTRASTS}, got {params.contrast!r}")
     noise = jax.random.uniform(key, (params.size, params.size, N_SENSORS))
     kernel = _gaussian_kernel(params.blur_sigma)
     smooth = _blur_axis(_blur_axis(noise, kernel, 0), kernel, 1)
+    if params.contrast == "equalize":
+        flat = smooth.reshape(-1, N_SENSORS)
+        ranks = jnp.argsort(jnp.argsort(flat, axis=0), axis=0)
+        return (ranks / (flat.shape[0] - 1)).astype(jnp.float32).reshape(smooth.shape)
     low = smooth.min(axis=(0, 1))[None, None, :]
     high = smooth.max(axis=(0, 1))[None, None, :]
     return (smooth - low) / (high - low)

@@ -50,6 +50,7 @@ class WorldSection:
     move_prob: float = 0.95
     sensor_noise: float = 0.05
     command_chosen: str = "before_sensing"  # [ours]; or "after_sensing" (protocol §3)
+    contrast: str = "stretch"  # [ours]; or "equalize" (protocol §3)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +94,7 @@ def world_params(w: WorldSection) -> grid_world.GridWorldParams:
         move_prob=w.move_prob,
         sensor_noise=w.sensor_noise,
         command_chosen=w.command_chosen,
+        contrast=w.contrast,
     )
 
 
@@ -110,6 +112,10 @@ def validate(cfg: Config) -> None:
         w.command_chosen in grid_world.COMMAND_CHOICES,
         f"world.command_chosen must be one of {', '.join(grid_world.COMMAND_CHOICES)}, "
         f"got {w.command_chosen!r}",
+    )
+    require(
+        w.contrast in grid_world.CONTRASTS,
+        f"world.contrast must be one of {', '.join(grid_world.CONTRASTS)}, got {w.contrast!r}",
     )
     try:
         paths = grid_world.make_paths(world_params(w))
