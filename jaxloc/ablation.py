@@ -28,12 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxloc import config as config_lib
-from jaxloc import results
-from jaxloc.cli import Parser, UsageError, check_out_folder
-from jaxloc.config import ConfigError, require
-from jaxloc.experiments import EXPERIMENTS
-from jaxloc.experiments.common import shown
+from jaxloc.cli import Parser, UsageError, check_out_folder, use_every_core
+
+if __name__ == "__main__":  # `python -m jaxloc.ablation`: before the imports below start JAX
+    use_every_core()
+
+from jaxloc import config as config_lib  # noqa: E402
+from jaxloc import results  # noqa: E402
+from jaxloc.config import ConfigError, require  # noqa: E402
+from jaxloc.experiments import EXPERIMENTS  # noqa: E402
+from jaxloc.experiments.common import shown  # noqa: E402
 
 SWEEPS = results.REPO / "sweeps"
 KEYS = ("sweep", "base", "common", "variants", "quick")
@@ -284,6 +288,7 @@ def run(args, argv: list[str]) -> Path:
 
 
 def main(argv=None) -> int:
+    use_every_core()  # where JAX has not started yet (see `cli.use_every_core`)
     from jaxloc import sweep
 
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -1,9 +1,13 @@
-"""What jaxloc's commands share: bad use reported as one line, the checks on `--out`."""
+"""What jaxloc's commands share: bad use reported as one line, the checks on `--out`, one
+CPU device per core."""
 
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
+
+DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 
 
 class UsageError(Exception):
@@ -28,3 +32,20 @@ def check_out_folder(out: Path) -> None:
     blocking = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
     if blocking is not None:
         raise UsageError(f"--out {out}: {blocking} is a file, not a folder")
+
+
+def use_every_core() -> None:
+    """One CPU device per core, so that a sweep's experiments shard over all cores: adds
+    `--xla_force_host_platform_device_count=<cores>` to `XLA_FLAGS`, unless a count is
+    there already or JAX's backends have started (the flag would not apply any more).
+    For the commands alone: importing jaxloc leaves the environment as it is. Importing
+    some of jaxloc's dependencies starts JAX (gymnax does), so `python -m jaxloc.sweep`
+    and `python -m jaxloc.ablation` call this before their imports, and `main()` again."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if DEVICE_COUNT_FLAG.lstrip("-") in flags:
+        return
+    from jax._src import xla_bridge  # importing JAX starts no backend
+
+    if getattr(xla_bridge, "_backends", None) != {}:  # started (or unknowable): leave it
+        return
+    os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={os.cpu_count()}".strip()

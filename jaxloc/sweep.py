@@ -10,30 +10,25 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
+import json
+import shlex
+import shutil
+import signal
 import sys
+import threading
+import time
+from pathlib import Path
 
-# Before JAX starts: one CPU device per core, so the experiment axis shards over all cores.
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "")
-        + f" --xla_force_host_platform_device_count={os.cpu_count()}"
-    )
+import numpy as np
 
-import json  # noqa: E402
-import shlex  # noqa: E402
-import shutil  # noqa: E402
-import signal  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+from jaxloc.cli import Parser, UsageError, check_out_folder, use_every_core
 
-import numpy as np  # noqa: E402
+if __name__ == "__main__":  # `python -m jaxloc.sweep`: before the imports below start JAX
+    use_every_core()
 
 from jaxloc import config as config_lib  # noqa: E402
 from jaxloc import results  # noqa: E402
 from jaxloc.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
-from jaxloc.cli import Parser, UsageError, check_out_folder  # noqa: E402
 from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 from jaxloc.experiments.common import shown  # noqa: E402
@@ -400,6 +395,7 @@ def report_faults(plan, metrics, filled: int, seen: set, bar) -> None:
 
 
 def main(argv=None) -> int:
+    use_every_core()  # where JAX has not started yet (see `cli.use_every_core`)
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
         args = parse_args(argv)
