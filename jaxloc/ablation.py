@@ -40,15 +40,30 @@ from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 from jaxloc.experiments.common import shown  # noqa: E402
 
 SWEEPS = results.REPO / "sweeps"
-KEYS = ("sweep", "base", "common", "variants", "quick")
-# The final metrics the summary compares (those a variant's sweep records).
-COMPARED = ("control_completion", "control_distance", "test", "train")
+UNITS = {"pass": "passes"}  # the column naming what a run counts
+KEYS = ("sweep", "base", "compare", "final_points", "common", "variants", "quick")
 
 
 @dataclasses.dataclass(frozen=True)
 class Ablation:
     sweep: str  # the sweep every variant runs
     variants: dict  # name -> (full sweep-file table, config)
+    compare: tuple[str, ...]  # the metrics the summary compares (default: all of the sweep's)
+    final_points: int = 1  # the summary averages each run's last `final_points` evaluations
+
+
+def pairing(experiment, cfg) -> tuple:
+    """What every variant must share to be compared seed by seed: the seeds and
+    configurations, or for a sweep that reads another run's networks, that run."""
+    sweep = getattr(cfg, "sweep", None)
+    schedule = getattr(cfg, "schedule", None)
+    return (
+        getattr(sweep, "seeds", None),
+        getattr(sweep, "root_seed", None),
+        getattr(schedule, "root_seed", None),
+        getattr(cfg, "source", None),
+        experiment.configurations(cfg) if hasattr(experiment, "configurations") else None,
+    )
 
 
 def load(path: Path, quick: bool = False) -> Ablation:
@@ -96,17 +111,20 @@ def load(path: Path, quick: bool = False) -> Ablation:
         loaded[name] = (merged, cfg)
     first_name, (_, first) = next(iter(loaded.items()))
     for name, (_, cfg) in loaded.items():
-        for field in ("seeds", "root_seed"):
-            require(
-                getattr(cfg.sweep, field) == getattr(first.sweep, field),
-                f"{path}: variant {name} changes sweep.{field}; variants are compared seed by "
-                "seed and must share it",
-            )
         require(
-            experiment.configurations(cfg) == experiment.configurations(first),
-            f"{path}: variant {name} runs other configurations than {first_name}",
+            pairing(experiment, cfg) == pairing(experiment, first),
+            f"{path}: variant {name} changes the seeds, the configurations or the networks "
+            f"it reads; variants are compared seed by seed with {first_name} and must share them",
         )
-    return Ablation(sweep=sweep, variants=loaded)
+    compare = tuple(table.get("compare", experiment.METRICS))
+    unknown = sorted(set(compare) - set(experiment.METRICS))
+    require(not unknown, f"{path}: compare names no metric of {sweep}: {unknown[:1]}")
+    final_points = table.get("final_points", 1)
+    require(
+        type(final_points) is int and final_points > 0,
+        f"{path}: final_points must be an integer > 0",
+    )
+    return Ablation(sweep=sweep, variants=loaded, compare=compare, final_points=final_points)
 
 
 def variant_state(folder: Path, cfg) -> str:
@@ -123,9 +141,10 @@ def variant_state(folder: Path, cfg) -> str:
     return "finished" if (folder / "metrics.npz").is_file() else "unfinished"
 
 
-def paired_summary(folders: dict[str, Path]) -> dict:
-    """Per configuration and variant, the final value of each of `COMPARED` over seeds, and
-    its difference from the reference variant (the first), seed by seed."""
+def paired_summary(folders: dict[str, Path], compare, final_points: int = 1) -> dict:
+    """Per configuration and variant, each metric of `compare` at the end of the run (the
+    mean of its last `final_points` evaluations) over seeds, and its difference from the
+    reference variant (the first), seed by seed."""
     arrays = {name: results.load_metrics(folder) for name, folder in folders.items()}
     reference = next(iter(arrays.values()))
     confs = results.configurations_of(reference)
@@ -136,10 +155,10 @@ def paired_summary(folders: dict[str, Path]) -> dict:
         for name, a in arrays.items():
             order = np.argsort(a["seed"][a["config_id"] == cid])
             names = [str(n) for n in a["metric_names"]]
-            final = a["metrics"][a["config_id"] == cid][order, -1, :]
-            values = {m: final[:, names.index(m)] for m in COMPARED if m in names}
+            final = a["metrics"][a["config_id"] == cid][order, -final_points:, :].mean(axis=1)
+            values = {m: final[:, names.index(m)] for m in compare}
             base_final = values if base_final is None else base_final
-            stats = {"passes": int(a["passes"][-1]), "seeds": int(len(order))}
+            stats = {"passes": int(a["passes"][-1]), "seeds": len(order)}
             for m, v in values.items():
                 diff = v - base_final[m]
                 stats[m] = {
@@ -154,31 +173,44 @@ def paired_summary(folders: dict[str, Path]) -> dict:
                 }
             rows[name] = stats
         summary.append({"configuration": labels, "variants": rows})
-    return {"reference": next(iter(arrays)), "configurations": summary}
+    return {
+        "reference": next(iter(arrays)),
+        "final_points": final_points,
+        "unit": str(reference["unit"]),
+        "configurations": summary,
+    }
 
 
 def summary_markdown(summary: dict) -> str:
+    points = summary["final_points"]
+    when = "final values" if points == 1 else f"means over the last {points} evaluations"
     lines = [
-        f"Final values over seeds (mean ± sd); Δ: paired difference from `{summary['reference']}` "
-        "(mean ± sem over seeds), and on how many seeds the variant is higher / lower.",
+        f"Per variant: {when}, mean ± sd over seeds; Δ: the paired difference from "
+        f"`{summary['reference']}` (mean ± sem over seeds), and on how many seeds the variant "
+        "is higher / lower.",
         "",
     ]
     for entry in summary["configurations"]:
         labels = ", ".join(f"{k} {v}" for k, v in entry["configuration"].items())
+        metrics = [
+            k
+            for k in next(iter(entry["variants"].values()))
+            if isinstance(next(iter(entry["variants"].values()))[k], dict)
+        ]
+        header = " | ".join(f"{m} | Δ {m} | higher/lower" for m in metrics)
         lines += [
             f"## {labels}",
             "",
-            "| variant | passes | completion % | Δ completion | higher/lower | distance | "
-            "test error |",
-            "|---|---|---|---|---|---|---|",
+            f"| variant | {UNITS.get(summary['unit'], summary['unit'] + 's')} | {header} |",
+            "|---|---|" + "---|---|---|" * len(metrics),
         ]
         for name, s in entry["variants"].items():
-            c, d, t = s["control_completion"], s["control_distance"], s["test"]
-            lines.append(
-                f"| {name} | {s['passes']} | {100 * c['mean']:.1f} ± {100 * c['std']:.1f} | "
-                f"{100 * c['diff_mean']:+.1f} ± {100 * c['diff_sem']:.1f} | "
-                f"{c['higher']}/{c['lower']} | {d['mean']:.1f} | {t['mean']:.4f} |"
+            cells = " | ".join(
+                f"{s[m]['mean']:.4g} ± {s[m]['std']:.2g} | {s[m]['diff_mean']:+.3g} ± "
+                f"{s[m]['diff_sem']:.2g} | {s[m]['higher']}/{s[m]['lower']}"
+                for m in metrics
             )
+            lines.append(f"| {name} | {s['passes']} | {cells} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -270,7 +302,7 @@ def run(args, argv: list[str]) -> Path:
         if (out / name / "metrics.npz").is_file()
         and variant_state(out / name, ablation.variants[name][1]) == "finished"
     }
-    summary = paired_summary(finished)
+    summary = paired_summary(finished, ablation.compare, ablation.final_points)
     summary["provenance"] = {
         "command": "python -m jaxloc.ablation " + shlex.join(argv),
         "git_commit": results.git_commit(),

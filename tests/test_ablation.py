@@ -101,7 +101,7 @@ def test_variants_run_as_sweeps_and_compare_seed_by_seed(tmp_path, capsys):
 def test_variants_that_break_the_pairing_are_refused_before_anything_is_written(tmp_path, capsys):
     args = write(tmp_path, ABLATION + "\n[variants.more_seeds.sweep]\nseeds = 3\n")
     assert ablation.main(args) == 2
-    assert "changes sweep.seeds" in capsys.readouterr().err
+    assert "changes the seeds" in capsys.readouterr().err
     args = write(tmp_path, ABLATION + "\n[variants.bad.world]\ncommand_chosen = 'never'\n")
     assert ablation.main(args) == 2
     assert "variant bad: world.command_chosen" in capsys.readouterr().err
