@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxloc.cli import Parser, UsageError, check_out_folder, use_every_core
+from jaxloc.cli import SWEEPS, Parser, UsageError, check_out_folder, use_every_core
 
 if __name__ == "__main__":  # `python -m jaxloc.ablation`: before the imports below start JAX
     use_every_core()
@@ -39,7 +39,6 @@ from jaxloc.config import ConfigError, require  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 from jaxloc.experiments.common import shown  # noqa: E402
 
-SWEEPS = results.REPO / "sweeps"
 UNITS = {"pass": "passes"}  # the column naming what a run counts
 KEYS = ("sweep", "base", "compare", "final_points", "common", "variants", "quick")
 

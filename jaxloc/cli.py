@@ -1,5 +1,5 @@
-"""What jaxloc's commands share: bad use reported as one line, the checks on `--out`, one
-CPU device per core."""
+"""What jaxloc's commands share: the sweep files, bad use reported as one line, the checks
+on `--out`, one CPU device per core."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ import os
 from pathlib import Path
 
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+# The sweep files shipped with jaxloc (package data; `sweeps/` of the repository links here).
+SWEEPS = Path(__file__).resolve().parent / "sweeps"
 
 
 class UsageError(Exception):

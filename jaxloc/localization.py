@@ -302,8 +302,8 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--source",
         type=Path,
-        default=results.REPO / "results/grid_world",
-        help="a finished grid-world run (default: results/grid_world of the repository)",
+        default=Path("results/grid_world"),
+        help="a finished grid-world run (default: results/grid_world of the current folder)",
     )
     parser.add_argument("--out", type=Path, help="default SOURCE/localization")
     parser.add_argument("--force", action="store_true", help="replace earlier results")

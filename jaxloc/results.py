@@ -28,21 +28,24 @@ from pathlib import Path
 
 import numpy as np
 
+# The repository, where jaxloc runs from a checkout of it (an editable install); from an
+# installed package, the folder that holds the package, which no commit names.
 REPO = Path(__file__).resolve().parent.parent
 RESULT_FILES = ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json")
 
 
 def default_folder(sweep_file: Path, quick: bool) -> Path:
-    """Where a sweep run writes unless told otherwise: `results/` and the sweep file's name
-    (`sweeps/sonar_reduced.toml`: `results/sonar_reduced`), its `quick/` for `--quick`."""
-    return REPO / "results" / Path(sweep_file).stem / ("quick" if quick else "")
+    """Where a sweep run writes unless told otherwise: `results/` of the current folder and
+    the sweep file's name (`sonar_reduced.toml`: `results/sonar_reduced`), its `quick/` for
+    `--quick`."""
+    return Path.cwd() / "results" / Path(sweep_file).stem / ("quick" if quick else "")
 
 
 def source_folder(folder: str | Path) -> Path:
     """The folder of a run that another sweep reads: a relative path is taken from the
-    repository, where the sweeps write by default."""
+    current folder, below which the sweeps write by default."""
     folder = Path(folder)
-    return folder if folder.is_absolute() else REPO / folder
+    return folder if folder.is_absolute() else Path.cwd() / folder
 
 
 def read_provenance(folder: Path) -> dict:
@@ -68,11 +71,18 @@ def source_run(folder: Path) -> dict:
 def git_commit(repo: Path = REPO) -> str:
     """`git rev-parse HEAD` of the checkout jaxloc runs from, `-dirty` when tracked files
     outside `results/` differ from it: a run that replaces committed results (`--force`)
-    still ran the committed code."""
+    still ran the committed code. "unknown" where `repo` is not the top of a git checkout
+    (an installed jaxloc, even inside another project's repository) or git is missing."""
     try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, check=True
-        ).stdout.strip()
+        top, commit = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel", "HEAD"],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.splitlines()
+        if Path(top).resolve() != Path(repo).resolve():
+            return "unknown"
         dirty = subprocess.run(
             [
                 "git",

@@ -1,9 +1,11 @@
 """Run a sweep: `python -m jaxloc.sweep NAME [--quick] [--out DIR] [--resume] ...`.
 
-Reads `sweeps/NAME.toml`, builds the experiment's plan, compiles the whole sweep as one
-program, and runs it chunk by chunk: a progress bar, an orbax checkpoint and a NaN check
-after every chunk. `--resume` continues from the newest good checkpoint and gives
-bit-identical results. Bad input exits with code 2 and one line, writing nothing.
+Reads the sweep file NAME.toml shipped with jaxloc (`jaxloc/sweeps/`, which `sweeps/` of
+the repository links to) or the one `--config` gives, builds the experiment's plan,
+compiles the whole sweep as one program, and runs it chunk by chunk: a progress bar, an
+orbax checkpoint and a NaN check after every chunk. `--resume` continues from the newest
+good checkpoint and gives bit-identical results. Bad input exits with code 2 and one line,
+writing nothing.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxloc.cli import Parser, UsageError, check_out_folder, use_every_core
+from jaxloc.cli import SWEEPS, Parser, UsageError, check_out_folder, use_every_core
 
 if __name__ == "__main__":  # `python -m jaxloc.sweep`: before the imports below start JAX
     use_every_core()
@@ -32,8 +34,6 @@ from jaxloc.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
 from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 from jaxloc.experiments.common import shown  # noqa: E402
-
-SWEEPS = results.REPO / "sweeps"
 
 
 def parse_args(argv):
@@ -48,12 +48,14 @@ def parse_args(argv):
         action="store_true",
         help="the [quick] profile of the sweep file (minutes, not hours)",
     )
-    parser.add_argument("--config", type=Path, help="sweep file (default sweeps/NAME.toml)")
+    parser.add_argument(
+        "--config", type=Path, help="sweep file (default NAME.toml of jaxloc's, in jaxloc/sweeps)"
+    )
     parser.add_argument(
         "--out",
         type=Path,
-        help="results folder (default results/ and the sweep file's name, "
-        "e.g. results/grid_world, or results/grid_world/quick)",
+        help="results folder (default results/ of the current folder and the sweep file's "
+        "name, e.g. results/grid_world, or results/grid_world/quick)",
     )
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its newest checkpoint"
@@ -89,12 +91,6 @@ def resolve(args):
         except ValueError as err:
             raise UsageError(str(err)) from None
     experiment = EXPERIMENTS[args.name]
-    if args.config is None and not SWEEPS.is_dir():
-        raise UsageError(
-            f"no sweep files in {SWEEPS}: jaxloc runs its sweeps from the "
-            "repository it is installed from (pip install -e .), or give "
-            "--config FILE"
-        )
     path = args.config or SWEEPS / f"{args.name}.toml"
     cfg = config_lib.load(path, experiment.Config, quick=args.quick)
     experiment.validate(cfg)
@@ -146,7 +142,8 @@ def source_folder(cfg) -> Path | None:
 
 
 def file_hint(name: str) -> str:
-    """How to run `sweeps/NAME.toml` when NAME is a sweep file rather than a sweep."""
+    """How to run the shipped sweep file NAME.toml when NAME is a sweep file rather than a
+    sweep (e.g. sonar_reduced)."""
     path = SWEEPS / f"{name}.toml"
     for sweep_name, experiment in EXPERIMENTS.items():
         try:

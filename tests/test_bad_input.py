@@ -1,5 +1,8 @@
 """Bad input: exit code 2, one line naming the problem, nothing written or overwritten."""
 
+import os
+from pathlib import Path
+
 import pytest
 from sweep_helpers import TINY_GRID_WORLD
 
@@ -188,19 +191,21 @@ def test_resume_with_an_unreadable_config_json_is_refused(tmp_path, capsys):
     assert (tmp_path / "out" / "config.json").read_text() == '{"sweep": '
 
 
-def test_a_sweep_file_given_with_config_writes_to_its_own_folder(tmp_path):
+def test_a_sweep_file_given_with_config_writes_to_its_own_folder(tmp_path, monkeypatch):
     """`--config sweeps/sonar_reduced.toml` must not write into (or `--force` away) the
-    paper run in `results/sonar`."""
-    from jaxloc import results
-
+    paper run in `results/sonar`; the default folders are below the current folder."""
     cfg = tmp_path / "my_sweep.toml"
     cfg.write_text(TINY_GRID_WORLD)
+    here = tmp_path / "elsewhere"
+    here.mkdir()
+    monkeypatch.chdir(here)
     # `--force` so that resolve (which writes and deletes nothing) ignores runs already there.
     for extra, folder in (([], "my_sweep"), (["--quick"], "my_sweep/quick")):
         args = sweep.parse_args(["grid_world", "--config", str(cfg), "--force", *extra])
-        assert sweep.resolve(args)[2] == (results.REPO / "results" / folder).resolve()
+        assert sweep.resolve(args)[2] == (here / "results" / folder).resolve()
     _, _, out = sweep.resolve(sweep.parse_args(["grid_world", "--quick", "--force"]))
-    assert out == (results.REPO / "results" / "grid_world" / "quick").resolve()
+    assert out == (here / "results" / "grid_world" / "quick").resolve()
+    assert not (here / "results").exists()
 
 
 def test_the_longest_horizon_the_logs_allow_is_accepted(tmp_path):
@@ -214,9 +219,38 @@ def test_the_longest_horizon_the_logs_allow_is_accepted(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_an_install_without_the_sweep_files_says_so(tmp_path, monkeypatch, capsys):
-    # A non-editable install: the package's parent folder holds no sweeps/.
-    monkeypatch.setattr(sweep, "SWEEPS", tmp_path / "sweeps")
-    assert sweep.main(["grid_world", "--out", str(tmp_path / "out")]) == 2
-    assert "pip install -e ." in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()
+def test_the_sweep_files_ship_in_the_package():
+    import jaxloc
+    from jaxloc.experiments import EXPERIMENTS
+
+    assert sweep.SWEEPS == Path(jaxloc.__file__).resolve().parent / "sweeps"
+    for name in EXPERIMENTS:
+        assert (sweep.SWEEPS / f"{name}.toml").is_file(), name
+    # `sweeps/` of the repository is a relative link to them (documented commands use it).
+    link = Path(__file__).resolve().parents[1] / "sweeps"
+    assert link.is_symlink() and Path(os.readlink(link)) == Path("jaxloc/sweeps")
+
+
+def test_a_sweep_file_named_as_a_sweep_is_shown_as_the_command_to_run(capsys, monkeypatch):
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # in the repository
+    assert sweep.main(["sonar_reduced"]) == 2
+    err = capsys.readouterr().err
+    assert "python -m jaxloc.sweep sonar --config sweeps/sonar_reduced.toml" in err, err
+
+
+def test_elsewhere_a_shipped_sweep_file_is_shown_in_full(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert sweep.main(["sonar_reduced"]) == 2
+    err = capsys.readouterr().err
+    shipped = sweep.SWEEPS / "sonar_reduced.toml"
+    assert f"python -m jaxloc.sweep sonar --config {shipped}" in err, err
+    assert not (tmp_path / "results").exists()
+
+
+def test_a_relative_source_run_is_read_from_the_current_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert sweep.main(["grid_world_rl", "--quick"]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "results" / "grid_world" / "quick") in err, err
+    assert "make it with: python -m jaxloc.sweep grid_world --quick" in err, err
+    assert not (tmp_path / "results").exists()

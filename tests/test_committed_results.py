@@ -6,13 +6,15 @@ them does not mark the code as changed."""
 import json
 import shlex
 import subprocess
+from pathlib import Path
 
 import pytest
 
 from jaxloc import config, results, sweep
 from jaxloc.experiments import EXPERIMENTS
 
-RUNS = sorted(path.parent for path in (results.REPO / "results").glob("*/config.json"))
+REPO = Path(__file__).resolve().parents[1]  # the repository whose results/ these are
+RUNS = sorted(path.parent for path in (REPO / "results").glob("*/config.json"))
 
 
 def test_the_headline_runs_are_all_here():
@@ -27,7 +29,7 @@ def test_committed_run_matches_its_sweep_file(run):
     command = shlex.split(json.loads((run / "provenance.json").read_text())["command"])
     assert command[:3] == ["python", "-m", "jaxloc.sweep"], command
     args = sweep.parse_args(command[3:])  # the CLI's own reading of the recorded command
-    sweep_file = results.REPO / args.config if args.config else sweep.SWEEPS / f"{args.name}.toml"
+    sweep_file = REPO / args.config if args.config else sweep.SWEEPS / f"{args.name}.toml"
     cfg = config.load(sweep_file, EXPERIMENTS[args.name].Config, quick=args.quick)
     assert config.matches(json.loads((run / "config.json").read_text()), cfg)
 
@@ -49,3 +51,16 @@ def test_replacing_results_leaves_the_commit_clean(tmp_path):
     assert results.git_commit(tmp_path) == head
     (tmp_path / "code.py").write_text("2\n")
     assert results.git_commit(tmp_path) == head + "-dirty"
+    # An installed jaxloc below another checkout (in its virtual environment, say) names
+    # no commit.
+    (tmp_path / "venv").mkdir()
+    assert results.git_commit(tmp_path / "venv") == "unknown"
+
+
+def test_this_checkout_names_its_commit():
+    assert (
+        results.git_commit(REPO).split("-")[0]
+        == subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, check=True, capture_output=True, text=True
+        ).stdout.strip()
+    )

@@ -15,6 +15,7 @@ import numpy as np
 from jaxloc import config as config_lib
 from jaxloc import elman, results
 from jaxloc.checkpoints import Checkpoints, NoCheckpointError
+from jaxloc.cli import SWEEPS
 from jaxloc.config import ConfigError, require
 
 # Pseudo configuration id for data drawn per seed and shared by every configuration.
@@ -207,16 +208,12 @@ def finished_run_config(folder: Path, sweep_name: str, cls):
 
 
 def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
-    """The `jaxloc.sweep` command that makes the `sweep_name` run in `folder`: from the sweep
-    file in `sweeps/` (paper or quick profile) whose configuration is `saved` (the run's
+    """The `jaxloc.sweep` command that makes the `sweep_name` run in `folder`: from the
+    shipped sweep file (paper or quick profile) whose configuration is `saved` (the run's
     config.json), else from the sweep's own file."""
-    sweep_file, quick = results.REPO / "sweeps" / f"{sweep_name}.toml", folder.name == "quick"
+    sweep_file, quick = SWEEPS / f"{sweep_name}.toml", folder.name == "quick"
     if saved is not None:
-        candidates = [
-            (path, q)
-            for path in sorted((results.REPO / "sweeps").glob("*.toml"))
-            for q in (False, True)
-        ]
+        candidates = [(path, q) for path in sorted(SWEEPS.glob("*.toml")) for q in (False, True)]
         for path, q in candidates:
             try:
                 cfg = config_lib.load(path, cls, quick=q)
@@ -236,8 +233,12 @@ def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
 
 
 def shown(path: Path) -> str:
-    """`path` as a command typed here would give it: relative below the current folder."""
+    """`path` as a command typed here would give it: relative below the current folder; a
+    shipped sweep file as `sweeps/NAME.toml` where that reaches it (in the repository)."""
     path = Path(path).resolve()
+    typed = Path("sweeps") / path.name
+    if path.parent == SWEEPS and typed.resolve() == path:
+        return str(typed)
     return str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
 
 
