@@ -57,6 +57,7 @@ def test_replacing_results_leaves_the_commit_clean(tmp_path):
     assert results.git_commit(tmp_path / "venv") == "unknown"
 
 
+@pytest.mark.skipif(not (REPO / ".git").exists(), reason="not a git checkout")
 def test_this_checkout_names_its_commit():
     assert (
         results.git_commit(REPO).split("-")[0]
