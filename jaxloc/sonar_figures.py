@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from jaxloc import plots
-from jaxloc.hospital_figure import ROUTE_COLOURS, draw_map
+from jaxloc.plots.hospital import ROUTE_COLOURS, draw_map
 
 ROUTES = ("training", "overlapping", "different")
 SET_COLOURS = {

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxloc.envs import hospital, sonar
-from jaxloc.hospital_figure import plot_hospital_map
+from jaxloc.plots.hospital import plot_hospital_map
 
 P = sonar.SonarParams()
 WALLS = hospital.walls()
@@ -428,5 +428,5 @@ def test_map_figure_is_written_by_a_module_that_needs_no_jax(tmp_path, teacher_l
     )
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
-    code = "import sys, jaxloc.hospital_figure; sys.exit('jax' in sys.modules)"
+    code = "import sys, jaxloc.plots.hospital; sys.exit('jax' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -1,7 +1,8 @@
 """Figure of the simulated hospital (protocol §4): walls, routes and driven trajectories.
 
 NumPy arrays in, PNG out; a plain `matplotlib.figure.Figure` on the Agg canvas (no pyplot,
-no JAX), like `jaxloc.plots`, so it runs on headless machines without the simulator.
+no JAX), like the rest of `jaxloc.plots`, so it runs on headless machines without the
+simulator.
 """
 
 from __future__ import annotations
