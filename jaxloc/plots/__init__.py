@@ -8,7 +8,8 @@ global state, no JAX), so this also runs on headless machines.
 
 One module per sweep, on the helpers of `common` (aggregation over seeds, drawing, saving):
 
-* `grid_world`, `alternating`, `grid_world_rl`: the figures of those sweeps.
+* `grid_world`, `alternating`, `grid_world_rl`: the figures of those sweeps;
+* `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`.
 
 The names below that come from `common`, `grid_world`, `alternating` and `grid_world_rl`
 are also importable from `jaxloc.plots`, as they were from the single module it replaced.
@@ -54,6 +55,7 @@ from jaxloc.plots.grid_world import (
     training_curves_figure,
 )
 from jaxloc.plots.grid_world_rl import grid_world_rl_figures, rl_figure, source_control
+from jaxloc.plots.sonar import sonar_figures, sonar_rl_figures
 
 __all__ = [
     "BAND_ALPHA",
@@ -96,15 +98,9 @@ PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
     "grid_world": lambda arrays, folder: grid_world_figures(arrays),
     "alternating": lambda arrays, folder: alternating_figures(arrays),
     "grid_world_rl": grid_world_rl_figures,
-    "sonar": lambda arrays, folder: _sonar("sonar_figures")(arrays, folder),
-    "sonar_rl": lambda arrays, folder: _sonar("sonar_rl_figures")(arrays, folder),
+    "sonar": sonar_figures,
+    "sonar_rl": sonar_rl_figures,
 }
-
-
-def _sonar(name: str):
-    from jaxloc import sonar_figures  # it builds on this package's helpers
-
-    return getattr(sonar_figures, name)
 
 
 def plotter(name: str) -> Callable[[dict, Path], dict[str, Figure]]:

@@ -1,5 +1,6 @@
 """Figures of the sonar sweep (protocol §4) from its `metrics.npz` and `control.npz`
-(matplotlib on the Agg canvas, no JAX). Registered in `jaxloc.plots.PLOTTERS`."""
+and of the sonar_rl sweep from its `metrics.npz` and `greedy.npz` (matplotlib on the Agg
+canvas, no JAX). Registered in `jaxloc.plots.PLOTTERS`."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from jaxloc import plots
+from jaxloc.plots.common import configs, draw_band, new_figure, seed_note, seed_runs, unique
 from jaxloc.plots.hospital import ROUTE_COLOURS, draw_map
 
 ROUTES = ("training", "overlapping", "different")
@@ -32,7 +33,7 @@ def teacher_paths(control: dict) -> dict:
 
 
 def map_figure(control: dict) -> Figure:
-    fig = plots.new_figure(12.0, 6.4)
+    fig = new_figure(12.0, 6.4)
     routes = {r: control[f"route_{r}"] for r in ROUTES}
     draw_map(
         fig.add_subplot(),
@@ -45,19 +46,19 @@ def map_figure(control: dict) -> Figure:
 
 
 def training_figure(arrays: dict) -> Figure:
-    confs = plots.configs(arrays)
-    horizons = plots.unique(c["horizon"] for c in confs)
-    hiddens = plots.unique(c["hidden"] for c in confs)
+    confs = configs(arrays)
+    horizons = unique(c["horizon"] for c in confs)
+    hiddens = unique(c["hidden"] for c in confs)
     passes = arrays["passes"]
-    fig = plots.new_figure(3.6 * len(hiddens) + 1.0, 2.9 * len(horizons) + 1.0)
+    fig = new_figure(3.6 * len(hiddens) + 1.0, 2.9 * len(horizons) + 1.0)
     axes = fig.subplots(len(horizons), len(hiddens), sharex=True, squeeze=False)
     for cid, c in enumerate(confs):
         ax = axes[horizons.index(c["horizon"]), hiddens.index(c["hidden"])]
         for name, colour in SET_COLOURS.items():
-            plots.draw_band(
+            draw_band(
                 ax,
                 passes,
-                plots.seed_runs(arrays, cid, name),
+                seed_runs(arrays, cid, name),
                 color=colour,
                 linewidth=1.3,
                 linestyle="--" if name == "train" else "-",
@@ -82,16 +83,14 @@ def training_figure(arrays: dict) -> Figure:
         for n, col in SET_COLOURS.items()
     ]
     fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9, frameon=False)
-    fig.suptitle(
-        f"Sonar: anticipation training (mean ± std over {plots.seed_note(arrays)})", fontsize=11
-    )
+    fig.suptitle(f"Sonar: anticipation training (mean ± std over {seed_note(arrays)})", fontsize=11)
     return fig
 
 
 def abstraction_figure(control: dict) -> Figure:
     curve = control["abstraction_curve"]
     every = int(control["abstraction_eval_every"])
-    fig = plots.new_figure(6.0, 3.6)
+    fig = new_figure(6.0, 3.6)
     ax = fig.subplots()
     ax.plot(every * np.arange(1, len(curve) + 1), curve, color="black", linewidth=1.2)
     ax.set_xlabel("passes over the training log", fontsize=9)
@@ -104,7 +103,7 @@ def abstraction_figure(control: dict) -> Figure:
 
 def per_step_figure(control: dict, network: dict) -> Figure:
     """Offline error on the training route and online error on all three (seed 0)."""
-    fig = plots.new_figure(10.0, 8.5)
+    fig = new_figure(10.0, 8.5)
     axes = fig.subplots(4, 1, sharex=True)
     n = int(control["training_len"])
     axes[0].plot(np.arange(n), control["offline_training"][0, :n], color="black", linewidth=1)
@@ -136,7 +135,7 @@ def per_step_figure(control: dict, network: dict) -> Figure:
 
 def control_figure(control: dict, summary: dict) -> Figure:
     """Trajectories of seed 0's network from every perturbed start, per method."""
-    fig = plots.new_figure(12.0, 11.0)
+    fig = new_figure(12.0, 11.0)
     axes = fig.subplots(2, 1)
     routes = {"training": control["route_training"]}
     seed0 = summary["per_seed"][0]
@@ -197,15 +196,13 @@ def sonar_figures(arrays: dict, folder: Path) -> dict[str, Figure]:
 
 def rl_training_figure(arrays: dict) -> Figure:
     episodes = arrays["passes"]
-    fig = plots.new_figure(10.0, 4.0)
+    fig = new_figure(10.0, 4.0)
     left, right = fig.subplots(1, 2)
-    plots.draw_band(
-        left, episodes, plots.seed_runs(arrays, 0, "steps"), color="black", linewidth=1.3
-    )
-    plots.draw_band(
+    draw_band(left, episodes, seed_runs(arrays, 0, "steps"), color="black", linewidth=1.3)
+    draw_band(
         right,
         episodes,
-        100 * plots.seed_runs(arrays, 0, "arrived"),
+        100 * seed_runs(arrays, 0, "arrived"),
         limits=(0, 100),
         color="tab:blue",
         linewidth=1.3,
@@ -220,7 +217,7 @@ def rl_training_figure(arrays: dict) -> Figure:
         ax.tick_params(labelsize=8)
     fig.suptitle(
         f"Sonar: Q-learning from prediction error, per epoch (mean ± std over "
-        f"{plots.seed_note(arrays).replace('seed', 'run')})",
+        f"{seed_note(arrays).replace('seed', 'run')})",
         fontsize=11,
     )
     return fig
@@ -229,7 +226,7 @@ def rl_training_figure(arrays: dict) -> Figure:
 def greedy_figure(greedy: dict, summary: dict) -> Figure:
     """Greedy trajectories from every perturbed start, of the agent whose drives last
     longest on average (the most informative one to look at)."""
-    fig = plots.new_figure(12.0, 6.6)
+    fig = new_figure(12.0, 6.6)
     agent = int(np.argmax([a["mean_steps"] for a in summary["per_agent"]]))
     first = summary["per_agent"][agent]
     steps = greedy["steps"][agent]
