@@ -312,9 +312,9 @@ def run(args, argv: list[str]) -> Path:
     results.atomic_write_json(out / "summary.json", summary)
     results.atomic_write_bytes(out / "summary.md", summary_markdown(summary).encode())
     if not args.no_figures:
-        from jaxloc import ablation_figures
+        from jaxloc.plots.ablation import plot_ablation
 
-        ablation_figures.plot_ablation(out, finished)
+        plot_ablation(out, finished)
     return out
 
 

@@ -13,7 +13,7 @@ data (same seeds, same keys) and writes to `DIR` (default `SOURCE/localization`)
 * `steps.npz`: per-step traces of the pictured networks (by default seed 0's 40-hidden
   networks trained on 10 logs; `--seed`, `--hidden`, `--train-logs` choose others), for the
   figures (offline error per horizon, online error on three paths, hidden units on six);
-* `provenance.json`, and `figures/` drawn by `jaxloc.localization_figures`.
+* `provenance.json`, and `figures/` drawn by `jaxloc.plots.localization`.
 """
 
 from __future__ import annotations
@@ -366,7 +366,7 @@ def main(argv=None) -> int:
             source=results.source_run(args.source.resolve()),
         ),
     )
-    from jaxloc.localization_figures import plot_localization
+    from jaxloc.plots.localization import plot_localization
 
     plot_localization(out)
     print(f"results in {out}")

@@ -9,7 +9,8 @@ global state, no JAX), so this also runs on headless machines.
 One module per sweep, on the helpers of `common` (aggregation over seeds, drawing, saving):
 
 * `grid_world`, `alternating`, `grid_world_rl`: the figures of those sweeps;
-* `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`.
+* `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`;
+* `localization`: `python -m jaxloc.localization`; `ablation`: `python -m jaxloc.ablation`.
 
 The names below that come from `common`, `grid_world`, `alternating` and `grid_world_rl`
 are also importable from `jaxloc.plots`, as they were from the single module it replaced.

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from jaxloc import results
-from jaxloc.plots import draw_band, new_figure, save_figures
+from jaxloc.plots.common import draw_band, new_figure, save_figures
 
 PANELS = (
     ("control_completion", "completion", (0.0, 1.0)),

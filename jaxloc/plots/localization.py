@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.lines import Line2D
 
-from jaxloc.plots import horizon_colours, new_figure, plural, save_figures
+from jaxloc.plots.common import horizon_colours, new_figure, plural, save_figures
 
 PATH_TITLES = {
     "original": "original",
