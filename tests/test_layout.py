@@ -1,0 +1,218 @@
+"""The import graph of `jaxloc`, read from its source with `ast` (nothing is imported).
+
+Every `import` and `from ... import` counts, at module level or inside a function. A
+package's `__init__.py` is the package itself. `from jaxloc.pkg import name` is an edge to
+the submodule `jaxloc.pkg.name` where there is one, else to `jaxloc.pkg`; the parent
+packages Python also runs on the way are not edges of the cycle rule.
+
+The rules: no cycle among jaxloc modules; the simulators (`jaxloc.envs`) stand alone; the
+figures (`jaxloc.plots`) are drawn from saved results, so they need no JAX and nothing of
+what runs a sweep.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SOURCE = Path(__file__).resolve().parents[1] / "jaxloc"
+# Importing any of these starts (or needs) JAX.
+JAX_STACK = {"jax", "jaxlib", "flax", "optax", "orbax", "chex", "gymnax"}
+# What runs a sweep: the figures must not depend on it.
+NOT_FOR_PLOTS = ("jaxloc.experiments", "jaxloc.program", "jaxloc.sweep")
+# Edges that break a rule, each with the reason it stays: (importer, imported) -> reason.
+KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
+
+
+def module_files() -> dict[str, Path]:
+    """Module name -> source file, for every module of the package."""
+    out = {}
+    for path in sorted(SOURCE.rglob("*.py")):
+        parts = ("jaxloc", *path.relative_to(SOURCE).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+MODULES = module_files()
+
+
+def within(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+def jaxloc_module(name: str) -> str | None:
+    """The jaxloc module that importing `name` loads last (its longest known prefix)."""
+    parts = name.split(".")
+    for n in range(len(parts), 0, -1):
+        candidate = ".".join(parts[:n])
+        if candidate in MODULES:
+            return candidate
+    return None
+
+
+def module_level(tree: ast.AST):
+    """The nodes that run on import: all but the insides of functions."""
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            todo += ast.iter_child_nodes(node)
+
+
+def imported_names(module: str, tree: ast.AST, module_level_only: bool = False) -> set[str]:
+    """The full names `module` imports: `jax.numpy`, `jaxloc.plots.common`, ..."""
+    package = module if MODULES[module].name == "__init__.py" else module.rpartition(".")[0]
+    names = set()
+    for node in module_level(tree) if module_level_only else ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module
+            if node.level:  # relative: `from . import x`, `from ..y import x`
+                parent = package.rsplit(".", node.level - 1)[0]
+                base = f"{parent}.{base}" if base else parent
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                names.add(sub if sub in MODULES else base)
+    return names
+
+
+def read(module: str) -> ast.AST:
+    return ast.parse(MODULES[module].read_text(), filename=str(MODULES[module]))
+
+
+TREES = {m: read(m) for m in MODULES}
+IMPORTS = {m: imported_names(m, tree) for m, tree in TREES.items()}
+
+
+def edges(module: str) -> set[str]:
+    """The jaxloc modules `module` imports (not itself)."""
+    return {jaxloc_module(name) for name in IMPORTS[module]} - {None, module}
+
+
+GRAPH = {m: edges(m) for m in MODULES}
+
+
+def allowed(importer: str, imported: str) -> bool:
+    return (importer, imported) in KNOWN_EXCEPTIONS
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of `graph` as [a, b, ..., a], or None."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == 1:
+                return path[path.index(nxt) :] + [nxt]
+            if nxt not in state and (cycle := visit(nxt)):
+                return cycle
+        path.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (cycle := visit(node)):
+            return cycle
+    return None
+
+
+def test_the_graph_sees_the_package():
+    # Guards the rules below against passing on an empty or misread graph.
+    assert {"jaxloc", "jaxloc.plots", "jaxloc.plots.common", "jaxloc.envs.sonar"} <= set(MODULES)
+    assert "jaxloc.envs.hospital" in GRAPH["jaxloc.envs.sonar"]
+    assert "jaxloc.plots" in GRAPH["jaxloc.sweep"]  # imported inside a function
+    # `from jaxloc.experiments import common` is the submodule, not the package.
+    assert "jaxloc.experiments.common" in GRAPH["jaxloc.experiments.grid_world"]
+    assert "jaxloc.experiments" not in GRAPH["jaxloc.experiments.grid_world"]
+    assert "jax" in {name.split(".")[0] for name in IMPORTS["jaxloc.elman"]}
+
+
+def test_find_cycle_finds_one():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_no_import_cycle():
+    graph = {m: {t for t in targets if not allowed(m, t)} for m, targets in GRAPH.items()}
+    cycle = find_cycle(graph)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if within(m, "jaxloc.envs")))
+def test_simulators_import_only_simulators(module):
+    outside = {t for t in GRAPH[module] if not within(t, "jaxloc.envs") and not allowed(module, t)}
+    assert not outside, f"{module} imports {sorted(outside)}"
+
+
+PLOTS = sorted(m for m in MODULES if within(m, "jaxloc.plots"))
+
+
+@pytest.mark.parametrize("module", PLOTS)
+def test_figures_import_no_jax(module):
+    jax = {n for n in IMPORTS[module] if n.split(".")[0] in JAX_STACK}
+    assert not jax, f"{module} imports {sorted(jax)}"
+
+
+def loaded_on_import(module: str) -> set[str]:
+    """The jaxloc modules that `import module` runs: module-level imports, followed, and the
+    parent packages of each."""
+    seen: set[str] = set()
+    todo = [module]
+    while todo:
+        m = todo.pop()
+        if m in seen:
+            continue
+        seen.add(m)
+        parts = m.split(".")
+        todo += [".".join(parts[:n]) for n in range(1, len(parts))]
+        names = imported_names(m, TREES[m], module_level_only=True)
+        todo += [t for t in map(jaxloc_module, names) if t is not None]
+    return seen
+
+
+@pytest.mark.parametrize("module", PLOTS)
+def test_importing_figures_loads_no_jax(module):
+    # Modules the figures use (`jaxloc.results`) may import JAX inside a function they
+    # never call from here; at module level, none may.
+    loads = {
+        (m, n)
+        for m in loaded_on_import(module)
+        for n in imported_names(m, TREES[m], module_level_only=True)
+        if n.split(".")[0] in JAX_STACK
+    }
+    assert not loads, f"importing {module} loads JAX via {sorted(loads)}"
+
+
+def reachable(module: str) -> set[str]:
+    seen, todo = set(), [module]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo += GRAPH[m]
+    return seen - {module}
+
+
+@pytest.mark.parametrize("module", PLOTS)
+def test_figures_need_nothing_that_runs_a_sweep(module):
+    # Followed through every import (jaxloc.plots -> jaxloc.cli -> ... included).
+    bad = {
+        t
+        for t in reachable(module)
+        if any(within(t, p) for p in NOT_FOR_PLOTS) and not allowed(module, t)
+    }
+    assert not bad, f"{module} reaches {sorted(bad)}"
+
+
+def test_known_exceptions_are_still_needed():
+    stale = {edge for edge in KNOWN_EXCEPTIONS if edge[1] not in GRAPH.get(edge[0], set())}
+    assert not stale, f"KNOWN_EXCEPTIONS lists edges that are gone: {sorted(stale)}"
