@@ -314,7 +314,7 @@ def run(args, argv: list[str]) -> Path:
     if not args.no_figures:
         from jaxloc.plots.ablation import plot_ablation
 
-        plot_ablation(out, finished)
+        plot_ablation(out, finished, ablation.compare)
     return out
 
 

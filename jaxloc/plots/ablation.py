@@ -1,5 +1,5 @@
 """Figures of `python -m jaxloc.ablation` from its variants' `metrics.npz` (matplotlib on
-the Agg canvas, no JAX): `plot_ablation(out, folders)` writes `out/figures/*.png`."""
+the Agg canvas, no JAX): `plot_ablation(out, folders, metrics)` writes `out/figures/*.png`."""
 
 from __future__ import annotations
 
@@ -8,31 +8,40 @@ from pathlib import Path
 from jaxloc import results
 from jaxloc.plots.common import draw_band, new_figure, save_figures
 
-PANELS = (
-    ("control_completion", "completion", (0.0, 1.0)),
-    ("control_distance", "distance along the path (cells)", None),
-    ("test", "offline error, test logs", None),
-)
+TITLES = {
+    "control_completion": "predictive control: completion",
+    "control_distance": "predictive control: distance (cells)",
+    "completion": "completion",
+    "distance": "distance along the path (cells)",
+    "test": "offline error, test logs",
+    "train": "offline error, training logs",
+}
+BANDS_UP_TO = 3  # variants: more std bands than this hide the curves
 
 
-def plot_ablation(out: Path, folders: dict[str, Path]) -> list[Path]:
-    """One figure per configuration: each variant's completion, distance and test error
-    against training passes (mean over seeds, ± std band)."""
+def plot_ablation(out: Path, folders: dict[str, Path], metrics) -> list[Path]:
+    """One figure per configuration: each variant's curve of each of `metrics` (at most
+    the first three) against what the runs count (mean over seeds, ± std band)."""
     arrays = {name: results.load_metrics(folder) for name, folder in folders.items()}
     if not arrays:
         return []
-    confs = results.configurations_of(next(iter(arrays.values())))
+    first = next(iter(arrays.values()))
+    confs = results.configurations_of(first)
+    panels = list(metrics)[:3]
+    unit = {"pass": "passes"}.get(str(first["unit"]), f"{first['unit']}s")
     figures = {}
     for cid, labels in enumerate(confs):
-        fig = new_figure(12, 3.6)
-        axes = fig.subplots(1, len(PANELS))
-        for ax, (metric, title, limits) in zip(axes, PANELS):
+        fig = new_figure(4 * len(panels), 3.6)
+        axes = fig.subplots(1, len(panels), squeeze=False)[0]
+        for ax, metric in zip(axes, panels):
+            limits = (0.0, 1.0) if metric.endswith("completion") else None
             for name, a in arrays.items():
                 names = [str(n) for n in a["metric_names"]]
                 runs = a["metrics"][a["config_id"] == cid][:, :, names.index(metric)]
-                draw_band(ax, a["passes"], runs, limits=limits, label=name)
-            ax.set_title(title)
-            ax.set_xlabel("training passes")
+                band = len(arrays) <= BANDS_UP_TO
+                draw_band(ax, a["passes"], runs, band=band, limits=limits, label=name)
+            ax.set_title(TITLES.get(metric, metric))
+            ax.set_xlabel(f"training {unit}")
         axes[0].legend(fontsize=7)
         fig.suptitle(", ".join(f"{k} {v}" for k, v in labels.items()))
         slug = "_".join(f"{k}{v}" for k, v in labels.items())
