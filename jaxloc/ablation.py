@@ -127,8 +127,9 @@ def load(path: Path, quick: bool = False) -> Ablation:
 
 
 def variant_state(folder: Path, cfg) -> str:
-    """'new', 'finished' or 'unfinished': what `folder` holds of the variant `cfg`; a
-    `UsageError` when it holds another run."""
+    """'new', 'finished', 'unfinished' (checkpointed) or 'started' (stopped before its
+    first checkpoint): what `folder` holds of the variant `cfg`; a `UsageError` when it
+    holds another run."""
     if not (folder / "config.json").is_file():
         return "new"
     try:
@@ -137,7 +138,10 @@ def variant_state(folder: Path, cfg) -> str:
         saved = None
     if not config_lib.matches(saved, cfg):
         raise UsageError(f"{folder} holds a run of another configuration")
-    return "finished" if (folder / "metrics.npz").is_file() else "unfinished"
+    if (folder / "metrics.npz").is_file():
+        return "finished"
+    checkpoints = folder / "checkpoints"
+    return "unfinished" if checkpoints.is_dir() and any(checkpoints.iterdir()) else "started"
 
 
 def paired_summary(folders: dict[str, Path], compare, final_points: int = 1) -> dict:
@@ -284,6 +288,8 @@ def run(args, argv: list[str]) -> Path:
             words.append("--force")
         elif states[name] == "unfinished":
             words.append("--resume")
+        elif states[name] == "started":  # nothing to resume: start that variant again
+            words.append("--force")
         print(f"{name}: python -m jaxloc.sweep {shlex.join(words)}", file=sys.stderr)
         try:
             sweep.run(sweep.parse_args(words), words)

@@ -116,3 +116,23 @@ def test_the_shipped_ablation_file_loads_in_both_profiles():
         paper = loaded.variants["paper"][1]
         assert paper.training == grid_world.Config().training  # the reference is the protocol
         assert paper.world == grid_world.Config().world
+
+
+def test_a_variant_stopped_before_its_first_checkpoint_starts_again(tmp_path, capsys):
+    args = write(tmp_path, ABLATION) + ["--no-figures", "--only", "paper"]
+    assert ablation.main(args) == 0
+    folder = tmp_path / "out" / "paper"
+    before = (folder / "metrics.npz").read_bytes()
+    # What a run killed before its first checkpoint leaves: its config.json, no checkpoint.
+    (folder / "metrics.npz").unlink()
+    for path in sorted((folder / "checkpoints").rglob("*"), reverse=True):
+        path.rmdir() if path.is_dir() else path.unlink()
+    assert (
+        ablation.variant_state(
+            folder, ablation.load(tmp_path / "ablation.toml").variants["paper"][1]
+        )
+        == "started"
+    )
+    assert ablation.main(args + ["--resume"]) == 0
+    assert "--out" in capsys.readouterr().err
+    assert (folder / "metrics.npz").read_bytes() == before  # the same run, bit for bit
