@@ -4,12 +4,20 @@ functions `init(spec, row, data)` and `block(spec, state, row, data, eval_index)
 the program runner batches, shards and scans. Optional: `finish(cfg, plan, states, out)`,
 run once on the final (host) states, and `EXTRA_FILES`, the files it writes."""
 
-from jaxloc.experiments import alternating, grid_world, grid_world_rl, sonar, sonar_rl
+from jaxloc.experiments import (
+    alternating,
+    grid_world,
+    grid_world_recognition,
+    grid_world_rl,
+    sonar,
+    sonar_rl,
+)
 
 EXPERIMENTS = {
     "grid_world": grid_world,
     "alternating": alternating,
     "grid_world_rl": grid_world_rl,
+    "grid_world_recognition": grid_world_recognition,
     "sonar": sonar,
     "sonar_rl": sonar_rl,
 }

@@ -104,23 +104,7 @@ def validate(cfg: Config) -> None:
     g, w, e = cfg.grid, cfg.world, cfg.eval
     for name in ("horizons", "hidden", "train_logs"):
         common.check_sizes(f"grid.{name}", getattr(g, name))
-    require(w.size >= 2, f"world.size must be >= 2, got {w.size}")
-    require(w.blur_sigma > 0, f"world.blur_sigma must be > 0, got {w.blur_sigma}")
-    require(0 < w.move_prob <= 1, f"world.move_prob must be in (0, 1], got {w.move_prob}")
-    require(w.sensor_noise >= 0, f"world.sensor_noise must be >= 0, got {w.sensor_noise}")
-    require(
-        w.command_chosen in grid_world.COMMAND_CHOICES,
-        f"world.command_chosen must be one of {', '.join(grid_world.COMMAND_CHOICES)}, "
-        f"got {w.command_chosen!r}",
-    )
-    require(
-        w.contrast in grid_world.CONTRASTS,
-        f"world.contrast must be one of {', '.join(grid_world.CONTRASTS)}, got {w.contrast!r}",
-    )
-    try:
-        paths = grid_world.make_paths(world_params(w))
-    except ValueError as err:
-        raise ConfigError(f"world.size {w.size}: {err}") from None
+    paths = check_world(w)
     logged = ("original", "overlapping", "different")  # the others are only pictured
     shortest = min(logged, key=lambda name: len(paths[name]))
     require(
@@ -147,6 +131,27 @@ def validate(cfg: Config) -> None:
         f"eval.control_lookahead ({e.control_lookahead}) exceeds the smallest horizon "
         f"({min(g.horizons)})",
     )
+
+
+def check_world(w: WorldSection) -> dict[str, np.ndarray]:
+    """Check the `[world]` section; returns the paths it lays out."""
+    require(w.size >= 2, f"world.size must be >= 2, got {w.size}")
+    require(w.blur_sigma > 0, f"world.blur_sigma must be > 0, got {w.blur_sigma}")
+    require(0 < w.move_prob <= 1, f"world.move_prob must be in (0, 1], got {w.move_prob}")
+    require(w.sensor_noise >= 0, f"world.sensor_noise must be >= 0, got {w.sensor_noise}")
+    require(
+        w.command_chosen in grid_world.COMMAND_CHOICES,
+        f"world.command_chosen must be one of {', '.join(grid_world.COMMAND_CHOICES)}, "
+        f"got {w.command_chosen!r}",
+    )
+    require(
+        w.contrast in grid_world.CONTRASTS,
+        f"world.contrast must be one of {', '.join(grid_world.CONTRASTS)}, got {w.contrast!r}",
+    )
+    try:
+        return grid_world.make_paths(world_params(w))
+    except ValueError as err:
+        raise ConfigError(f"world.size {w.size}: {err}") from None
 
 
 def configurations(cfg: Config) -> list[dict]:

@@ -1,0 +1,97 @@
+"""Which path am I on? Recognition by a bank of anticipation networks, one per path.
+
+Along a drive, every network of the bank predicts the drive's sensorimotor stream; the one
+whose online prediction error (protocol §1) has stayed lowest over the last `window` steps
+names the path. Everything here is pure and jittable. A score matrix `[K, T]` (lower is
+better, one row per candidate path) is turned into a per-step winner and margin by
+`winner_and_margin`; `recognize` scores by the bank's online errors, and
+`nearest_window_scores` is the baseline that scores by the raw sensorimotor window's
+distance to the nearest window of each path's reference logs.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxloc import elman, metrics
+
+
+def window_means(values, length, window):
+    """Mean of `values [..., T]` over the last `window` steps up to each step (fewer at the
+    start); `[..., T]`, zero past `length`."""
+    steps = jax.lax.broadcasted_iota(jnp.int32, values.shape, values.ndim - 1)
+    total = jnp.cumsum(values, axis=-1)
+    earlier = jnp.take_along_axis(total, jnp.maximum(steps - window, 0), axis=-1)
+    before = jnp.where(steps >= window, earlier, 0.0)
+    means = (total - before) / jnp.minimum(steps + 1, window)
+    return jnp.where(steps < length, means, 0.0)
+
+
+def online_errors(bank_params, x, length):
+    """Online prediction error of every network of the bank (params stacked on a leading
+    axis `K`) along the log `x [T, n_in]`: `[K, T]`, zero at step 0 and past `length`."""
+
+    def one(params):
+        preds, _ = elman.predict_log(params, x, length)
+        return metrics.online_prediction_error(preds, x, length)
+
+    return jax.vmap(one)(bank_params)
+
+
+def winner_and_margin(scores, length):
+    """Per step, the row of `scores [K, T]` that is lowest (ties go to the lower index) and
+    its margin, the second-lowest score minus the lowest. Past `length`: winner -1, margin 0."""
+    low_two = -jax.lax.top_k(-scores.T, 2)[0]  # [T, 2], ascending
+    valid = jnp.arange(scores.shape[1]) < length
+    winner = jnp.where(valid, jnp.argmin(scores, axis=0), -1).astype(jnp.int32)
+    margin = jnp.where(valid, low_two[:, 1] - low_two[:, 0], 0.0)
+    return winner, margin
+
+
+def recognize(bank_params, x, length, window):
+    """Recognise the path of the drive `x [T, n_in]` (`length` steps) with a bank of
+    networks, one per path (params stacked on a leading axis `K`).
+
+    Returns `(winner [T], margin [T])`: at each step, the index of the network whose online
+    error over the last `window` steps is lowest, and how much lower it is than the next
+    best. Step 0 has no prediction to score (every error is 0, the winner is network 0,
+    margin 0). Past `length`: winner -1, margin 0."""
+    scores = window_means(online_errors(bank_params, x, length), length, window)
+    return winner_and_margin(scores, length)
+
+
+def windows(x, window):
+    """The sensorimotor window ending at each step of `x [T, d]`, zero rows before the
+    start: `[T, window * d]`, oldest row first."""
+    padded = jnp.concatenate([jnp.zeros((window - 1, x.shape[1]), x.dtype), x])
+    rows = jnp.arange(x.shape[0])[:, None] + jnp.arange(window)[None, :]
+    return padded[rows].reshape(x.shape[0], -1)
+
+
+def nearest_window_scores(reference_x, reference_len, reference_label, n_labels, x, window):
+    """Baseline scores `[n_labels, T]`: for each step of `x [T, d]`, the squared distance
+    from the window of the last `window` steps to the nearest window (at any step) of the
+    reference logs `reference_x [R, T_ref, d]` (`reference_len [R]` steps) of each label
+    (`reference_label [R]` in `[0, n_labels)`). `window` is static."""
+    query = windows(x, window)  # [T, W*d]
+    refs = jax.vmap(lambda r: windows(r, window))(reference_x)  # [R, T_ref, W*d]
+    valid = jnp.arange(reference_x.shape[1])[None, :] < reference_len[:, None]  # [R, T_ref]
+    sq = (
+        jnp.sum(query**2, axis=-1)[:, None, None]
+        + jnp.sum(refs**2, axis=-1)[None]
+        - 2 * jnp.einsum("tk,rsk->trs", query, refs)
+    )
+    sq = jnp.where(valid[None], jnp.maximum(sq, 0.0), jnp.inf)  # [T, R, T_ref]
+    nearest = sq.min(axis=-1)  # [T, R]
+    by_label = reference_label[None, :] == jnp.arange(n_labels)[:, None]  # [K, R]
+    return jnp.where(by_label[:, None, :], nearest[None], jnp.inf).min(axis=-1)
+
+
+def lead_step(winner, length, truth):
+    """The first step from which `winner [T]` names `truth` at every step to `length`;
+    `length` when the last step's winner is wrong (the right one never keeps the lead)."""
+    steps = jnp.arange(winner.shape[0])
+    wrong = (winner != truth) & (steps < length)
+    last_wrong = jnp.max(jnp.where(wrong, steps, -1))
+    return (last_wrong + 1).astype(jnp.int32)

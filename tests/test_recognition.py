@@ -1,0 +1,180 @@
+"""Recognition by a bank of networks: `jaxloc.recognition` against hand-written loops, and
+the `grid_world_recognition` sweep end to end."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxloc import elman, recognition
+from jaxloc.config import ConfigError
+from jaxloc.experiments import grid_world_recognition as rec
+
+
+def sigmoid(z):
+    return 1 / (1 + np.exp(-z))
+
+
+def loop_online_errors(params, x, length):
+    """Online errors of one network along one log, step by step (protocol §1)."""
+    p = {k: np.asarray(v, np.float64) for k, v in params.items()}
+    n_in, horizon = x.shape[1], p["w_out"].shape[1] // x.shape[1]
+    h = np.zeros(p["w_ctx"].shape[0])
+    errors, previous = np.zeros(x.shape[0]), None
+    for t in range(length):
+        h = sigmoid(x[t] @ p["w_in"] + h @ p["w_ctx"] + p["b_hidden"])
+        preds = sigmoid(h @ p["w_out"] + p["b_out"]).reshape(horizon, n_in)
+        if t > 0:
+            total = np.sum((x[t] - previous[0]) ** 2)
+            for j in range(1, horizon):
+                total += np.sum((preds[j - 1] - previous[j]) ** 2)
+            errors[t] = total / horizon
+        previous = preds
+    return errors
+
+
+def loop_recognize(bank, x, length, window):
+    """`recognize` written as loops over networks and steps."""
+    networks = [{k: v[i] for k, v in bank.items()} for i in range(bank["w_in"].shape[0])]
+    errors = np.stack([loop_online_errors(p, x, length) for p in networks])
+    winner, margin = np.full(x.shape[0], -1), np.zeros(x.shape[0])
+    for t in range(length):
+        scores = errors[:, max(0, t - window + 1) : t + 1].mean(axis=1)
+        order = np.argsort(scores, kind="stable")
+        winner[t], margin[t] = order[0], scores[order[1]] - scores[order[0]]
+    return winner, margin
+
+
+def random_bank(key, n_networks, n_in=4, hidden=5, horizon=3, scale=2.0):
+    keys = jax.random.split(key, n_networks)
+    bank = jax.vmap(lambda k: elman.init_params(k, n_in, hidden, horizon, "uniform"))(keys)
+    return {k: v * scale for k, v in bank.items()}  # larger weights: distinct errors
+
+
+@pytest.mark.parametrize("window", [1, 3, 50])
+def test_recognize_matches_a_loop(window):
+    bank = random_bank(jax.random.key(0), 3)
+    x = np.asarray(jax.random.uniform(jax.random.key(1), (12, 4)))
+    length = 9
+    winner, margin = jax.jit(recognition.recognize)(bank, x, length, window)
+    want_winner, want_margin = loop_recognize(bank, x, length, window)
+    np.testing.assert_array_equal(np.asarray(winner), want_winner)
+    np.testing.assert_allclose(np.asarray(margin), want_margin, rtol=1e-4, atol=1e-6)
+    assert np.all(np.asarray(winner)[length:] == -1)
+
+
+def test_window_means_known_answer():
+    values = jnp.array([[1.0, 2.0, 3.0, 4.0, 5.0]])
+    means = recognition.window_means(values, 4, 2)
+    np.testing.assert_allclose(np.asarray(means), [[1.0, 1.5, 2.5, 3.5, 0.0]])
+
+
+def test_winner_and_margin_breaks_ties_to_the_lower_index():
+    scores = jnp.array([[1.0, 0.5, 2.0], [1.0, 0.7, 1.0]])
+    winner, margin = recognition.winner_and_margin(scores, 3)
+    np.testing.assert_array_equal(np.asarray(winner), [0, 0, 1])
+    np.testing.assert_allclose(np.asarray(margin), [0.0, 0.2, 1.0], atol=1e-6)
+
+
+def test_lead_step_known_answers():
+    winner = jnp.array([0, 1, 1, 0, 1, 1, -1])
+    assert int(recognition.lead_step(winner, 6, 1)) == 4
+    assert int(recognition.lead_step(winner, 6, 0)) == 6  # wrong at the end: never
+    assert int(recognition.lead_step(jnp.array([2, 2, 2]), 3, 2)) == 0
+
+
+def test_nearest_window_scores_match_brute_force():
+    rng = np.random.default_rng(0)
+    refs = rng.random((3, 6, 2)).astype(np.float32)
+    ref_len = np.array([6, 4, 5], np.int32)
+    label = np.array([0, 1, 1], np.int32)
+    x = rng.random((5, 2)).astype(np.float32)
+    window = 3
+    got = recognition.nearest_window_scores(refs, ref_len, label, 2, x, window)
+
+    def windowed(log, t):
+        rows = [log[s] if s >= 0 else np.zeros(2) for s in range(t - window + 1, t + 1)]
+        return np.concatenate(rows)
+
+    want = np.full((2, 5), np.inf)
+    for t in range(5):
+        for r in range(3):
+            for s in range(ref_len[r]):
+                d = np.sum((windowed(x, t) - windowed(refs[r], s)) ** 2)
+                want[label[r], t] = min(want[label[r], t], d)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)
+
+
+def test_parting_cells_of_the_six_paths():
+    # original and overlapping share 42 cells; different and long_down 16 (down 15);
+    # cross 16 with original (right 15); comb 9 (right 8).
+    cells = rec.parting_cells(rec.Config())
+    np.testing.assert_array_equal(cells, [42, 42, 16, 16, 16, 9])
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ({"grid": {"paths": ["original", "spiral"]}}, "unknown path 'spiral'"),
+        ({"grid": {"paths": ["original", "original"]}}, "duplicates"),
+        ({"grid": {"paths": ["original"]}}, "2 paths or more"),
+        ({"grid": {"horizon": 41, "paths": ["original", "cross"]}}, "cross path"),
+        ({"recognition": {"window": 0}}, "recognition.window must be > 0"),
+        ({"recognition": {"baseline_window": 0}}, "baseline_window must be > 0"),
+        ({"world": {"max_log_len": 100}}, "shorter than the original path"),
+    ],
+)
+def test_bad_recognition_configs_are_refused(table, message):
+    from jaxloc import config
+
+    cfg = config.from_dict(rec.Config, table)
+    with pytest.raises(ConfigError, match=message):
+        rec.validate(cfg)
+
+
+TWO_PATHS = """
+[sweep]
+seeds = 2
+passes = 1000
+eval_every = 100
+chunk_passes = 500
+root_seed = 1
+
+[grid]
+horizon = 3
+hidden = [6]
+train_logs = [2]
+paths = ["cross", "long_down"]
+
+[training]
+lr = 0.05
+
+[recognition]
+drives = 3
+window = 5
+baseline_window = 4
+"""
+
+
+def test_a_bank_of_two_networks_tells_two_paths_apart(tmp_path):
+    """Networks trained briefly on two paths that part at the first step name every
+    held-out drive's path by its end, and the outputs agree with each other."""
+    from sweep_helpers import run_tiny
+
+    out = run_tiny("grid_world_recognition", TWO_PATHS, tmp_path)
+    summary = json.loads((out / "recognition.json").read_text())
+    bank = summary["configurations"][0]["bank"]
+    assert bank["end_accuracy"] == 1.0
+    assert np.sum(bank["confusion"]) == 2 * 2 * 3  # seeds x paths x drives
+    with np.load(out / "recognition.npz") as f:
+        winner, length = f["winner"][0], f["drive_len"]
+        ends = np.take_along_axis(winner, (length - 1)[..., None], axis=-1)[..., 0]
+        np.testing.assert_array_equal(ends, np.broadcast_to([[0], [1]], ends.shape))
+        # The paths share only the start cell: they part at the first successful move.
+        assert np.all(f["parting_step"] >= 1) and np.median(f["parting_step"]) == 1
+    for path in json.loads((out / "summary.json").read_text())["configurations"]:
+        assert path["final"]["online_own"]["max"] < path["final"]["online_others"]["min"]
