@@ -19,17 +19,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import elman, metrics, recognition, results
+from jaxloc import elman, metrics
 from jaxloc.config import require
 from jaxloc.envs import grid_world
-from jaxloc.experiments import common
+from jaxloc.experiments import common, recognition_common
 from jaxloc.experiments import grid_world as grid_experiment
 
 METRICS = ("train", "held_out", "online_own", "online_others", "train_loss")
-EXTRA_FILES = ("recognition.npz", "recognition.json", "recognition.md")  # by `finish`
-LAG_TARGET = 10  # steps after the paths part: the target for telling overlapping apart
-# Windows whose end accuracy and lag `finish` also reports, beside the configured window.
-WINDOW_SCAN = (1, 3, 10, 30, 100, 200)
+EXTRA_FILES = recognition_common.EXTRA_FILES  # written by `finish`
 
 
 @dataclasses.dataclass(frozen=True)
@@ -295,53 +292,6 @@ def banks(cfg: Config, plan: common.Plan, states) -> dict[tuple[int, int], dict]
     return out
 
 
-def recognize_seed(bank, seed_data, train_logs: int, window: int, baseline_window: int):
-    """Bank and baseline recognition of one seed's drives `[paths, drives]`: winners and
-    margins `[paths, drives, T]`, the bank's scores along each path's first drive, and per
-    window of `WINDOW_SCAN` the bank's winner at each drive's end and its lead step."""
-    drive_x, drive_len = seed_data["drive_x"], seed_data["drive_len"]
-    n_paths, n_drives = drive_len.shape
-    flat_x = drive_x.reshape(-1, *drive_x.shape[2:])
-    flat_len = drive_len.reshape(-1)
-    truth = jnp.repeat(jnp.arange(n_paths), n_drives)
-
-    errors = jax.lax.map(lambda a: recognition.online_errors(bank, *a), (flat_x, flat_len))
-    n = flat_len[:, None, None]  # [P*D, K, T] below
-
-    def recognised(w):
-        scores = recognition.window_means(errors, n, w)
-        return scores, jax.vmap(recognition.winner_and_margin)(scores, flat_len)
-
-    scores, (winner, margin) = recognised(window)
-    scan_end, scan_lead = [], []
-    for w in WINDOW_SCAN:
-        _, (winner_w, _) = recognised(w)
-        scan_end.append(winner_w[jnp.arange(winner_w.shape[0]), flat_len - 1])
-        scan_lead.append(jax.vmap(recognition.lead_step)(winner_w, flat_len, truth))
-    ref_x = seed_data["train_x"][:, :train_logs]
-    ref_len = seed_data["train_len"][:, :train_logs]
-    ref_label = jnp.repeat(jnp.arange(n_paths), train_logs)
-    ref_x, ref_len = ref_x.reshape(-1, *ref_x.shape[2:]), ref_len.reshape(-1)
-
-    def baseline(x, n):
-        s = recognition.nearest_window_scores(
-            ref_x, ref_len, ref_label, n_paths, x, baseline_window
-        )
-        return recognition.winner_and_margin(s, n)
-
-    base_winner, base_margin = jax.lax.map(lambda a: baseline(*a), (flat_x, flat_len))
-    shape = drive_len.shape
-    return {
-        "winner": winner.reshape(*shape, -1),
-        "margin": margin.reshape(*shape, -1),
-        "baseline_winner": base_winner.reshape(*shape, -1),
-        "baseline_margin": base_margin.reshape(*shape, -1),
-        "trace": scores.reshape(*shape, *scores.shape[1:])[:, 0],  # [paths, K, T]
-        "scan_end_winner": jnp.stack(scan_end).reshape(len(WINDOW_SCAN), *shape),
-        "scan_lead_step": jnp.stack(scan_lead).reshape(len(WINDOW_SCAN), *shape),
-    }
-
-
 def parting_steps(drive_index, drive_len, cells) -> np.ndarray:
     """Per drive `[..., paths, drives]`, the first step on a cell past the prefix its path
     shares with another (`cells [paths]`)."""
@@ -350,203 +300,24 @@ def parting_steps(drive_index, drive_len, cells) -> np.ndarray:
     return np.where(off.any(-1), off.argmax(-1), drive_len).astype(np.int32)
 
 
-def lead_steps(winner, drive_len) -> np.ndarray:
-    """`recognition.lead_step` of every drive `[..., paths, drives]`; the truth is the path."""
-    truth = np.arange(winner.shape[-3])[:, None]
-    lead = jax.vmap(recognition.lead_step)(
-        jnp.asarray(winner.reshape(-1, winner.shape[-1])),
-        jnp.asarray(drive_len.reshape(-1)),
-        jnp.asarray(np.broadcast_to(truth, drive_len.shape).reshape(-1)),
-    )
-    return np.asarray(lead).reshape(drive_len.shape)
-
-
-def end_winner(winner, drive_len) -> np.ndarray:
-    """The winner at each drive's last step."""
-    return np.take_along_axis(winner, (drive_len - 1)[..., None], axis=-1)[..., 0]
-
-
-def accuracy_by_step(winner, drive_len) -> np.ndarray:
-    """Fraction of the drives still running at each step whose winner is right: `[T]`,
-    NaN where none runs."""
-    truth = np.arange(winner.shape[-3])[:, None, None]
-    running = np.arange(winner.shape[-1]) < drive_len[..., None]
-    right = (winner == truth) & running
-    axes = tuple(range(winner.ndim - 1))
-    count = running.sum(axes)
-    return np.where(count > 0, right.sum(axes) / np.maximum(count, 1), np.nan)
-
-
-def method_summary(winner, drive_len, parting, paths: tuple[str, ...]) -> dict:
-    """End accuracy (per seed and per path), confusion at the end, and the lead lag."""
-    n_paths = len(paths)
-    truth = np.arange(n_paths)[:, None]
-    ends = end_winner(winner, drive_len)  # [seeds, paths, drives]
-    right = ends == truth
-    lag = lead_steps(winner, drive_len) - parting
-    kept = lead_steps(winner, drive_len) < drive_len  # right at the end
-    confusion = np.zeros((n_paths, n_paths), np.int64)
-    for p in range(n_paths):
-        confusion[p] = np.bincount(ends[:, p].ravel(), minlength=n_paths)
-    lag = np.where(kept, lag, np.inf)  # never: the last step's winner is wrong
-    median_lag = np.median(lag, axis=-1)  # [seeds, paths]
-    return {
-        "end_accuracy": float(right.mean()),
-        "end_accuracy_per_seed": [float(v) for v in right.mean(axis=(1, 2))],
-        "end_accuracy_by_path": {p: float(right[:, i].mean()) for i, p in enumerate(paths)},
-        "confusion": confusion.tolist(),
-        "lag": {
-            p: {
-                "median": finite_or_none(np.median(lag[:, i])),
-                "drives_within_target": float((lag[:, i] <= LAG_TARGET).mean()),
-                "seeds_median_within_target": int((median_lag[:, i] <= LAG_TARGET).sum()),
-            }
-            for i, p in enumerate(paths)
-        },
-    }
-
-
-def window_scan(found: dict, drive_len, parting, paths: tuple[str, ...]) -> list[dict]:
-    """The bank's end accuracy and median lag per path for each window of `WINDOW_SCAN`."""
-    truth = np.arange(len(paths))[:, None]
-    out = []
-    by_window = (np.moveaxis(found[k], 1, 0) for k in ("scan_end_winner", "scan_lead_step"))
-    for w, ends, lead in zip(WINDOW_SCAN, *by_window):  # [seeds, paths, drives] each
-        lag = np.where(lead < drive_len, lead - parting, np.inf)
-        out.append(
-            {
-                "window": w,
-                "end_accuracy": float((ends == truth).mean()),
-                "median_lag": {
-                    p: finite_or_none(np.median(lag[:, i])) for i, p in enumerate(paths)
-                },
-            }
-        )
-    return out
-
-
 def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
     """Recognise every held-out drive with each seed's bank and with the baseline; write
     `recognition.npz`, `recognition.json` and `recognition.md` into `out`."""
     data = plan.data
-    window, baseline_window = cfg.recognition.window, cfg.recognition.baseline_window
+    drive_len = np.asarray(data["drive_len"])
     cells = parting_cells(cfg)
-    drive_len, drive_index = np.asarray(data["drive_len"]), np.asarray(data["drive_index"])
-    parting = parting_steps(drive_index, drive_len, cells)
-    seed_inputs = {k: data[k] for k in ("drive_x", "drive_len", "train_x", "train_len")}
-    arrays = {
-        "paths": np.array(cfg.grid.paths),
-        "parting_cells": cells,
-        "drive_len": drive_len,
-        "parting_step": parting,
-        "window": np.array(window),
-        "baseline_window": np.array(baseline_window),
-        "window_scan": np.array(WINDOW_SCAN),
-        "running_by_step": (np.arange(drive_index.shape[-1]) < drive_len[..., None]).sum((0, 1, 2)),
-    }
-    summary = {
-        "paths": list(cfg.grid.paths),
-        "window": window,
-        "baseline_window": baseline_window,
-        "lag_target": LAG_TARGET,
-    }
-    summary["configurations"] = []
-    per_conf = {}
-    for (h, k), bank in banks(cfg, plan, states).items():
-        run = jax.jit(jax.vmap(lambda b, d, k=k: recognize_seed(b, d, k, window, baseline_window)))
-        found = {name: np.asarray(v) for name, v in run(bank, seed_inputs).items()}
-        for name, v in found.items():
-            per_conf.setdefault(name, []).append(v)
-        per_conf.setdefault("lead_step", []).append(lead_steps(found["winner"], drive_len))
-        per_conf.setdefault("baseline_lead_step", []).append(
-            lead_steps(found["baseline_winner"], drive_len)
-        )
-        per_conf.setdefault("accuracy_by_step", []).append(
-            accuracy_by_step(found["winner"], drive_len)
-        )
-        per_conf.setdefault("baseline_accuracy_by_step", []).append(
-            accuracy_by_step(found["baseline_winner"], drive_len)
-        )
-        summary["configurations"].append(
-            {
-                "hidden": h,
-                "train_logs": k,
-                "by_window": window_scan(found, drive_len, parting, cfg.grid.paths),
-                "bank": method_summary(found["winner"], drive_len, parting, cfg.grid.paths),
-                "baseline": method_summary(
-                    found["baseline_winner"], drive_len, parting, cfg.grid.paths
-                ),
-            }
-        )
-    arrays.update({name: np.stack(v) for name, v in per_conf.items()})
-    arrays["trace"] = arrays["trace"][:, 0]  # seed 0: [configs, paths, K, T]
-    arrays["config_hidden"] = np.array([c["hidden"] for c in summary["configurations"]])
-    arrays["config_train_logs"] = np.array([c["train_logs"] for c in summary["configurations"]])
-    for name in ("winner", "baseline_winner"):
-        arrays[name] = arrays[name].astype(np.int8)
-    for name in ("accuracy_by_step", "baseline_accuracy_by_step"):
-        arrays[name] = arrays[name].astype(np.float32)
-    results.atomic_write_npz(out / "recognition.npz", **arrays)
-    results.atomic_write_json(out / "recognition.json", summary)
-    results.atomic_write_bytes(out / "recognition.md", markdown(summary).encode())
-
-
-def markdown(summary: dict) -> str:
-    """`recognition.json` as tables: end accuracy, confusion, and the lead lag."""
-    paths = summary["paths"]
-    lines = [
-        "# Recognition of the path by a bank of networks",
-        "",
-        f"Online error over the last {summary['window']} steps; baseline: nearest "
-        f"{summary['baseline_window']}-step window of the training logs. Lag: the step from "
-        "which the right path wins to the end, minus the first step past the prefix the "
-        f"drive's path shares with another; within target: at most {summary['lag_target']} steps.",
-    ]
-    for c in summary["configurations"]:
-        lines += ["", f"## {c['hidden']} hidden, {c['train_logs']} training logs", ""]
-        lines += ["| | bank | baseline |", "|---|---|---|"]
-        for name, key in (("end accuracy", "end_accuracy"),):
-            lines.append(f"| {name} | {c['bank'][key]:.3f} | {c['baseline'][key]:.3f} |")
-        seeds_bank = c["bank"]["end_accuracy_per_seed"]
-        seeds_base = c["baseline"]["end_accuracy_per_seed"]
-        lines.append(f"| lowest seed | {min(seeds_bank):.3f} | {min(seeds_base):.3f} |")
-        lines += [
-            "",
-            "| path | end accuracy (bank / baseline) | median lag (bank / baseline) "
-            "| drives within target | seeds whose median lag is within target |",
-            "|---|---|---|---|---|",
-        ]
-        for p in paths:
-            b, n = c["bank"], c["baseline"]
-            lines.append(
-                f"| {p} | {b['end_accuracy_by_path'][p]:.3f} / "
-                f"{n['end_accuracy_by_path'][p]:.3f} | {lag_text(b['lag'][p]['median'])} / "
-                f"{lag_text(n['lag'][p]['median'])} | {b['lag'][p]['drives_within_target']:.2f} / "
-                f"{n['lag'][p]['drives_within_target']:.2f} | "
-                f"{b['lag'][p]['seeds_median_within_target']} / "
-                f"{n['lag'][p]['seeds_median_within_target']} of {len(seeds_bank)} |"
-            )
-        lines += [
-            "",
-            "The bank with other windows: end accuracy, and median lag per path:",
-            "",
-            "| window | end accuracy | " + " | ".join(paths) + " |",
-            "|---" * (len(paths) + 2) + "|",
-        ]
-        for row in c["by_window"]:
-            lags = " | ".join(lag_text(row["median_lag"][p]) for p in paths)
-            lines.append(f"| {row['window']} | {row['end_accuracy']:.3f} | {lags} |")
-        lines += ["", "Confusion of the bank at the end of the drives (rows: true path):", ""]
-        lines += ["| | " + " | ".join(paths) + " |", "|---" * (len(paths) + 1) + "|"]
-        for p, row in zip(paths, c["bank"]["confusion"]):
-            lines.append(f"| {p} | " + " | ".join(str(v) for v in row) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def finite_or_none(value) -> float | None:
-    """A lag for JSON: None stands for never."""
-    return float(value) if np.isfinite(value) else None
-
-
-def lag_text(value: float | None) -> str:
-    return "never" if value is None else f"{value:+.0f}"
+    parting = parting_steps(np.asarray(data["drive_index"]), drive_len, cells)
+    configured = banks(cfg, plan, states)
+    recognition_common.analyse(
+        out,
+        [({"hidden": h, "train_logs": k}, bank) for (h, k), bank in configured.items()],
+        {k: data[k] for k in ("drive_x", "drive_len", "train_x", "train_len")},
+        True,
+        drive_len,
+        parting,
+        cfg.grid.paths,
+        cfg.recognition.window,
+        cfg.recognition.baseline_window,
+        [k for _, k in configured],
+        {"parting_cells": cells},
+    )

@@ -13,6 +13,8 @@ from matplotlib.figure import Figure
 from jaxloc.plots.common import configs, draw_band, new_figure, no_data, seed_note, seed_runs
 
 BANK, BASELINE = "C0", "C3"
+SLUGS = {"hidden": "h", "train_logs": "logs"}  # configuration labels of a bank
+WORDS = {"hidden": "hidden", "train_logs": "training logs"}
 SHOWN_RUNNING = 0.1  # the accuracy curve ends where fewer of the drives than this still run
 
 
@@ -24,17 +26,24 @@ def load(folder: Path) -> dict[str, np.ndarray]:
 def recognition_figures(arrays: dict, folder: Path) -> dict[str, Figure]:
     found = load(folder)
     figures = {"training.png": training_figure(arrays)}
-    for c, (h, k) in enumerate(zip(found["config_hidden"], found["config_train_logs"])):
-        slug = f"h{h}_logs{k}"
+    for c, labels in enumerate(bank_configurations(found)):
+        slug = "_".join(f"{SLUGS[k]}{v}" for k, v in labels.items())
         title = (
-            f"{h} hidden, {k} training logs, window {int(found['window'])} "
-            f"(baseline {int(found['baseline_window'])})"
+            ", ".join(f"{v} {WORDS[k]}" for k, v in labels.items())
+            + f", window {int(found['window'])} (baseline {int(found['baseline_window'])})"
         )
         figures[f"accuracy_{slug}.png"] = accuracy_figure(found, c, title)
         figures[f"confusion_{slug}.png"] = confusion_figure(found, c, title)
         figures[f"lag_{slug}.png"] = lag_figure(found, c, title)
         figures[f"errors_{slug}.png"] = errors_figure(found, c, title)
     return figures
+
+
+def bank_configurations(found: dict) -> list[dict]:
+    """The labels of each configuration of banks in `recognition.npz` (hidden, logs)."""
+    labels = [k for k in SLUGS if f"config_{k}" in found]
+    n = len(found[f"config_{labels[0]}"])
+    return [{k: found[f"config_{k}"][i].item() for k in labels} for i in range(n)]
 
 
 def training_figure(arrays: dict) -> Figure:
@@ -48,7 +57,8 @@ def training_figure(arrays: dict) -> Figure:
         ("online error, own path's drives", "online error, other paths' drives"),
     ):
         for cid, c in enumerate(confs):
-            draw_band(ax, arrays["passes"], seed_runs(arrays, cid, metric), label=c["path"])
+            label = c.get("path", c.get("route"))  # grid paths, sonar routes
+            draw_band(ax, arrays["passes"], seed_runs(arrays, cid, metric), label=label)
         ax.set_title(title)
         ax.set_xlabel("training passes")
         ax.set_yscale("log")
