@@ -17,6 +17,10 @@ are dropped from the results) and dealt out in strides: device `d` of `D` runs
 experiments `d, d + D, d + 2D, ...`, so that a group whose rows come in runs of equal
 cost gives every device the same mix. Host-side order (results, checkpoints) is always
 the plan's.
+
+In a run of several processes (`jaxloc.distributed`) the mesh holds every process's
+devices: each process places its own shards, from the host copy of the plan that every
+process builds alike, and the chunk's results are gathered from all of them.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from jaxloc import elman
+from jaxloc import distributed, elman
 from jaxloc.experiments.common import Plan
 
 AXIS = "exp"
@@ -186,10 +190,10 @@ class Program:
             np.argsort(order, kind="stable")[:n] for order, n in zip(self.orders, self.sizes)
         ]
         self.rows = tuple(
-            jax.device_put({k: v[order] for k, v in g.rows.items()}, self.batched)
+            place({k: v[order] for k, v in g.rows.items()}, self.batched)
             for g, order in zip(plan.groups, self.orders)
         )
-        self.data = jax.device_put(plan.data, self.replicated)
+        self.data = place(plan.data, self.replicated)
         self.evals_per_chunk = plan.chunk_passes // plan.eval_every
         self._init = jax.jit(self._sharded(self._init_local, (P(AXIS), P())))
         self._chunk = jax.jit(
@@ -246,16 +250,23 @@ class Program:
     def chunk(self, states, first_eval: int):
         """Advance every experiment one chunk. Returns `(states, metrics)`, metrics a tuple of
         host arrays `[group size, evals_per_chunk, n_metrics]` (padding dropped)."""
+        states, values = self.advance(states, first_eval)
+        return states, self.host_metrics(values)
+
+    def advance(self, states, first_eval: int):
+        """`chunk` without the metrics' trip to the host: `(states, metrics)` on the devices."""
         if self._compiled is None:
             self.compile(states)
-        states, values = self._compiled(states, self.rows, self.data, jnp.int32(first_eval))
-        values = [np.asarray(v)[p] for v, p in zip(jax.device_get(values), self.positions)]
-        return states, values
+        return self._compiled(states, self.rows, self.data, jnp.int32(first_eval))
+
+    def host_metrics(self, values):
+        """Host copies of `advance`'s metrics in plan order, without the padding rows."""
+        return [np.asarray(v)[p] for v, p in zip(distributed.gather(values), self.positions)]
 
     def to_host(self, states):
         """Host copy of the states in plan order, without the padding rows (a checkpoint
         therefore does not depend on the device count)."""
-        host = jax.device_get(states)
+        host = distributed.gather(states)
         return tuple(
             jax.tree.map(lambda a, p=p: np.asarray(a)[p], group)
             for group, p in zip(host, self.positions)
@@ -267,4 +278,18 @@ class Program:
             jax.tree.map(lambda a, o=o: np.asarray(a)[o], group)
             for group, o in zip(host_states, self.orders)
         )
-        return jax.device_put(dealt, self.batched)
+        return place(dealt, self.batched)
+
+
+def place(tree, sharding):
+    """`jax.device_put` of a host pytree where this process holds every device of
+    `sharding`; otherwise each process puts its own devices' shards of the global arrays
+    (the host pytree is the same in every process)."""
+    if sharding.is_fully_addressable:
+        return jax.device_put(tree, sharding)
+
+    def shards(leaf):
+        host = np.asarray(leaf)
+        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+    return jax.tree.map(shards, tree)
