@@ -18,11 +18,24 @@ class Checkpoints:
     """Numbered checkpoints of one pytree (a sweep saves states, metrics and next chunk)."""
 
     def __init__(self, folder: Path, create: bool = True):
+        import jax
         import orbax.checkpoint as ocp
 
         self._ocp = ocp
+        # In a run of several processes only process 0 holds (host) checkpoints: orbax
+        # must not wait for the others at its barriers.
+        alone = (
+            {}
+            if jax.process_count() == 1
+            else {
+                "multiprocessing_options": ocp.options.MultiprocessingOptions(
+                    primary_host=jax.process_index(), active_processes={jax.process_index()}
+                )
+            }
+        )
         self.manager = ocp.CheckpointManager(
-            folder, options=ocp.CheckpointManagerOptions(max_to_keep=KEEP, create=create)
+            folder,
+            options=ocp.CheckpointManagerOptions(max_to_keep=KEEP, create=create, **alone),
         )
 
     def save(self, step: int, tree) -> None:
