@@ -5,7 +5,9 @@ the repository links to) or the one `--config` gives, builds the experiment's pl
 compiles the whole sweep as one program, and runs it chunk by chunk: a progress bar, an
 orbax checkpoint and a NaN check after every chunk. `--resume` continues from the newest
 good checkpoint and gives bit-identical results. Bad input exits with code 2 and one line,
-writing nothing.
+writing nothing. `--coordinator`, `--num-processes` and `--process-id` make the run one of
+several processes, on one machine or many (`jaxloc.distributed`); process 0 writes the
+results, which are those of a single-process run.
 """
 
 from __future__ import annotations
@@ -23,10 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxloc import distributed
 from jaxloc.cli import SWEEPS, Parser, UsageError, check_out_folder, use_every_core
 
 if __name__ == "__main__":  # `python -m jaxloc.sweep`: before the imports below start JAX
     use_every_core()
+    distributed.start_from_argv(sys.argv[1:])
 
 from jaxloc import config as config_lib  # noqa: E402
 from jaxloc import results  # noqa: E402
@@ -72,6 +76,7 @@ def parse_args(argv):
         "vmap+E and chunkK+E add E padding copies to each batch",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    distributed.add_arguments(parser)
     return parser.parse_args(argv)
 
 
@@ -96,12 +101,20 @@ def resolve(args):
     experiment.validate(cfg)
     out = args.out or results.default_folder(path, args.quick)
     out = out.resolve()
-    check_out_folder(out)
     source = source_folder(cfg)
     if source == out:
         raise UsageError(
             f"--out {out} is the run this sweep reads (source.results); write elsewhere"
         )
+    if distributed.is_primary():  # the only process that reads or writes `out`
+        check_results_folder(args, experiment, cfg, out, source)
+    return experiment, cfg, out
+
+
+def check_results_folder(args, experiment, cfg, out: Path, source: Path | None) -> None:
+    """`out` can take this run: a new run's holds no results (unless `--force`), a
+    resumed run's holds checkpoints of the same configuration."""
+    check_out_folder(out)
     held = [f for f in (*result_files(experiment), "checkpoints") if (out / f).exists()]
     if args.resume:
         if not (out / "checkpoints").is_dir() or not (out / "config.json").is_file():
@@ -132,7 +145,6 @@ def resolve(args):
             f"{out} already holds results ({', '.join(held)}); "
             "use --resume to continue that run or --force to replace it"
         )
-    return experiment, cfg, out
 
 
 def source_folder(cfg) -> Path | None:
@@ -239,18 +251,23 @@ def run(args, argv: list[str]) -> Path:
     except ValueError as err:
         raise UsageError(f"--strategy {err}") from None
     n_chunks = plan.passes // plan.chunk_passes
-    earlier = earlier_runs(out) if args.resume else []
+    primary = distributed.is_primary()  # process 0: the one that writes `out`
+    earlier = earlier_runs(out) if args.resume and primary else []
     commit = results.git_commit()  # the code this run imported, whatever is committed later
     source = source_folder(cfg)
-    read = {} if source is None else {"source": results.source_run(source)}
+    read = {} if source is None or not primary else {"source": results.source_run(source)}
+    cluster = {"processes": distributed.processes()} if distributed.count() > 1 else {}
     # Chunks the checkpoints in `out` hold for this run: None while a resumed run has not
     # yet restored (its old checkpoints stand), 0 once a new run may have written there.
     saved = None if args.resume else 0
     checkpoints = None
 
     def record(**fields) -> None:
-        """Write `provenance.json`: this run's command, code, machine and `fields` (which
-        may set `finished` to None), and `earlier`, the records of the runs it resumed."""
+        """Write `provenance.json` (process 0): this run's command, code, machine(s) and
+        `fields` (which may set `finished` to None), and `earlier`, the records of the
+        runs it resumed."""
+        if not primary:
+            return
         results.atomic_write_json(
             out / "provenance.json",
             results.provenance(
@@ -262,6 +279,7 @@ def run(args, argv: list[str]) -> Path:
                 devices=[str(d) for d in program.devices],
                 strategies={g.name: s for g, s in zip(plan.groups, strategies)},
                 experiments=sum(program.sizes),
+                **cluster,
                 **read,
                 **fields,
                 **({"earlier": earlier} if earlier else {}),
@@ -285,28 +303,36 @@ def run(args, argv: list[str]) -> Path:
             desc=f"{args.name} ({sum(program.sizes)} experiments)",
             mininterval=5,
             file=sys.stderr,
+            disable=not primary,
         ) as bar:  # closed before an interrupt's message
             for chunk in range(first_chunk, n_chunks):
                 states, values = program.chunk(states, chunk * per_chunk)
                 for m, v in zip(metrics, values):
                     m[:, chunk * per_chunk : (chunk + 1) * per_chunk] = v
-                report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
+                if primary:
+                    report_faults(plan, metrics, (chunk + 1) * per_chunk, faults_seen, bar)
+                host_states = program.to_host(states)  # gathered by every process
                 with interrupts_held(f"finishing checkpoint {chunk + 1}"):  # whole, and counted
-                    checkpoints.save(
-                        chunk + 1,
-                        {
-                            "states": program.to_host(states),
-                            "metrics": metrics,
-                            "next_chunk": np.array(chunk + 1),
-                        },
-                    )
+                    if primary:
+                        checkpoints.save(
+                            chunk + 1,
+                            {
+                                "states": host_states,
+                                "metrics": metrics,
+                                "next_chunk": np.array(chunk + 1),
+                            },
+                        )
                     saved = chunk + 1
                 bar.update(plan.chunk_passes)
+        # `finish` works on the final networks (e.g. control rollouts), in process 0.
+        final = program.to_host(states) if hasattr(experiment, "finish") else None
+        if not primary:
+            return out
         checkpoints.close()
         train_seconds = time.perf_counter() - train_started
 
-        if hasattr(experiment, "finish"):  # work on the final networks (e.g. control rollouts)
-            experiment.finish(cfg, plan, program.to_host(states), out)
+        if final is not None:
+            experiment.finish(cfg, plan, final, out)
         write_results(out, plan, metrics)
         record(compile_seconds=round(compile_seconds, 2), run_seconds=round(train_seconds, 2))
         if not args.no_figures:
@@ -324,8 +350,20 @@ def run(args, argv: list[str]) -> Path:
 def start(args, cfg, out: Path, program):
     """Prepare `out` (replacing its results with `--force`, writing `config.json`) and the
     states to train from: `(states, metrics, first_chunk, checkpoints)`, restored from the
-    newest checkpoint with `--resume`."""
+    newest checkpoint with `--resume`. In a run of several processes process 0 alone
+    prepares `out` and holds the checkpoints (None elsewhere); the others get the
+    checkpoint it restored, so that all resume from the same chunk."""
     plan = program.plan
+    metrics = [
+        np.full((g.size, plan.n_evals, len(plan.metric_names)), np.nan, np.float32)
+        for g in plan.groups
+    ]
+    states = program.init()
+    if not distributed.is_primary():
+        if not args.resume:
+            return states, metrics, 0, None
+        target = {"states": program.to_host(states), "metrics": metrics, "next_chunk": np.array(0)}
+        return resumed(program, distributed.share_from_primary(target), None)
     if args.force:
         for name in (*result_files(program.experiment), "checkpoints", "figures"):
             target = out / name
@@ -339,11 +377,6 @@ def start(args, cfg, out: Path, program):
     out.mkdir(parents=True, exist_ok=True)
     if not args.resume:
         results.atomic_write_json(out / "config.json", config_lib.to_dict(cfg))
-    metrics = [
-        np.full((g.size, plan.n_evals, len(plan.metric_names)), np.nan, np.float32)
-        for g in plan.groups
-    ]
-    states = program.init()
     checkpoints = Checkpoints(out / "checkpoints")
     if not args.resume:
         return states, metrics, 0, checkpoints
@@ -352,10 +385,14 @@ def start(args, cfg, out: Path, program):
         restored = checkpoints.restore_latest(target)
     except NoCheckpointError as err:
         raise UsageError(f"--resume: {err}") from None
-    metrics = [np.asarray(m) for m in restored["metrics"]]
+    return resumed(program, distributed.share_from_primary(restored), checkpoints)
+
+
+def resumed(program, restored, checkpoints):
+    """`start`'s result from a restored checkpoint tree."""
     return (
         program.to_device(restored["states"]),
-        metrics,
+        [np.asarray(m) for m in restored["metrics"]],
         int(restored["next_chunk"]),
         checkpoints,
     )
@@ -393,20 +430,34 @@ def report_faults(plan, metrics, filled: int, seen: set, bar) -> None:
 
 def main(argv=None) -> int:
     use_every_core()  # where JAX has not started yet (see `cli.use_every_core`)
+    code = run_command(sys.argv[1:] if argv is None else list(argv))
+    if code:  # a failed process of several ends here (`distributed.exit_now`)
+        distributed.exit_now(code)
+    return code
+
+
+def run_command(argv: list[str]) -> int:
+    """Run the sweep `argv` asks for; the exit code."""
     try:
-        argv = sys.argv[1:] if argv is None else list(argv)
         args = parse_args(argv)
+        distributed.start(args)  # done already by `python -m jaxloc.sweep`
         out = run(args, argv)
-    except (ConfigError, UsageError) as err:
+    except (ConfigError, UsageError, distributed.ClusterError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except distributed.LostProcess as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:  # before the run started writing
         print(interrupted_message(argv, None, 0), file=sys.stderr)
         return 130
     except Interrupted as err:
         print(err, file=sys.stderr)
         return 130
-    print(f"results in {out}")
+    if distributed.is_primary():
+        print(f"results in {out}")
+    else:
+        print(f"process {distributed.index()} done: process 0 writes the results in {out}")
     return 0
 
 
