@@ -178,3 +178,54 @@ def test_a_bank_of_two_networks_tells_two_paths_apart(tmp_path):
         assert np.all(f["parting_step"] >= 1) and np.median(f["parting_step"]) == 1
     for path in json.loads((out / "summary.json").read_text())["configurations"]:
         assert path["final"]["online_own"]["max"] < path["final"]["online_others"]["min"]
+
+
+def test_distance_to_a_route_known_answers():
+    from jaxloc.experiments import sonar_recognition as sonar_rec
+
+    route = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]])
+    points = np.array([[2.0, 1.0], [5.0, 1.0], [-3.0, -4.0], [4.0, 3.0]])
+    np.testing.assert_allclose(sonar_rec.point_to_route(points, route), [1.0, 1.0, 5.0, 0.0])
+
+
+TINY_SONAR = """
+[sweep]
+seeds = 1
+passes = 20
+eval_every = 10
+chunk_passes = 10
+
+[grid]
+horizon = 4
+hidden = [3]
+routes = ["training", "different"]
+
+[abstraction]
+passes = 20
+eval_every = 10
+lr = 0.01
+
+[drives]
+starts = 2
+
+[recognition]
+window = 50
+"""
+
+
+def test_the_sonar_recognition_sweep_recognises_every_drive(tmp_path):
+    """A tiny sonar run writes a recognition of every drive of both routes from their
+    perturbed starts, each parting from the other route before its end."""
+    from sweep_helpers import run_tiny
+
+    out = run_tiny("sonar_recognition", TINY_SONAR, tmp_path)
+    summary = json.loads((out / "recognition.json").read_text())
+    assert summary["paths"] == ["training", "different"]
+    bank = summary["configurations"][0]["bank"]
+    assert np.sum(bank["confusion"]) == 2 * 2  # routes x starts
+    with np.load(out / "recognition.npz") as f:
+        length, parting, winner = f["drive_len"], f["parting_step"], f["winner"][0]
+        assert np.all((parting >= 0) & (parting < length))
+        steps = np.arange(winner.shape[-1])
+        assert np.all((winner >= 0) == (steps < length[..., None]))
+        assert f["starts"].shape == (2, 2, 3)

@@ -10,6 +10,7 @@ from jaxloc.experiments import (
     grid_world_recognition,
     grid_world_rl,
     sonar,
+    sonar_recognition,
     sonar_rl,
 )
 
@@ -20,4 +21,5 @@ EXPERIMENTS = {
     "grid_world_recognition": grid_world_recognition,
     "sonar": sonar,
     "sonar_rl": sonar_rl,
+    "sonar_recognition": sonar_recognition,
 }

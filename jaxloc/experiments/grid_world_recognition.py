@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import elman, metrics
+from jaxloc import elman
 from jaxloc.config import require
 from jaxloc.envs import grid_world
 from jaxloc.experiments import common, recognition_common
@@ -227,16 +227,6 @@ def init(spec: GroupSpec, row, data):
     return common.init_network(spec.root_seed, row, grid_world.N_IN, spec.hidden, spec.horizon)
 
 
-def online_totals(params, x, length):
-    """Online error of one network summed over each drive of `x [L, T, d]`: `[L]`."""
-
-    def one(x_log, n):
-        preds, _ = elman.predict_log(params, x_log, n)
-        return metrics.online_prediction_error(preds, x_log, n).sum()
-
-    return jax.vmap(one)(x, length)
-
-
 def block(spec: GroupSpec, state, row, data, eval_index):
     """Train `eval_every` passes on the experiment's path, then evaluate. Returns `(state,
     metrics [len(METRICS)])`."""
@@ -256,7 +246,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     )
     state = {"params": params, "velocity": velocity, "passes": state["passes"] + spec.eval_every}
     drive_x, drive_len = seed_data["drive_x"], seed_data["drive_len"]  # [paths, drives, ...]
-    totals = online_totals(
+    totals = recognition_common.online_totals(
         params, drive_x.reshape(-1, *drive_x.shape[2:]), drive_len.reshape(-1)
     ).reshape(drive_len.shape)
     own = jnp.arange(drive_len.shape[0])[:, None] == spec.path

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import recognition, results
+from jaxloc import elman, metrics, recognition, results
 
 EXTRA_FILES = ("recognition.npz", "recognition.json", "recognition.md")
 LAG_TARGET = 10  # steps after the paths part: the target for telling overlapping apart
@@ -23,10 +23,22 @@ LAG_TARGET = 10  # steps after the paths part: the target for telling overlappin
 WINDOW_SCAN = (1, 3, 10, 30, 100, 200)
 
 
-def recognize_seed(bank, seed_data, train_logs: int, window: int, baseline_window: int):
+def online_totals(params, x, length):
+    """Online error of one network summed over each drive of `x [L, T, d]`: `[L]`."""
+
+    def one(x_log, n):
+        preds, _ = elman.predict_log(params, x_log, n)
+        return metrics.online_prediction_error(preds, x_log, n).sum()
+
+    return jax.vmap(one)(x, length)
+
+
+def recognize_seed(
+    bank, seed_data, train_logs: int, window: int, baseline_window: int, scan=WINDOW_SCAN
+):
     """Bank and baseline recognition of one seed's drives `[paths, drives]`: winners and
     margins `[paths, drives, T]`, the bank's scores along each path's first drive, and per
-    window of `WINDOW_SCAN` the bank's winner at each drive's end and its lead step."""
+    window of `scan` the bank's winner at each drive's end and its lead step."""
     drive_x, drive_len = seed_data["drive_x"], seed_data["drive_len"]
     n_paths, n_drives = drive_len.shape
     flat_x = drive_x.reshape(-1, *drive_x.shape[2:])
@@ -42,7 +54,7 @@ def recognize_seed(bank, seed_data, train_logs: int, window: int, baseline_windo
 
     scores, (winner, margin) = recognised(window)
     scan_end, scan_lead = [], []
-    for w in WINDOW_SCAN:
+    for w in scan:
         _, (winner_w, _) = recognised(w)
         scan_end.append(winner_w[jnp.arange(winner_w.shape[0]), flat_len - 1])
         scan_lead.append(jax.vmap(recognition.lead_step)(winner_w, flat_len, truth))
@@ -65,8 +77,8 @@ def recognize_seed(bank, seed_data, train_logs: int, window: int, baseline_windo
         "baseline_winner": base_winner.reshape(*shape, -1),
         "baseline_margin": base_margin.reshape(*shape, -1),
         "trace": scores.reshape(*shape, *scores.shape[1:])[:, 0],  # [paths, K, T]
-        "scan_end_winner": jnp.stack(scan_end).reshape(len(WINDOW_SCAN), *shape),
-        "scan_lead_step": jnp.stack(scan_lead).reshape(len(WINDOW_SCAN), *shape),
+        "scan_end_winner": jnp.stack(scan_end).reshape(len(scan), *shape),
+        "scan_lead_step": jnp.stack(scan_lead).reshape(len(scan), *shape),
     }
 
 
@@ -126,12 +138,12 @@ def method_summary(winner, drive_len, parting, paths: tuple[str, ...]) -> dict:
     }
 
 
-def window_scan(found: dict, drive_len, parting, paths: tuple[str, ...]) -> list[dict]:
-    """The bank's end accuracy and median lag per path for each window of `WINDOW_SCAN`."""
+def window_scan(found: dict, drive_len, parting, paths: tuple[str, ...], scan) -> list[dict]:
+    """The bank's end accuracy and median lag per path for each window of `scan`."""
     truth = np.arange(len(paths))[:, None]
     out = []
     by_window = (np.moveaxis(found[k], 1, 0) for k in ("scan_end_winner", "scan_lead_step"))
-    for w, ends, lead in zip(WINDOW_SCAN, *by_window):  # [seeds, paths, drives] each
+    for w, ends, lead in zip(scan, *by_window):  # [seeds, paths, drives] each
         lag = np.where(lead < drive_len, lead - parting, np.inf)
         out.append(
             {
@@ -157,6 +169,7 @@ def analyse(
     baseline_window: int,
     reference_logs: list[int],
     extra: dict[str, np.ndarray],
+    scan: tuple[int, ...] = WINDOW_SCAN,
 ) -> None:
     """Recognise every drive with every bank and with the baseline, then write the files.
 
@@ -174,7 +187,7 @@ def analyse(
         "parting_step": parting,
         "window": np.array(window),
         "baseline_window": np.array(baseline_window),
-        "window_scan": np.array(WINDOW_SCAN),
+        "window_scan": np.array(scan),
         "running_by_step": (np.arange(inputs["drive_x"].shape[-2]) < drive_len[..., None]).sum(
             (0, 1, 2)
         ),
@@ -190,7 +203,7 @@ def analyse(
     for (labels, bank), logs in zip(banks, reference_logs):
         run = jax.jit(
             jax.vmap(
-                lambda b, d, logs=logs: recognize_seed(b, d, logs, window, baseline_window),
+                lambda b, d, logs=logs: recognize_seed(b, d, logs, window, baseline_window, scan),
                 in_axes=(0, 0 if seeded_inputs else None),
             )
         )
@@ -204,7 +217,7 @@ def analyse(
         summary["configurations"].append(
             {
                 **labels,
-                "by_window": window_scan(found, drive_len, parting, paths),
+                "by_window": window_scan(found, drive_len, parting, paths, scan),
                 "bank": method_summary(found["winner"], drive_len, parting, paths),
                 "baseline": method_summary(found["baseline_winner"], drive_len, parting, paths),
             }

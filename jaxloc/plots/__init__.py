@@ -8,8 +8,8 @@ global state, no JAX), so this also runs on headless machines.
 
 One module per sweep, on the helpers of `common` (aggregation over seeds, drawing, saving):
 
-* `grid_world`, `alternating`, `grid_world_rl`, `recognition` (`grid_world_recognition`):
-  the figures of those sweeps;
+* `grid_world`, `alternating`, `grid_world_rl`, `recognition` (`grid_world_recognition`,
+  `sonar_recognition`): the figures of those sweeps;
 * `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`;
 * `localization`: `python -m jaxloc.localization`; `ablation`: `python -m jaxloc.ablation`.
 
@@ -102,6 +102,7 @@ PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
     "alternating": lambda arrays, folder: alternating_figures(arrays),
     "grid_world_rl": grid_world_rl_figures,
     "grid_world_recognition": recognition_figures,
+    "sonar_recognition": recognition_figures,
     "sonar": sonar_figures,
     "sonar_rl": sonar_rl_figures,
 }
