@@ -161,7 +161,15 @@ def start(args) -> None:
     try:
         jax.distributed.initialize(**kwargs)
     except (ValueError, RuntimeError) as err:  # e.g. --detect-cluster outside a cluster
-        raise UsageError(f"cannot start the processes: {str(err).splitlines()[0]}") from None
+        where = (
+            "; no cluster environment that jax.distributed knows (SLURM's srun, Open MPI, "
+            "...) gave it: use --coordinator, --num-processes and --process-id"
+            if args.detect_cluster
+            else ""
+        )
+        raise UsageError(
+            f"cannot start the processes: {str(err).splitlines()[0].rstrip('.')}{where}"
+        ) from None
 
 
 def wait_for_coordinator(address: str, timeout: float) -> None:
