@@ -21,6 +21,9 @@ EXTRA_FILES = ("recognition.npz", "recognition.json", "recognition.md")
 LAG_TARGET = 10  # steps after the paths part: the target for telling overlapping apart
 # Windows whose end accuracy and lag are also reported, beside the configured window.
 WINDOW_SCAN = (1, 3, 10, 30, 100, 200)
+# Steps relative to the parting at which the share of drives recognised is reported: a
+# winner before the paths part says how the networks compare on the shared prefix.
+AROUND_PARTING = (-3, 0, 2, 5, 10)
 
 
 def online_totals(params, x, length):
@@ -93,9 +96,14 @@ def lead_steps(winner, drive_len) -> np.ndarray:
     return np.asarray(lead).reshape(drive_len.shape)
 
 
+def winner_at(winner, step) -> np.ndarray:
+    """The winner of each drive `[..., T]` at its `step [...]`."""
+    return np.take_along_axis(winner, step[..., None], axis=-1)[..., 0]
+
+
 def end_winner(winner, drive_len) -> np.ndarray:
     """The winner at each drive's last step."""
-    return np.take_along_axis(winner, (drive_len - 1)[..., None], axis=-1)[..., 0]
+    return winner_at(winner, drive_len - 1)
 
 
 def accuracy_by_step(winner, drive_len) -> np.ndarray:
@@ -122,6 +130,10 @@ def method_summary(winner, drive_len, parting, paths: tuple[str, ...]) -> dict:
         confusion[p] = np.bincount(ends[:, p].ravel(), minlength=n_paths)
     lag = np.where(kept, lag, np.inf)  # never: the last step's winner is wrong
     median_lag = np.median(lag, axis=-1)  # [seeds, paths]
+    around = {
+        d: winner_at(winner, np.clip(parting + d, 0, drive_len - 1)) == truth
+        for d in AROUND_PARTING
+    }
     return {
         "end_accuracy": float(right.mean()),
         "end_accuracy_per_seed": [float(v) for v in right.mean(axis=(1, 2))],
@@ -133,6 +145,10 @@ def method_summary(winner, drive_len, parting, paths: tuple[str, ...]) -> dict:
                 "drives_within_target": float((lag[:, i] <= LAG_TARGET).mean()),
                 "seeds_median_within_target": int((median_lag[:, i] <= LAG_TARGET).sum()),
             }
+            for i, p in enumerate(paths)
+        },
+        "recognised_around_parting": {
+            p: {f"{d:+d}": float(around[d][:, i].mean()) for d in AROUND_PARTING}
             for i, p in enumerate(paths)
         },
     }
@@ -270,6 +286,17 @@ def markdown(summary: dict) -> str:
                 f"{b['lag'][p]['seeds_median_within_target']} / "
                 f"{n['lag'][p]['seeds_median_within_target']} of {len(seeds_bank)} |"
             )
+        steps = list(c["bank"]["recognised_around_parting"][paths[0]])
+        lines += [
+            "",
+            "Recognised (bank / baseline) at steps relative to the parting step:",
+            "",
+            "| path | " + " | ".join(steps) + " |",
+            "|---" * (len(steps) + 1) + "|",
+        ]
+        for p in paths:
+            b, n = (c[m]["recognised_around_parting"][p] for m in ("bank", "baseline"))
+            lines.append(f"| {p} | " + " | ".join(f"{b[k]:.3f} / {n[k]:.3f}" for k in steps) + " |")
         lines += [
             "",
             "The bank with other windows: end accuracy, and median lag per path:",
