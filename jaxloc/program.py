@@ -1,4 +1,4 @@
-"""One compiled program for a whole sweep (README, *How a sweep becomes one program*).
+"""One compiled program for a whole sweep (docs/running.md, *How a sweep becomes one program*).
 
 Every shape group of a plan advances through the same jitted chunk function: per
 experiment, a `lax.scan` over the chunk's evaluation blocks. How a group's batch of

@@ -188,7 +188,7 @@ def test_lookahead_longer_than_every_horizon_is_refused(tmp_path, capsys):
 
 def test_keys_come_from_configuration_and_seed(tiny):
     """A network's initial weights come from `fold_in(fold_in(root, config_id), seed)`
-    (README, *How a sweep becomes one program*), so other (configuration, seed) pairs start
+    (docs/running.md, *How a sweep becomes one program*), so other (configuration, seed) pairs start
     from other weights."""
     _, cfg, plan = tiny
     spec = plan.groups[1].static

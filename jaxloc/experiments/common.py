@@ -152,7 +152,7 @@ def seed_groups(
 
 def experiment_key(root_seed: int, config_id, seed) -> jax.Array:
     """`fold_in(fold_in(root, config_id), seed)`: a key per experiment that does not depend
-    on which other experiments run (README, *How a sweep becomes one program*)."""
+    on which other experiments run (docs/running.md, *How a sweep becomes one program*)."""
     root = jax.random.key(root_seed)
     return jax.random.fold_in(jax.random.fold_in(root, config_id), seed)
 
