@@ -61,7 +61,7 @@ def pairing(experiment, cfg) -> tuple:
         getattr(sweep, "root_seed", None),
         getattr(schedule, "root_seed", None),
         getattr(cfg, "source", None),
-        experiment.configurations(cfg) if hasattr(experiment, "configurations") else None,
+        experiment.configurations(cfg) if experiment.configurations is not None else None,
     )
 
 

@@ -36,6 +36,7 @@ from jax.sharding import PartitionSpec as P
 
 from jaxloc import distributed, elman
 from jaxloc.experiments.common import Plan
+from jaxloc.experiments.protocol import Experiment
 
 AXIS = "exp"
 
@@ -174,7 +175,7 @@ def _padded_chunks(fn, batched, k: int, extra: int):
 class Program:
     """The compiled sweep: `init()` the states, then `chunk(states, first_eval)` repeatedly."""
 
-    def __init__(self, experiment, plan: Plan, strategies: list[str], devices=None):
+    def __init__(self, experiment: Experiment, plan: Plan, strategies: list[str], devices=None):
         if len(strategies) != len(plan.groups):
             raise ValueError(f"need one strategy per group ({len(plan.groups)})")
         self.experiment, self.plan, self.strategies = experiment, plan, list(strategies)

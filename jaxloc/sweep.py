@@ -38,6 +38,7 @@ from jaxloc.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
 from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
 from jaxloc.experiments.common import shown  # noqa: E402
+from jaxloc.experiments.protocol import Experiment  # noqa: E402
 
 
 def parse_args(argv):
@@ -111,7 +112,7 @@ def resolve(args):
     return experiment, cfg, out
 
 
-def check_results_folder(args, experiment, cfg, out: Path, source: Path | None) -> None:
+def check_results_folder(args, experiment: Experiment, cfg, out: Path, source: Path | None) -> None:
     """`out` can take this run: a new run's holds no results (unless `--force`), a
     resumed run's holds checkpoints of the same configuration."""
     check_out_folder(out)
@@ -169,9 +170,9 @@ def file_hint(name: str) -> str:
     return ""
 
 
-def result_files(experiment) -> tuple[str, ...]:
+def result_files(experiment: Experiment) -> tuple[str, ...]:
     """Files a run of `experiment` writes (what `--force` replaces)."""
-    return (*results.RESULT_FILES, *getattr(experiment, "EXTRA_FILES", ()))
+    return (*results.RESULT_FILES, *experiment.EXTRA_FILES)
 
 
 def earlier_runs(out: Path) -> list[dict]:
@@ -325,7 +326,7 @@ def run(args, argv: list[str]) -> Path:
                     saved = chunk + 1
                 bar.update(plan.chunk_passes)
         # `finish` works on the final networks (e.g. control rollouts), in process 0.
-        final = program.to_host(states) if hasattr(experiment, "finish") else None
+        final = program.to_host(states) if experiment.finish is not None else None
         if not primary:
             return out
         checkpoints.close()

@@ -216,3 +216,15 @@ def test_figures_need_nothing_that_runs_a_sweep(module):
 def test_known_exceptions_are_still_needed():
     stale = {edge for edge in KNOWN_EXCEPTIONS if edge[1] not in GRAPH.get(edge[0], set())}
     assert not stale, f"KNOWN_EXCEPTIONS lists edges that are gone: {sorted(stale)}"
+
+
+def test_every_sweep_is_an_experiment():
+    """The runner, the CLI and the ablations use an experiment through the `Experiment`
+    protocol's members alone; each registered module has all of them."""
+    from jaxloc.experiments import EXPERIMENTS
+    from jaxloc.experiments.protocol import Experiment
+
+    for name, module in EXPERIMENTS.items():
+        assert isinstance(module, Experiment), name
+        assert module.METRICS and all(isinstance(m, str) for m in module.METRICS), name
+        assert (module.finish is None) == (module.EXTRA_FILES == ()), name

@@ -1,8 +1,8 @@
-"""One module per experiment. Each provides `Config` (a frozen dataclass read from
-`sweeps/NAME.toml`), `validate(cfg)`, `make_plan(cfg)`, and the per-experiment pure
-functions `init(spec, row, data)` and `block(spec, state, row, data, eval_index)` that
-the program runner batches, shards and scans. Optional: `finish(cfg, plan, states, out)`,
-run once on the final (host) states, and `EXTRA_FILES`, the files it writes."""
+"""One module per experiment, each an `Experiment` (`jaxloc.experiments.protocol`):
+`Config` (a frozen dataclass read from `sweeps/NAME.toml`), `validate(cfg)`,
+`make_plan(cfg)`, the per-experiment pure functions `init(spec, row, data)` and
+`block(spec, state, row, data, eval_index)` that the program runner batches, shards and
+scans, and `finish(cfg, plan, states, out)` (or None), run once on the final states."""
 
 from jaxloc.experiments import (
     alternating,

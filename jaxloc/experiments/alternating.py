@@ -19,6 +19,8 @@ from jaxloc.config import require
 from jaxloc.experiments import common
 
 METRICS = ("error", "accuracy_1step", "train_loss")
+EXTRA_FILES: tuple[str, ...] = ()
+finish = None  # writes nothing besides the common result files
 
 
 @dataclasses.dataclass(frozen=True)

@@ -32,6 +32,8 @@ METRICS = (
     "control_completion",
     "train_loss",
 )
+EXTRA_FILES: tuple[str, ...] = ()
+finish = None  # writes nothing besides the common result files
 EVAL_SETS = ("test", "overlapping", "different")
 
 

@@ -22,6 +22,9 @@ from jaxloc.experiments import common
 from jaxloc.experiments import grid_world as source_sweep
 
 METRICS = ("distance", "completion", "moved", "steps")
+EXTRA_FILES: tuple[str, ...] = ()
+finish = None  # writes nothing besides the common result files
+configurations = None  # its configurations are those of the source run
 
 
 @dataclasses.dataclass(frozen=True)

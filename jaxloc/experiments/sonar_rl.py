@@ -24,6 +24,7 @@ from jaxloc.experiments import common, grid_world_rl
 from jaxloc.experiments import sonar as source_sweep
 
 METRICS = ("steps", "arrived", "collisions", "ended_by_error")
+configurations = None  # its configurations are those of the source run
 EXTRA_FILES = ("greedy.npz", "greedy.json")
 
 
