@@ -15,8 +15,9 @@ Variants, all on the same plan (sweeps/grid_world.toml with `--seeds`, `--passes
 * `padded_vmap` / `padded_auto`: every experiment padded to the largest shape (the most
   hidden units, the longest horizon) in one group, batched with `vmap` or with the
   strategy `auto_strategies` picks for it. Padded hidden units and predictions are
-  switched off with `elman.train_pass(active_hidden=, active_horizon=)`, so the padded
-  program computes what the fused one does (checked: max differences are reported).
+  switched off in training (`elman`'s masked pass, kept private for this benchmark), so
+  the padded program computes what the fused one does (checked: max differences are
+  reported).
 
 Each variant runs the plan's chunks from Python as `jaxloc.sweep` does, minus the
 checkpoints and NaN checks. `setup` = building the program and its initial states
@@ -45,7 +46,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxloc import config as config_lib  # noqa: E402
-from jaxloc import control, elman  # noqa: E402
+from jaxloc import control, elman, metrics  # noqa: E402
 from jaxloc.envs import grid_world as env  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world  # noqa: E402
@@ -88,7 +89,7 @@ class PaddedSpec:
 
 class PaddedGridWorld:
     """`grid_world` with every model zero-padded to one shape: same keys, same data, same
-    training and evaluation, extra units switched off. Built on public jaxloc functions."""
+    training and evaluation, extra units switched off by `elman`'s masked training."""
 
     @staticmethod
     def init(spec: PaddedSpec, row, data):
@@ -98,7 +99,7 @@ class PaddedGridWorld:
         key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
 
         def branch(hidden: int, horizon: int):
-            return lambda k: elman.pad_params(
+            return lambda k: elman._zero_padded(
                 elman.init_params(k, env.N_IN, hidden, horizon), base.hidden, base.horizon
             )
 
@@ -114,7 +115,7 @@ class PaddedGridWorld:
         seed_data = grid_world.seed_data_of(row, data)
         n_logs, hidden, horizon = row["train_logs"], row["hidden"], row["horizon"]
 
-        params, velocity, losses = elman.train_passes(
+        params, velocity, losses = elman._masked_train_passes(
             state["params"],
             state["velocity"],
             seed_data["train_x"],
@@ -130,20 +131,21 @@ class PaddedGridWorld:
         )
         passes = state["passes"] + base.eval_every
 
+        def one_log(x_log, n):
+            # Padded hidden units have zero outgoing weights: the unmasked forward predicts
+            # exactly what the true-shape model does.
+            preds, _ = elman.predict_log(params, x_log, n)
+            errors = metrics.offline_prediction_error(preds, x_log, n, horizon=horizon)
+            return metrics.masked_mean(errors, n)
+
         def error(name: str, count=None):
-            return grid_world.mean_offline_error(
-                params,
-                seed_data[f"{name}_x"],
-                seed_data[f"{name}_len"],
-                count,
-                active_hidden=hidden,
-                horizon=horizon,
+            return grid_world.mean_over_logs(
+                one_log, seed_data[f"{name}_x"], seed_data[f"{name}_len"], count
             )
 
         errors = [error("train", n_logs)]
         errors += [error(name) for name in grid_world.EVAL_SETS]
-        # Padded hidden units have zero outgoing weights: the unmasked forward of the
-        # controller predicts exactly what the true-shape model does.
+        # The controller's unmasked forward is exact too.
         key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
         path = env.make_paths(base.world)["original"]
         distance, completion = control.grid_control(

@@ -6,9 +6,8 @@
 `out[j - 1]` predicts `x_{t+j}`. The context `h_{t-1}` is zero at the start of a log
 and is treated as an input: no gradient flows through time.
 
-Padding: logs are `[T_max, n_in]` with a `length`; steps past it never train. Models
-may be padded too (`pad_params`): `active_hidden` / `active_horizon` switch the extra
-units off so a padded model computes exactly what the small one does.
+Padding: logs are `[T_max, n_in]` with a `length`; steps past it never train and
+predict zeros, so a new length does not recompile.
 """
 
 from __future__ import annotations
@@ -50,14 +49,14 @@ def init_params(
     }
 
 
-def pad_params(params: Params, n_hidden: int, horizon: int) -> Params:
-    """Zero-pad a model to `n_hidden` hidden units and `horizon` predictions."""
+def _zero_padded(params: Params, n_hidden: int, horizon: int) -> Params:
+    """The model zero-padded to `n_hidden` hidden units and `horizon` predictions."""
     n_in = params["w_in"].shape[0]
     h = params["w_in"].shape[1]
     extra_h = n_hidden - h
     extra_out = horizon * n_in - params["w_out"].shape[1]
     if extra_h < 0 or extra_out < 0:
-        raise ValueError("pad_params can only grow a model")
+        raise ValueError("padding can only grow a model")
     return {
         "w_in": jnp.pad(params["w_in"], ((0, 0), (0, extra_h))),
         "w_ctx": jnp.pad(params["w_ctx"], ((0, extra_h), (0, extra_h))),
@@ -103,17 +102,16 @@ def some_predictions(params: Params, hidden: jax.Array, horizons: int, features:
     return jax.nn.sigmoid(jnp.einsum("h,hjk->jk", hidden, w_out) + b_out)
 
 
-def predict_log(params: Params, x: jax.Array, length, active_hidden=None):
+def predict_log(params: Params, x: jax.Array, length):
     """Run a log `x [T, n_in]` from a zero context.
 
     Returns `(preds [T, horizon, n_in], hidden [T, H])`, both zero past `length`.
     """
-    hidden_mask = _hidden_mask(params["w_in"].shape[1], active_hidden)
     steps = jnp.arange(x.shape[0])
 
     def body(h_prev, inputs):
         x_t, t = inputs
-        hidden, out = forward(params, x_t, h_prev, hidden_mask)
+        hidden, out = forward(params, x_t, h_prev)
         valid = t < length
         return hidden, (jnp.where(valid, out, 0.0), jnp.where(valid, hidden, 0.0))
 
@@ -123,7 +121,8 @@ def predict_log(params: Params, x: jax.Array, length, active_hidden=None):
 
 
 def targets_and_mask(x: jax.Array, length, horizon: int, active_horizon=None):
-    """Targets `[T, horizon, n_in]` (`x_{t+j}`) and mask `[T, horizon]` of those that exist."""
+    """Targets `[T, horizon, n_in]` (`x_{t+j}`) and mask `[T, horizon]` of those that exist
+    (and, with `active_horizon`, belong to the first `active_horizon` predictions)."""
     t_max = x.shape[0]
     index = jnp.arange(t_max)[:, None] + jnp.arange(1, horizon + 1)[None, :]
     mask = index < length
@@ -235,12 +234,10 @@ def train_pass(
     length,
     lr=1e-3,
     momentum=0.5,
-    active_hidden=None,
-    active_horizon=None,
     steps=None,
     derivative_offset: float = 0.0,
 ):
-    """One TRAINANTICIPATION pass over a log (protocol §1).
+    """One TRAINANTICIPATION pass over a log `x [T, n_in]` (protocol §1).
 
     At every step with at least one target: forward from the context, backprop the masked
     multi-step loss, and update, `v = -lr * g + momentum * v; w = w + v`, before the next
@@ -249,37 +246,31 @@ def train_pass(
     `derivative_offset` (static) is added to each sigmoid's derivative (`_step_deltas`).
 
     The loop runs `length - 1` steps, or `steps` (at least `length - 1`) when given. Give
-    `steps` when this pass is vmapped over logs of different lengths: pass one bound for
-    the whole batch (the data's longest log - 1, not batched). A batched trip count makes
-    the vmapped loop select between old and new values of every weight at every step, and
-    XLA then copies weights and velocities each step (`benchmarks/profile.py`). Past
-    `length - 1` the step is switched off (an update keeps the buffer it would write),
-    which leaves every value bit for bit unchanged.
-
-    How the weights are kept and updated, for speed; it is the same recurrence:
-
-    * The hidden layer is one matrix (`hidden_matrix`): one product `[x_t, h_prev, 1] @ W`
-      and one update kernel per step instead of two products and an update per array.
-    * Each layer is kept as its current and previous weights, with velocity = current -
-      previous (`heavy_ball_update`): one kernel reads the two and writes a step's new
-      weights, where `v = ...` then `w = w + v` take two kernels and five weight-sized
-      passes (XLA on the CPU makes no kernel with two outputs). It rounds differently from
-      updating a stored velocity, at the level of float32 rounding. Two buffers take
-      turns holding the current weights: each update overwrites the previous ones, so the
-      loop runs two steps per iteration and XLA updates both in place.
-    * The output layer's (`w_out`, `b_out`) update of a step runs at the start of the next
-      step, from the `delta_out` the loop carries (the last one after the loop). Done
-      within the step, XLA fused the making of `delta_out` into the outer product, redoing
-      it for every weight.
-    * Every kernel of a step costs 0.045-0.11 us on the CPUs measured (*What bounds a step*
-      in results/benchmarks/REPORT.md), so the loop carries the next step's input
-      `[x_t, h_prev, 1]` (made once, with the layer it holds, rather than once for each of
-      its two uses in the next step) and not whether a step trains (a compare, fused
-      where it is used), and switched-off hidden units cost no kernel (`_step_deltas`).
-    * The hidden layer and the (flat) outputs train zero-padded to whole `LANES`, the extra
-      units switched off (`_lane_padded`): on the CPU, kernels over widths such as 7, 20
-      or 70 compile to slower code than over 8, 24 or 72.
+    `steps` when this pass is vmapped over logs of different lengths: one bound for the
+    whole batch (the data's longest log - 1, not batched). A batched trip count makes the
+    vmapped loop select between old and new values of every weight at every step. Past
+    `length - 1` the step is switched off, which leaves every value bit for bit unchanged.
     """
+    return _masked_train_pass(
+        params, velocity, x, length, lr, momentum, steps=steps, derivative_offset=derivative_offset
+    )
+
+
+def _masked_train_pass(
+    params: Params,
+    velocity: Params,
+    x: jax.Array,
+    length,
+    lr=1e-3,
+    momentum=0.5,
+    active_hidden=None,
+    active_horizon=None,
+    steps=None,
+    derivative_offset: float = 0.0,
+):
+    """`train_pass` with only the first `active_hidden` hidden units and `active_horizon`
+    predictions on (traced; default all): a model zero-padded to a larger shape then
+    trains exactly as the small one does, its extra weights staying zero."""
     n_in, n_hidden, horizon = shapes(params)
     padded, padded_velocity, loss = _padded_pass(
         _lane_padded(params),
@@ -309,7 +300,7 @@ def _lane_padded(params: Params) -> Params:
     Training keeps the extra weights at zero: the extra hidden units are masked and the
     extra outputs have no target."""
     n_in, n_hidden, horizon = shapes(params)
-    padded = pad_params(params, _lanes(n_hidden), horizon)
+    padded = _zero_padded(params, _lanes(n_hidden), horizon)
     extra_out = _lanes(horizon * n_in) - horizon * n_in
     padded["w_out"] = jnp.pad(padded["w_out"], ((0, 0), (0, extra_out)))
     padded["b_out"] = jnp.pad(padded["b_out"], (0, extra_out))
@@ -354,6 +345,25 @@ def _padded_pass(
     derivative_offset=0.0,
 ):
     """`train_pass` on a `_lane_padded` model."""
+    # How the weights are kept and updated, for speed; it is the same recurrence
+    # (docs/performance.md has the measurements):
+    # * The hidden layer is one matrix (`hidden_matrix`): one product `[x_t, h_prev, 1] @ W`
+    #   and one update kernel per step instead of two products and an update per array.
+    # * Each layer is kept as its current and previous weights, velocity = current -
+    #   previous (`heavy_ball_update`): one kernel reads the two and writes a step's new
+    #   weights, where `v = ...` then `w = w + v` take two kernels (XLA on the CPU makes no
+    #   kernel with two outputs). It rounds differently from updating a stored velocity,
+    #   at the level of float32 rounding. Two buffers take turns holding the current
+    #   weights, so the loop runs two steps per iteration and XLA updates both in place.
+    # * The output layer's update of a step runs at the start of the next step, from the
+    #   `delta_out` the loop carries: done within the step, XLA fused the making of
+    #   `delta_out` into the outer product, redoing it for every weight.
+    # * The loop carries the next step's input `[x_t, h_prev, 1]`, made once, and not
+    #   whether a step trains (a compare, fused where it is used): each kernel of a step
+    #   costs a fixed time, so fewer kernels is faster.
+    # * The hidden layer and the flat outputs train zero-padded to whole `LANES`, the extra
+    #   units switched off (`_lane_padded`): on the CPU, kernels over widths such as 7, 20
+    #   or 70 compile to slower code than over 8, 24 or 72.
     targets, mask = _flat_targets_and_mask(
         x, length, horizon, active_horizon, params["b_out"].shape[0]
     )
@@ -453,8 +463,6 @@ def train_passes(
     n_logs=None,
     lr=1e-3,
     momentum=0.5,
-    active_hidden=None,
-    active_horizon=None,
     steps=None,
     derivative_offset: float = 0.0,
 ):
@@ -462,6 +470,38 @@ def train_passes(
     pass number `p` (counted on from `first_pass`) trains on log `p mod n_logs`
     (`n_logs` defaults to `L`; it may be traced), each with `steps` (see `train_pass`).
     Returns `(params, velocity, losses [passes])`."""
+    return _masked_train_passes(
+        params,
+        velocity,
+        logs_x,
+        logs_len,
+        passes,
+        first_pass,
+        n_logs,
+        lr,
+        momentum,
+        steps=steps,
+        derivative_offset=derivative_offset,
+    )
+
+
+def _masked_train_passes(
+    params: Params,
+    velocity: Params,
+    logs_x: jax.Array,
+    logs_len,
+    passes: int,
+    first_pass=0,
+    n_logs=None,
+    lr=1e-3,
+    momentum=0.5,
+    active_hidden=None,
+    active_horizon=None,
+    steps=None,
+    derivative_offset: float = 0.0,
+):
+    """`train_passes` with only the first `active_hidden` hidden units and
+    `active_horizon` predictions on (see `_masked_train_pass`)."""
     n_logs = logs_x.shape[0] if n_logs is None else n_logs
     n_in, n_hidden, horizon = shapes(params)
     hidden_mask = _hidden_mask(n_hidden, active_hidden, _lanes(n_hidden))

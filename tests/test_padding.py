@@ -63,20 +63,20 @@ def test_padded_units_change_nothing():
     n_in, hidden, horizon = 4, 5, 2
     params = elman.init_params(jax.random.key(2), n_in, hidden, horizon)
     velocity = elman.zeros_like(params)
-    big = elman.pad_params(params, 9, 4)
+    big = elman._zero_padded(params, 9, 4)
     big_velocity = elman.zeros_like(big)
     x = random_log(jax.random.key(3), 30, 25, n_in)
     for _ in range(3):
         params, velocity, loss = elman.train_pass(params, velocity, x, 25, lr=0.05)
-        big, big_velocity, big_loss = elman.train_pass(
+        big, big_velocity, big_loss = elman._masked_train_pass(
             big, big_velocity, x, 25, lr=0.05, active_hidden=hidden, active_horizon=horizon
         )
     np.testing.assert_allclose(big_loss, loss, rtol=1e-6)
-    unpadded = elman.pad_params(params, 9, 4)
+    unpadded = elman._zero_padded(params, 9, 4)
     for k in params:
         np.testing.assert_allclose(big[k], unpadded[k], rtol=1e-5, atol=1e-7)
     preds, _ = elman.predict_log(params, x, 25)
-    big_preds, _ = elman.predict_log(big, x, 25, active_hidden=hidden)
+    big_preds, _ = elman.predict_log(big, x, 25)  # the extra units have no outgoing weight
     np.testing.assert_allclose(big_preds[:, :horizon], preds, rtol=1e-5, atol=1e-7)
 
 
@@ -122,12 +122,6 @@ def test_training_set_error_over_the_first_logs_only():
     )
     np.testing.assert_allclose(
         sweep_module.mean_offline_error(params, x, length), np.mean(each), rtol=1e-6
-    )
-    padded = elman.pad_params(params, 9, 5)
-    np.testing.assert_allclose(
-        sweep_module.mean_offline_error(padded, x, length, 2, active_hidden=6, horizon=3),
-        np.mean(each[:2]),
-        rtol=1e-5,
     )
     # In blocks of 2 of the 5 logs: the last block runs past the end, and counts none of it.
     for count in (1, 3, 5):

@@ -321,18 +321,23 @@ def init(spec: GroupSpec, row, data):
     )
 
 
-def mean_offline_error(params, x, length, count=None, active_hidden=None, horizon=None, block=10):
+def mean_offline_error(params, x, length, count=None, block=10):
     """Mean over logs `x [L, T, d]` of each log's mean offline error; with `count` (traced)
-    over the first `count` logs only, `block` logs at a time, at a cost that grows with
-    `count`, not `L`. `active_hidden` / `horizon` give the true shape of a padded model."""
+    over the first `count` logs only (`mean_over_logs`)."""
 
     def one(x_log, n):
-        preds, _ = elman.predict_log(params, x_log, n, active_hidden=active_hidden)
-        errors = metrics.offline_prediction_error(preds, x_log, n, horizon=horizon)
-        return metrics.masked_mean(errors, n)
+        preds, _ = elman.predict_log(params, x_log, n)
+        return metrics.masked_mean(metrics.offline_prediction_error(preds, x_log, n), n)
 
+    return mean_over_logs(one, x, length, count, block)
+
+
+def mean_over_logs(per_log, x, length, count=None, block=10):
+    """Mean of `per_log(x_log, n)` over logs `x [L, T, d]`; with `count` (traced) over the
+    first `count` logs only, `block` logs at a time, at a cost that grows with `count`,
+    not `L`."""
     if count is None:
-        return jax.vmap(one)(x, length).mean()
+        return jax.vmap(per_log)(x, length).mean()
     block = min(block, x.shape[0])
     extra = -x.shape[0] % block  # whole blocks: a dynamic slice never runs off the end
     if extra:
@@ -341,7 +346,7 @@ def mean_offline_error(params, x, length, count=None, active_hidden=None, horizo
 
     def add_block(b, total):
         first = b * block
-        errors = jax.vmap(one)(
+        errors = jax.vmap(per_log)(
             jax.lax.dynamic_slice_in_dim(x, first, block),
             jax.lax.dynamic_slice_in_dim(length, first, block),
         )
