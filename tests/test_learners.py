@@ -1,0 +1,136 @@
+"""PPO and DQN (`jaxloc.learners`): their pieces against hand-computed answers and a
+plain-Python reference, and both solving the straight-path instance of the task."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from follow_helpers import STRAIGHT_CELLS, straight_params
+
+from jaxloc.learners import dqn, evaluate, ppo
+from jaxloc.tasks.follow import GridFollow
+
+
+def test_gae_matches_a_python_loop():
+    rng = np.random.default_rng(0)
+    t, n, gamma, lam = 7, 3, 0.9, 0.8
+    rewards, values = rng.normal(size=(t, n)), rng.normal(size=(t, n))
+    dones = (rng.random((t, n)) < 0.3).astype(np.float64)
+    last = rng.normal(size=n)
+    want = np.zeros((t, n))
+    following, next_value = np.zeros(n), last
+    for i in reversed(range(t)):
+        delta = rewards[i] + gamma * next_value * (1 - dones[i]) - values[i]
+        following = delta + gamma * lam * (1 - dones[i]) * following
+        want[i], next_value = following, values[i]
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    adv, target = ppo.gae(f32(rewards), f32(values), f32(dones), f32(last), gamma, lam)
+    np.testing.assert_allclose(adv, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(target, want + values, rtol=1e-5, atol=1e-5)
+
+
+def test_ppo_objective_by_hand():
+    """Uniform policy over two actions. Sample 0: the collecting policy had the same
+    probability (ratio 1), advantage +1 after normalising. Sample 1: it had 0.25 (ratio
+    2), advantage -1, so the unclipped term -2 is the smaller one and counts."""
+    batch = ppo.Batch(
+        obs=jnp.zeros((2, 1)),
+        action=jnp.array([0, 1]),
+        log_prob=jnp.log(jnp.array([0.5, 0.25])),
+        advantage=jnp.array([3.0, 1.0]),  # normalised: (+1, -1)
+        target=jnp.array([1.0, 1.0]),
+    )
+    loss, (actor, critic, entropy) = ppo.objective(
+        jnp.zeros((2, 2)), jnp.array([0.5, 0.0]), batch, clip_eps=0.2, vf_coef=0.5, ent_coef=0.01
+    )
+    assert actor == pytest.approx(-(1.0 - 2.0) / 2, rel=1e-6)
+    assert critic == pytest.approx(0.5 * (0.25 + 1.0) / 2, rel=1e-6)
+    assert entropy == pytest.approx(math.log(2.0), rel=1e-6)
+    assert loss == pytest.approx(0.5 + 0.5 * 0.3125 - 0.01 * math.log(2.0), rel=1e-6)
+    # A ratio above 1 + clip with a positive advantage is clipped: no gain past 1.2.
+    ahead = batch._replace(log_prob=jnp.log(jnp.array([0.25, 0.5])))  # ratios (2, 1)
+    _, (actor, _, _) = ppo.objective(jnp.zeros((2, 2)), jnp.zeros(2), ahead, 0.2, 0.5, 0.01)
+    assert actor == pytest.approx(-(1.2 * 1.0 + 1.0 * -1.0) / 2, rel=1e-6)
+
+
+def test_dqn_targets_and_target_copies():
+    q_next = jnp.array([[1.0, 3.0], [2.0, -1.0]])
+    got = dqn.td_targets(q_next, jnp.array([0.5, 1.0]), jnp.array([0.0, 1.0]), 0.9)
+    np.testing.assert_allclose(got, [0.5 + 0.9 * 3.0, 1.0])
+    online, target = {"w": jnp.ones(3)}, {"w": jnp.zeros(3)}
+    copies = [float(dqn.target_update(online, target, i, 4)["w"][0]) for i in range(9)]
+    assert copies == [0, 0, 0, 1, 0, 0, 0, 1, 0]
+
+
+def test_replay_is_a_ring():
+    replay = dqn.empty_replay(5, 2)
+    for start in (0, 3):
+        obs = jnp.repeat(jnp.arange(start, start + 3, dtype=jnp.float32)[:, None], 2, axis=1)
+        replay = dqn.add(replay, obs, jnp.arange(3), jnp.ones(3), obs + 1, jnp.zeros(3))
+    np.testing.assert_array_equal(replay.obs[:, 0], [5, 1, 2, 3, 4])  # 5 overwrote 0
+    assert int(replay.position) == 1 and int(replay.count) == 5
+    batch = dqn.sample(jax.random.key(0), replay, 64)
+    np.testing.assert_array_equal(batch.next_obs, batch.obs + 1)
+
+
+def test_bad_configs_are_refused():
+    with pytest.raises(ValueError, match="num_minibatches"):
+        ppo.PPOConfig(num_envs=3, num_steps=5, num_minibatches=2)
+    with pytest.raises(ValueError, match="gamma"):
+        ppo.PPOConfig(gamma=1.5)
+    with pytest.raises(ValueError, match="learning_starts"):
+        dqn.DQNConfig(batch_size=64, learning_starts=32)
+    with pytest.raises(ValueError, match="buffer_size"):
+        dqn.DQNConfig(buffer_size=100, learning_starts=500)
+
+
+def _greedy_completion(policy, params, attempts=20):
+    out = evaluate.greedy_attempts(jax.random.key(7), policy, GridFollow(), params, attempts, 20)
+    return out
+
+
+PPO_SMALL = ppo.PPOConfig(num_envs=8, num_steps=16, num_updates=25, hidden=(16,), lr=1e-2)
+DQN_SMALL = dqn.DQNConfig(
+    num_envs=4,
+    num_iterations=600,
+    buffer_size=2_000,
+    batch_size=32,
+    learning_starts=64,
+    target_period=50,
+    hidden=(16,),
+    epsilon_fraction=0.3,
+)
+
+
+@pytest.mark.parametrize(
+    "learner, config", [(ppo, PPO_SMALL), (dqn, DQN_SMALL)], ids=["ppo", "dqn"]
+)
+def test_learner_solves_the_straight_path(learner, config):
+    """Only RIGHT keeps the stub network's error near 0; anything else ends the episode.
+    Two agents, vmapped, each learn to follow the path to its end."""
+    params = straight_params()
+    env = GridFollow()
+    train = jax.jit(jax.vmap(learner.make_train(config, env), (0, None)))
+    weights, metrics = train(jax.random.split(jax.random.key(0), 2), params)
+    for i in range(2):
+        agent = jax.tree.map(lambda a, i=i: a[i], weights)
+        out = _greedy_completion(learner.greedy_policy(agent), params)
+        assert bool(out["completed"].all())
+        np.testing.assert_array_equal(out["distance"], STRAIGHT_CELLS)
+    # Training returns rose: the late episodes lasted longer than the early ones.
+    early = metrics["return"][:, : len(metrics["return"][0]) // 5]
+    late = metrics["return"][:, -len(metrics["return"][0]) // 5 :]
+    assert float(late.sum()) > float(early.sum())
+
+
+def test_greedy_attempts_report_each_episode_once():
+    """A policy that always goes RIGHT completes every attempt; one that goes DOWN ends
+    at its second step with distance 0."""
+    params = straight_params(max_steps=10)
+    env = GridFollow()
+    right = evaluate.greedy_attempts(jax.random.key(0), lambda o: 3, env, params, 4, 30)
+    assert right["completed"].all() and (right["steps"] == 10).all()
+    down = evaluate.greedy_attempts(jax.random.key(0), lambda o: 1, env, params, 4, 30)
+    assert not down["completed"].any() and (down["distance"] == 0).all()
