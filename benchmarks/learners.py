@@ -1,0 +1,174 @@
+"""PPO and DQN throughput on the grid-world path-following task, and what a step costs.
+
+    python benchmarks/learners.py            # -> results/benchmarks/learners.{json,md}
+    python benchmarks/learners.py --smoke    # seconds, into a temporary folder
+
+`--agents` agents (270, the 10-step grid networks of the paper sweep), each in its own
+world with its own anticipation network of the paper's shape (80 hidden units, 10 steps;
+freshly initialised: a step costs the same whatever the weights), train in one jitted
+program: `jax.vmap(make_train(config, GridFollow()))` over agents. Environment steps per
+second = agents x the config's `env_steps` / the best of `--repeats` timed runs (each
+waited for, after one untimed run; compile time apart).
+
+The step cost is taken apart with programs of the same number of environment steps,
+`lax.scan` over steps of all agents x environments with actions drawn beforehand:
+
+* world: `grid_world.GridWorld.step` (move, sense, auto-reset) alone;
+* task: `GridFollow.step`, the world plus the anticipation network's step, its online
+  error and the reward;
+* PPO, DQN: the whole learner (policy, collection, updates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import common
+import jax
+import jax.numpy as jnp
+
+from jaxloc import elman
+from jaxloc.envs import grid_world as gw
+from jaxloc.learners import dqn, ppo
+from jaxloc.tasks.follow import GridFollow
+
+DEFAULTS = {"agents": 270, "hidden": 80, "horizon": 10, "repeats": 3}
+SMOKE = {"agents": 4, "hidden": 8, "horizon": 2, "repeats": 1}
+PPO_CONFIG = ppo.PPOConfig(num_envs=16, num_steps=64, num_updates=4)
+DQN_CONFIG = dqn.DQNConfig(num_envs=16, num_iterations=256, learning_starts=128, batch_size=128)
+PPO_SMOKE = ppo.PPOConfig(num_envs=4, num_steps=8, num_updates=2, num_minibatches=2)
+DQN_SMOKE = dqn.DQNConfig(num_envs=4, num_iterations=16, learning_starts=8, batch_size=8)
+
+
+def task_params(agents: int, hidden: int, horizon: int):
+    """One `FollowParams` per agent, stacked: the world of seed i, a network from seed i."""
+    gp = gw.GridWorldParams()
+    path = gw.make_paths(gp)["original"]
+
+    def one(i):
+        key_world, key_net = jax.random.split(jax.random.key(i))
+        world = gw.make_world(key_world, gp)
+        net = elman.init_params(key_net, gw.N_IN, hidden, horizon)
+        return GridFollow.params_for(world, net, path)
+
+    return jax.vmap(one)(jnp.arange(agents))
+
+
+def stepping(env, n_envs: int, steps: int):
+    """`run(key, params)`: `steps` steps of `n_envs` environments per agent with random
+    actions drawn beforehand, vmapped over agents; returns the summed rewards."""
+
+    def one_agent(key, params):
+        key_reset, key_actions, key_steps = jax.random.split(key, 3)
+        _, state = jax.vmap(env.reset, (0, None))(jax.random.split(key_reset, n_envs), params)
+        actions = jax.random.randint(key_actions, (steps, n_envs), 0, gw.N_ACTIONS)
+        step = jax.vmap(env.step, (0, 0, 0, None))
+
+        def body(carry, inputs):
+            state, total = carry
+            key, action = inputs
+            _, state, reward, *_ = step(jax.random.split(key, n_envs), state, action, params)
+            return (state, total + jnp.sum(reward)), None
+
+        keys = jax.random.split(key_steps, steps)
+        return jax.lax.scan(body, (state, jnp.float32(0.0)), (keys, actions))[0][1]
+
+    return jax.vmap(one_agent)
+
+
+def world_params_of(task):
+    """The plain grid world's params for each agent's world (same robot parameters)."""
+    return jax.vmap(lambda w, s: gw.GridWorld.params_for(w, start=s))(task.world, task.start)
+
+
+def measure(name, fn, args, env_steps: int, repeats: int) -> dict:
+    compiled, compile_s = common.compile_ahead(fn, args)
+    first, times, _ = common.time_runs(compiled, args, repeats)
+    best = min(times)
+    print(f"{name}: {env_steps / best:,.0f} env steps/s (compile {compile_s:.1f} s)")
+    return {
+        "compile_s": compile_s,
+        "first_run_s": first,
+        "run_s": times,
+        "env_steps": env_steps,
+        "env_steps_per_s": env_steps / best,
+    }
+
+
+def benchmark(args, ppo_config, dqn_config) -> dict:
+    task = task_params(args.agents, args.hidden, args.horizon)
+    keys = jax.random.split(jax.random.key(0), args.agents)
+    n_envs, steps = ppo_config.num_envs, ppo_config.num_updates * ppo_config.num_steps
+    env_steps = args.agents * ppo_config.env_steps
+    rows = {
+        "world": measure(
+            "world",
+            stepping(gw.GridWorld(), n_envs, steps),
+            (keys, world_params_of(task)),
+            env_steps,
+            args.repeats,
+        ),
+        "task": measure(
+            "task", stepping(GridFollow(), n_envs, steps), (keys, task), env_steps, args.repeats
+        ),
+        "ppo": measure(
+            "ppo",
+            jax.vmap(ppo.make_train(ppo_config, GridFollow()), (0, 0)),
+            (keys, task),
+            env_steps,
+            args.repeats,
+        ),
+        "dqn": measure(
+            "dqn",
+            jax.vmap(dqn.make_train(dqn_config, GridFollow()), (0, 0)),
+            (keys, task),
+            args.agents * dqn_config.env_steps,
+            args.repeats,
+        ),
+    }
+    return {
+        "agents": args.agents,
+        "network": {"hidden": args.hidden, "horizon": args.horizon},
+        "ppo_config": vars_of(ppo_config),
+        "dqn_config": vars_of(dqn_config),
+        "programs": rows,
+    }
+
+
+def vars_of(config) -> dict:
+    return {k: getattr(config, k) for k in config.__dataclass_fields__}
+
+
+def markdown(result: dict, info: dict, command: str) -> str:
+    rows = [
+        (name, row["env_steps"], row["env_steps_per_s"], row["compile_s"])
+        for name, row in result["programs"].items()
+    ]
+    net = result["network"]
+    return (
+        f"# Learner throughput on the grid-world task\n\n{common.machine_markdown(info, command)}\n"
+        f"{result['agents']} agents, networks of {net['hidden']} hidden units and "
+        f"{net['horizon']} steps.\n\n"
+        + common.markdown_table(("program", "env steps", "env steps / s", "compile s"), rows)
+    )
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=common.positive_int)
+    parser.add_argument("--hidden", type=common.positive_int)
+    parser.add_argument("--horizon", type=common.positive_int)
+    parser.add_argument("--repeats", type=common.positive_int)
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes, temporary folder")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args(argv)
+    common.fill_defaults(args, SMOKE if args.smoke else DEFAULTS)
+    out = common.output_folder(args.out, args.smoke)
+    configs = (PPO_SMOKE, DQN_SMOKE) if args.smoke else (PPO_CONFIG, DQN_CONFIG)
+    return common.run_and_write("learners", out, lambda: benchmark(args, *configs), markdown)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
