@@ -20,6 +20,7 @@ from jaxloc.config import ConfigError, require
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
 from jaxloc.experiments import grid_world as source_sweep
+from jaxloc.experiments.rl_common import QAgentSection, agent_params, check_q_agent, network
 
 METRICS = ("distance", "completion", "moved", "steps")
 EXTRA_FILES: tuple[str, ...] = ()
@@ -42,21 +43,6 @@ class ScheduleSection:
     max_steps: int = 180
     learn_while_greedy: bool = True  # [ours]: greedy episodes still update Q online
     root_seed: int = 0
-
-
-@dataclasses.dataclass(frozen=True)
-class QAgentSection:
-    """The Q-network, its learning and the reward from the online error (protocol §3)."""
-
-    q_hidden: int = 30
-    lr: float = 0.01
-    momentum: float = 0.5
-    discount: float = 0.9
-    good_below: float = 0.05
-    end_above: float = 0.2
-    good: float = 1.0
-    middle: float = 0.0
-    end_reward: float = -1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,28 +97,12 @@ def validate(cfg: Config) -> None:
     )
 
 
-def check_q_agent(a: QAgentSection) -> None:
-    require(a.q_hidden > 0, f"agent.q_hidden must be > 0, got {a.q_hidden}")
-    require(a.lr > 0, f"agent.lr must be > 0, got {a.lr}")
-    require(0 <= a.momentum < 1, f"agent.momentum must be in [0, 1), got {a.momentum}")
-    require(0 <= a.discount < 1, f"agent.discount must be in [0, 1), got {a.discount}")
-    require(
-        a.good_below <= a.end_above,
-        f"agent.good_below ({a.good_below}) exceeds agent.end_above ({a.end_above})",
-    )
-
-
 def check_agent(a: AgentSection) -> None:
     check_q_agent(a)
     require(
         0 < a.epsilon_min <= a.epsilon_max <= 1,
         f"agent: need 0 < epsilon_min <= epsilon_max <= 1, got {a.epsilon_min}, {a.epsilon_max}",
     )
-
-
-def agent_params(a: QAgentSection) -> rl.Agent:
-    fields = {f.name for f in dataclasses.fields(rl.Agent)}
-    return rl.Agent(**{k: v for k, v in dataclasses.asdict(a).items() if k in fields})
 
 
 def make_plan(cfg: Config) -> common.Plan:
@@ -182,10 +152,6 @@ def make_plan(cfg: Config) -> common.Plan:
         configurations=confs,
         unit="episode",
     )
-
-
-def network(row) -> dict:
-    return {k[len("net_") :]: v for k, v in row.items() if k.startswith("net_")}
 
 
 def init(spec: GroupSpec, row, data):

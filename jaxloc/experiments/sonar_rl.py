@@ -20,7 +20,7 @@ import numpy as np
 from jaxloc import autoencoder, results, rl
 from jaxloc.config import require
 from jaxloc.envs import hospital, sonar
-from jaxloc.experiments import common, grid_world_rl
+from jaxloc.experiments import common, rl_common
 from jaxloc.experiments import sonar as source_sweep
 
 METRICS = ("steps", "arrived", "collisions", "ended_by_error")
@@ -43,7 +43,7 @@ class ScheduleSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class AgentSection(grid_world_rl.QAgentSection):
+class AgentSection(rl_common.QAgentSection):
     """protocol §4: discount 0.96, constant exploration epsilon 0.01, reward 1 / 0.1 / end at
     0.03 / 0.1875."""
 
@@ -86,7 +86,7 @@ def validate(cfg: Config) -> None:
         f"schedule.episodes ({s.episodes}) must be a "
         f"multiple of schedule.chunk_episodes ({s.chunk_episodes})",
     )
-    grid_world_rl.check_q_agent(cfg.agent)
+    rl_common.check_q_agent(cfg.agent)
     require(
         0 <= cfg.agent.epsilon <= 1, f"agent.epsilon must be in [0, 1], got {cfg.agent.epsilon}"
     )
@@ -111,7 +111,7 @@ def make_plan(cfg: Config) -> common.Plan:
         "walls": jnp.asarray(hospital.walls()),
         "goal": jnp.asarray(hospital.routes()["training"][-1]),
         "sonar": source_sweep.sonar_params(source_cfg.robot),
-        "agent": grid_world_rl.agent_params(cfg.agent),
+        "agent": rl_common.agent_params(cfg.agent),
         "epsilon": jnp.float32(cfg.agent.epsilon),
         "starts": jnp.asarray(source_sweep.control_starts(source_cfg)),
     }
@@ -156,7 +156,7 @@ def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, rec
         record_steps=record,
     )
     env, stats = rl.sonar_start(start, record_steps=record)
-    net = grid_world_rl.network(row)
+    net = rl_common.network(row)
     return rl.q_episode(
         key,
         q,
