@@ -16,7 +16,9 @@ The step cost is taken apart with programs of the same number of environment ste
 * world: `grid_world.GridWorld.step` (move, sense, auto-reset) alone;
 * task: `GridFollow.step`, the world plus the anticipation network's step, its online
   error and the reward;
-* PPO, DQN: the whole learner (policy, collection, updates).
+* PPO, DQN: the whole learner (policy, collection, updates). DQN's replay holds 4,096
+  transitions per agent here (270 agents' buffers of the default 20,000 would take
+  about 4 GB).
 """
 
 from __future__ import annotations
@@ -37,7 +39,9 @@ from jaxloc.tasks.follow import GridFollow
 DEFAULTS = {"agents": 270, "hidden": 80, "horizon": 10, "repeats": 3}
 SMOKE = {"agents": 4, "hidden": 8, "horizon": 2, "repeats": 1}
 PPO_CONFIG = ppo.PPOConfig(num_envs=16, num_steps=64, num_updates=4)
-DQN_CONFIG = dqn.DQNConfig(num_envs=16, num_iterations=256, learning_starts=128, batch_size=128)
+DQN_CONFIG = dqn.DQNConfig(
+    num_envs=16, num_iterations=256, buffer_size=4096, learning_starts=128, batch_size=128
+)
 PPO_SMOKE = ppo.PPOConfig(num_envs=4, num_steps=8, num_updates=2, num_minibatches=2)
 DQN_SMOKE = dqn.DQNConfig(num_envs=4, num_iterations=16, learning_starts=8, batch_size=8)
 
