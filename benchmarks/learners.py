@@ -62,7 +62,8 @@ def task_params(agents: int, hidden: int, horizon: int):
 
 def stepping(env, n_envs: int, steps: int):
     """`run(key, params)`: `steps` steps of `n_envs` environments per agent with random
-    actions drawn beforehand, vmapped over agents; returns the summed rewards."""
+    actions drawn beforehand, vmapped over agents; returns the summed rewards and
+    observations (so that no step's work can be left out of the compiled program)."""
 
     def one_agent(key, params):
         key_reset, key_actions, key_steps = jax.random.split(key, 3)
@@ -73,8 +74,8 @@ def stepping(env, n_envs: int, steps: int):
         def body(carry, inputs):
             state, total = carry
             key, action = inputs
-            _, state, reward, *_ = step(jax.random.split(key, n_envs), state, action, params)
-            return (state, total + jnp.sum(reward)), None
+            obs, state, reward, *_ = step(jax.random.split(key, n_envs), state, action, params)
+            return (state, total + jnp.sum(reward) + jnp.sum(obs)), None
 
         keys = jax.random.split(key_steps, steps)
         return jax.lax.scan(body, (state, jnp.float32(0.0)), (keys, actions))[0][1]
