@@ -12,6 +12,7 @@ the observation it would bootstrap from.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -104,12 +105,16 @@ def gae(rewards, values, dones, last_value, gamma, lam):
     return advantages, advantages + values
 
 
+def _log_prob(logits, action):
+    """`log pi(action)` of `logits [B, n_actions]` and `action [B]`."""
+    return jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=-1)[:, 0]
+
+
 def objective(logits, values, batch: Batch, clip_eps, vf_coef, ent_coef):
     """The clipped PPO loss of `logits [B, n_actions]` and `values [B]` on `batch`, with
     the advantages normalised over the batch. Returns `(loss, (actor, critic, entropy))`."""
     log_probs = jax.nn.log_softmax(logits)
-    log_prob = jnp.take_along_axis(log_probs, batch.action[:, None], axis=-1)[:, 0]
-    ratio = jnp.exp(log_prob - batch.log_prob)
+    ratio = jnp.exp(_log_prob(logits, batch.action) - batch.log_prob)
     advantage = (batch.advantage - batch.advantage.mean()) / (batch.advantage.std() + 1e-8)
     clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
     actor = -jnp.mean(jnp.minimum(ratio * advantage, clipped * advantage))
@@ -147,14 +152,12 @@ def make_train(config: PPOConfig, env: environment.Environment):
         )
         step_envs = jax.vmap(env.step, (0, 0, 0, None))
 
-        def collect(carry, key):
-            params, obs, state, episode_return = carry
+        def collect(params, carry, key):
+            obs, state, episode_return = carry
             key_act, key_step = jax.random.split(key)
             logits, value = actor_critic(params, obs)
             action = jax.random.categorical(key_act, logits)
-            log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=-1)[
-                :, 0
-            ]
+            log_prob = _log_prob(logits, action)
             keys = jax.random.split(key_step, c.num_envs)
             next_obs, state, reward, terminated, truncated, info = step_envs(
                 keys, state, action, env_params
@@ -169,7 +172,7 @@ def make_train(config: PPOConfig, env: environment.Environment):
             }
             episode_return = jnp.where(done, 0.0, episode_return)
             step = (obs, action, log_prob, value, reward, done.astype(jnp.float32))
-            return (params, next_obs, state, episode_return), (step, ended)
+            return (next_obs, state, episode_return), (step, ended)
 
         def minibatch_step(carry, batch):
             params, opt_state = carry
@@ -189,9 +192,9 @@ def make_train(config: PPOConfig, env: environment.Environment):
         def update(carry, key):
             params, opt_state, obs, state, episode_return = carry
             key_collect, key_epochs = jax.random.split(key)
-            (params, obs, state, episode_return), (steps, ended) = jax.lax.scan(
-                collect,
-                (params, obs, state, episode_return),
+            (obs, state, episode_return), (steps, ended) = jax.lax.scan(
+                functools.partial(collect, params),
+                (obs, state, episode_return),
                 jax.random.split(key_collect, c.num_steps),
             )
             step_obs, action, log_prob, value, reward, done = steps
