@@ -59,7 +59,12 @@ def _build(cls, table: dict, prefix: str):
             values[name] = _build(annotation, value, dotted)
         else:
             values[name] = _coerce(value, annotation, dotted)
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ConfigError:
+        raise
+    except ValueError as err:  # a section's own check (its `__post_init__`)
+        raise ConfigError(f"{where}: {err}") from None
 
 
 def merge(base: dict, override: dict) -> dict:
