@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from follow_helpers import STRAIGHT_CELLS, straight_params
 
-from jaxloc.learners import dqn, evaluate, ppo
+from jaxloc.learners import dqn, evaluate, mlp, ppo
 from jaxloc.tasks.follow import GridFollow
 
 
@@ -29,6 +29,19 @@ def test_gae_matches_a_python_loop():
     adv, target = ppo.gae(f32(rewards), f32(values), f32(dones), f32(last), gamma, lam)
     np.testing.assert_allclose(adv, want, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(target, want + values, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("n_in, n_out", [(87, 64), (64, 64), (4, 64)])
+def test_orthogonal_weights(n_in, n_out):
+    """Orthonormal columns (rows when wider than tall) times the gain, batched by vmap, and
+    distinct per key."""
+    keys = jax.random.split(jax.random.key(0), 3)
+    w = np.asarray(jax.vmap(lambda k: mlp.orthogonal(k, n_in, n_out, 2.0))(keys))
+    assert w.shape == (3, n_in, n_out)
+    for m in w:
+        gram = m.T @ m if n_in >= n_out else m @ m.T
+        np.testing.assert_allclose(gram, 4.0 * np.eye(min(n_in, n_out)), atol=1e-5)
+    assert not np.allclose(w[0], w[1])
 
 
 def test_ppo_objective_by_hand():

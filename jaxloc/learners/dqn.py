@@ -3,7 +3,8 @@ env)` whose `train(key, env_params)` steps `num_envs` parallel environments with
 epsilon-greedy policy, stores every transition in a replay buffer held in device arrays,
 and after each step takes one gradient step on a uniformly sampled minibatch against a
 target network copied from the online one every `target_period` steps; all inside one
-`lax.scan`. `jax.vmap(train)` trains one agent per `env_params`.
+`lax.scan`. `jax.vmap(train)` trains one agent per `env_params`; `make_learner` gives
+one iteration alone, for runs that checkpoint.
 
 As in `jaxloc.learners.ppo`, an episode cut by the step limit counts as ended [ours].
 """
@@ -11,6 +12,7 @@ As in `jaxloc.learners.ppo`, an episode cut by the step limit counts as ended [o
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -134,73 +136,103 @@ def epsilon(iteration, config: DQNConfig):
     return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
 
 
-def make_train(config: DQNConfig, env: environment.Environment):
-    """`train(key, env_params) -> (q_params, metrics)`; `metrics` has one row per
-    iteration: `return`, `episodes`, `completed` and `distance` of the episodes that
-    ended at it (sums over the environments; divide by `episodes`)."""
+class Runner(NamedTuple):
+    """One agent's training state between iterations."""
+
+    q: dict
+    target_q: dict
+    opt_state: optax.OptState
+    replay: Replay
+    obs: jax.Array  # [num_envs, n_obs]
+    env_state: environment.EnvState
+    episode_return: jax.Array  # [num_envs] of the running episodes
+    iteration: jax.Array  # int32: iterations done
+
+
+class Learner(NamedTuple):
+    """`init(key, env_params) -> Runner`; `update(runner, key, env_params) -> (runner,
+    metrics)`: one iteration (a step of every environment and one gradient step). Split
+    so that a sweep can checkpoint between iterations; `make_train` scans `update`."""
+
+    init: Callable
+    update: Callable
+
+
+def make_learner(config: DQNConfig, env: environment.Environment) -> Learner:
+    """The learner's two steps. `metrics` of an iteration: `return`, `episodes`,
+    `completed` and `distance` of the episodes that ended at it (sums over the
+    environments; divide by `episodes`)."""
     c = config
     optimiser = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.lr))
+    step_envs = jax.vmap(env.step, (0, 0, 0, None))
 
     def loss(q, target_q, batch: Replay):
         chosen = jnp.take_along_axis(mlp.apply(q, batch.obs), batch.action[:, None], -1)[:, 0]
         target = td_targets(mlp.apply(target_q, batch.next_obs), batch.reward, batch.done, c.gamma)
         return 0.5 * jnp.mean((chosen - jax.lax.stop_gradient(target)) ** 2)
 
-    def train(key, env_params):
+    def init(key, env_params) -> Runner:
         n_obs = env.observation_space(env_params).shape[0]
-        key_init, key_reset, key_run = jax.random.split(key, 3)
+        key_init, key_reset = jax.random.split(key)
         q = mlp.init(key_init, (n_obs, *c.hidden, env.num_actions))
         obs, state = jax.vmap(env.reset, (0, None))(
             jax.random.split(key_reset, c.num_envs), env_params
         )
-        step_envs = jax.vmap(env.step, (0, 0, 0, None))
+        replay = empty_replay(c.buffer_size, n_obs)
+        zeros = jnp.zeros((c.num_envs,), jnp.float32)
+        return Runner(q, q, optimiser.init(q), replay, obs, state, zeros, jnp.int32(0))
 
-        def iterate(carry, inputs):
-            q, target_q, opt_state, replay, obs, state, episode_return = carry
-            iteration, key = inputs
-            key_explore, key_random, key_step, key_sample = jax.random.split(key, 4)
-            greedy = jnp.argmax(mlp.apply(q, obs), axis=-1)
-            random = jax.random.randint(key_random, greedy.shape, 0, env.num_actions)
-            explore = jax.random.uniform(key_explore, greedy.shape) < epsilon(iteration, c)
-            action = jnp.where(explore, random, greedy)
-            next_obs, state, reward, terminated, truncated, info = step_envs(
-                jax.random.split(key_step, c.num_envs), state, action, env_params
-            )
-            done = terminated | truncated
-            replay = add(replay, obs, action, reward, next_obs, done.astype(jnp.float32))
-
-            def learn(q, opt_state):
-                batch = sample(key_sample, replay, c.batch_size)
-                grads = jax.grad(loss)(q, target_q, batch)
-                updates, opt_state = optimiser.update(grads, opt_state, q)
-                return optax.apply_updates(q, updates), opt_state
-
-            q, opt_state = jax.lax.cond(
-                replay.count >= c.learning_starts, learn, lambda q, s: (q, s), q, opt_state
-            )
-            target_q = target_update(q, target_q, iteration, c.target_period)
-            episode_return = episode_return + reward
-            metrics = {
-                "return": jnp.sum(jnp.where(done, episode_return, 0.0)),
-                "episodes": jnp.sum(done.astype(jnp.float32)),
-                "completed": jnp.sum((done & info["completed"]).astype(jnp.float32)),
-                "distance": jnp.sum(jnp.where(done, info["distance"], 0).astype(jnp.float32)),
-            }
-            episode_return = jnp.where(done, 0.0, episode_return)
-            return (q, target_q, opt_state, replay, next_obs, state, episode_return), metrics
-
-        carry = (
-            q,
-            q,
-            optimiser.init(q),
-            empty_replay(c.buffer_size, n_obs),
-            obs,
-            state,
-            jnp.zeros((c.num_envs,), jnp.float32),
+    def update(runner: Runner, key, env_params):
+        q, target_q, opt_state, replay, obs, state, episode_return, iteration = runner
+        key_explore, key_random, key_step, key_sample = jax.random.split(key, 4)
+        greedy = jnp.argmax(mlp.apply(q, obs), axis=-1)
+        random = jax.random.randint(key_random, greedy.shape, 0, env.num_actions)
+        explore = jax.random.uniform(key_explore, greedy.shape) < epsilon(iteration, c)
+        action = jnp.where(explore, random, greedy)
+        next_obs, state, reward, terminated, truncated, info = step_envs(
+            jax.random.split(key_step, c.num_envs), state, action, env_params
         )
-        inputs = (jnp.arange(c.num_iterations), jax.random.split(key_run, c.num_iterations))
-        carry, metrics = jax.lax.scan(iterate, carry, inputs)
-        return carry[0], metrics
+        done = terminated | truncated
+        replay = add(replay, obs, action, reward, next_obs, done.astype(jnp.float32))
+
+        def learn(q, opt_state):
+            batch = sample(key_sample, replay, c.batch_size)
+            grads = jax.grad(loss)(q, target_q, batch)
+            updates, opt_state = optimiser.update(grads, opt_state, q)
+            return optax.apply_updates(q, updates), opt_state
+
+        q, opt_state = jax.lax.cond(
+            replay.count >= c.learning_starts, learn, lambda q, s: (q, s), q, opt_state
+        )
+        target_q = target_update(q, target_q, iteration, c.target_period)
+        episode_return = episode_return + reward
+        metrics = {
+            "return": jnp.sum(jnp.where(done, episode_return, 0.0)),
+            "episodes": jnp.sum(done.astype(jnp.float32)),
+            "completed": jnp.sum((done & info["completed"]).astype(jnp.float32)),
+            "distance": jnp.sum(jnp.where(done, info["distance"], 0).astype(jnp.float32)),
+        }
+        episode_return = jnp.where(done, 0.0, episode_return)
+        runner = Runner(
+            q, target_q, opt_state, replay, next_obs, state, episode_return, iteration + 1
+        )
+        return runner, metrics
+
+    return Learner(init, update)
+
+
+def make_train(config: DQNConfig, env: environment.Environment):
+    """`train(key, env_params) -> (q_params, metrics)`: `config.num_iterations`
+    iterations of `make_learner`, `metrics` with one row per iteration."""
+    learner = make_learner(config, env)
+
+    def train(key, env_params):
+        key_init, key_run = jax.random.split(key)
+        keys = jax.random.split(key_run, config.num_iterations)
+        runner, metrics = jax.lax.scan(
+            lambda r, k: learner.update(r, k, env_params), learner.init(key_init, env_params), keys
+        )
+        return runner.q, metrics
 
     return train
 

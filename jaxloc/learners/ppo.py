@@ -1,8 +1,9 @@
 """Proximal policy optimisation (Schulman et al. 2017) in the PureJaxRL manner: one
-`make_train(config, env)` whose `train(key, env_params)` collects `num_steps` steps
-from `num_envs` parallel environments, computes generalised advantage estimates and
-takes `update_epochs` epochs of minibatch steps on the clipped objective, all inside one
-`lax.scan` over updates. `jax.vmap(train)` trains one agent per `env_params`.
+`make_train(config, env)` whose `train(key, env_params)` runs `num_updates` updates in
+one `lax.scan`. Each update collects `num_steps` steps from `num_envs` parallel
+environments, computes generalised advantage estimates and takes `update_epochs` epochs
+of minibatch steps on the clipped objective. `jax.vmap(train)` trains one agent per
+`env_params`; `make_learner` gives the update alone, for runs that checkpoint.
 
 The actor and the critic are separate MLPs (`jaxloc.learners.mlp`). An episode cut by
 the step limit is treated as ended [ours, as PureJaxRL]: gymnax's auto-reset replaces
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -123,10 +125,29 @@ def objective(logits, values, batch: Batch, clip_eps, vf_coef, ent_coef):
     return actor + vf_coef * critic - ent_coef * entropy, (actor, critic, entropy)
 
 
-def make_train(config: PPOConfig, env: environment.Environment):
-    """`train(key, env_params) -> (params, metrics)`; `metrics` has one row per update:
-    `return` (mean return of the episodes that ended in it), `episodes`, `completed`
-    (fraction of those that completed the path) and `distance` (their mean)."""
+class Runner(NamedTuple):
+    """One agent's training state between updates."""
+
+    params: dict
+    opt_state: optax.OptState
+    obs: jax.Array  # [num_envs, n_obs]
+    env_state: environment.EnvState
+    episode_return: jax.Array  # [num_envs] of the running episodes
+
+
+class Learner(NamedTuple):
+    """`init(key, env_params) -> Runner`; `update(runner, key, env_params) -> (runner,
+    metrics)`: one update (collection, advantages, epochs). Split so that a sweep can
+    checkpoint between updates; `make_train` scans `update`."""
+
+    init: Callable
+    update: Callable
+
+
+def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
+    """The learner's two steps. `metrics` of an update: `return`, `episodes`,
+    `completed` and `distance` of the episodes that ended in it (sums over its steps and
+    environments; divide by `episodes`)."""
     c = config
     n_batch = c.num_envs * c.num_steps
 
@@ -137,87 +158,93 @@ def make_train(config: PPOConfig, env: environment.Environment):
     optimiser = optax.chain(
         optax.clip_by_global_norm(c.max_grad_norm), optax.adam(schedule, eps=1e-5)
     )
+    step_envs = jax.vmap(env.step, (0, 0, 0, None))
 
     def loss(params, batch):
         logits, values = actor_critic(params, batch.obs)
         return objective(logits, values, batch, c.clip_eps, c.vf_coef, c.ent_coef)
 
-    def train(key, env_params):
+    def init(key, env_params) -> Runner:
         n_obs = env.observation_space(env_params).shape[0]
-        key_init, key_reset, key_run = jax.random.split(key, 3)
+        key_init, key_reset = jax.random.split(key)
         params = init_params(key_init, n_obs, env.num_actions, c.hidden)
-        opt_state = optimiser.init(params)
         obs, state = jax.vmap(env.reset, (0, None))(
             jax.random.split(key_reset, c.num_envs), env_params
         )
-        step_envs = jax.vmap(env.step, (0, 0, 0, None))
+        zeros = jnp.zeros((c.num_envs,), jnp.float32)
+        return Runner(params, optimiser.init(params), obs, state, zeros)
 
-        def collect(params, carry, key):
-            obs, state, episode_return = carry
-            key_act, key_step = jax.random.split(key)
-            logits, value = actor_critic(params, obs)
-            action = jax.random.categorical(key_act, logits)
-            log_prob = _log_prob(logits, action)
-            keys = jax.random.split(key_step, c.num_envs)
-            next_obs, state, reward, terminated, truncated, info = step_envs(
-                keys, state, action, env_params
-            )
-            done = terminated | truncated
-            episode_return = episode_return + reward
-            ended = {
-                "return": jnp.where(done, episode_return, 0.0),
-                "episodes": done.astype(jnp.float32),
-                "completed": (done & info["completed"]).astype(jnp.float32),
-                "distance": jnp.where(done, info["distance"], 0).astype(jnp.float32),
-            }
-            episode_return = jnp.where(done, 0.0, episode_return)
-            step = (obs, action, log_prob, value, reward, done.astype(jnp.float32))
-            return (next_obs, state, episode_return), (step, ended)
+    def collect(params, env_params, carry, key):
+        obs, state, episode_return = carry
+        key_act, key_step = jax.random.split(key)
+        logits, value = actor_critic(params, obs)
+        action = jax.random.categorical(key_act, logits)
+        log_prob = _log_prob(logits, action)
+        keys = jax.random.split(key_step, c.num_envs)
+        next_obs, state, reward, terminated, truncated, info = step_envs(
+            keys, state, action, env_params
+        )
+        done = terminated | truncated
+        episode_return = episode_return + reward
+        ended = {
+            "return": jnp.where(done, episode_return, 0.0),
+            "episodes": done.astype(jnp.float32),
+            "completed": (done & info["completed"]).astype(jnp.float32),
+            "distance": jnp.where(done, info["distance"], 0).astype(jnp.float32),
+        }
+        episode_return = jnp.where(done, 0.0, episode_return)
+        step = (obs, action, log_prob, value, reward, done.astype(jnp.float32))
+        return (next_obs, state, episode_return), (step, ended)
 
-        def minibatch_step(carry, batch):
-            params, opt_state = carry
-            grads, _ = jax.grad(loss, has_aux=True)(params, batch)
-            updates, opt_state = optimiser.update(grads, opt_state, params)
-            return (optax.apply_updates(params, updates), opt_state), None
+    def minibatch_step(carry, batch):
+        params, opt_state = carry
+        grads, _ = jax.grad(loss, has_aux=True)(params, batch)
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), None
 
-        def epoch(carry, key):
-            params, opt_state, batch = carry
-            order = jax.random.permutation(key, n_batch)
-            shuffled = jax.tree.map(
-                lambda a: a[order].reshape(c.num_minibatches, -1, *a.shape[1:]), batch
-            )
-            (params, opt_state), _ = jax.lax.scan(minibatch_step, (params, opt_state), shuffled)
-            return (params, opt_state, batch), None
+    def epoch(carry, key):
+        params, opt_state, batch = carry
+        order = jax.random.permutation(key, n_batch)
+        shuffled = jax.tree.map(
+            lambda a: a[order].reshape(c.num_minibatches, -1, *a.shape[1:]), batch
+        )
+        (params, opt_state), _ = jax.lax.scan(minibatch_step, (params, opt_state), shuffled)
+        return (params, opt_state, batch), None
 
-        def update(carry, key):
-            params, opt_state, obs, state, episode_return = carry
-            key_collect, key_epochs = jax.random.split(key)
-            (obs, state, episode_return), (steps, ended) = jax.lax.scan(
-                functools.partial(collect, params),
-                (obs, state, episode_return),
-                jax.random.split(key_collect, c.num_steps),
-            )
-            step_obs, action, log_prob, value, reward, done = steps
-            _, last_value = actor_critic(params, obs)
-            advantage, target = gae(reward, value, done, last_value, c.gamma, c.gae_lambda)
-            flat = lambda a: a.reshape(n_batch, *a.shape[2:])  # noqa: E731
-            batch = Batch(*map(flat, (step_obs, action, log_prob, advantage, target)))
-            (params, opt_state, _), _ = jax.lax.scan(
-                epoch, (params, opt_state, batch), jax.random.split(key_epochs, c.update_epochs)
-            )
-            sums = jax.tree.map(jnp.sum, ended)
-            episodes = jnp.maximum(sums["episodes"], 1.0)
-            metrics = {
-                "return": sums["return"] / episodes,
-                "episodes": sums["episodes"],
-                "completed": sums["completed"] / episodes,
-                "distance": sums["distance"] / episodes,
-            }
-            return (params, opt_state, obs, state, episode_return), metrics
+    def update(runner: Runner, key, env_params):
+        params, opt_state = runner.params, runner.opt_state
+        key_collect, key_epochs = jax.random.split(key)
+        (obs, state, episode_return), (steps, ended) = jax.lax.scan(
+            functools.partial(collect, params, env_params),
+            (runner.obs, runner.env_state, runner.episode_return),
+            jax.random.split(key_collect, c.num_steps),
+        )
+        step_obs, action, log_prob, value, reward, done = steps
+        _, last_value = actor_critic(params, obs)
+        advantage, target = gae(reward, value, done, last_value, c.gamma, c.gae_lambda)
+        flat = lambda a: a.reshape(n_batch, *a.shape[2:])  # noqa: E731
+        batch = Batch(*map(flat, (step_obs, action, log_prob, advantage, target)))
+        (params, opt_state, _), _ = jax.lax.scan(
+            epoch, (params, opt_state, batch), jax.random.split(key_epochs, c.update_epochs)
+        )
+        metrics = jax.tree.map(jnp.sum, ended)
+        return Runner(params, opt_state, obs, state, episode_return), metrics
 
-        carry = (params, opt_state, obs, state, jnp.zeros((c.num_envs,), jnp.float32))
-        carry, metrics = jax.lax.scan(update, carry, jax.random.split(key_run, c.num_updates))
-        return carry[0], metrics
+    return Learner(init, update)
+
+
+def make_train(config: PPOConfig, env: environment.Environment):
+    """`train(key, env_params) -> (params, metrics)`: `config.num_updates` updates of
+    `make_learner`, `metrics` with one row per update."""
+    learner = make_learner(config, env)
+
+    def train(key, env_params):
+        key_init, key_run = jax.random.split(key)
+        keys = jax.random.split(key_run, config.num_updates)
+        runner, metrics = jax.lax.scan(
+            lambda r, k: learner.update(r, k, env_params), learner.init(key_init, env_params), keys
+        )
+        return runner.params, metrics
 
     return train
 
