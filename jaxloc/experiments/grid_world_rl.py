@@ -13,25 +13,25 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from jaxloc import results, rl
-from jaxloc.config import ConfigError, require
+from jaxloc import rl
+from jaxloc.config import require
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
-from jaxloc.experiments import grid_world as source_sweep
-from jaxloc.experiments.rl_common import QAgentSection, agent_params, check_q_agent, network
+from jaxloc.experiments.rl_common import (
+    QAgentSection,
+    SourceSection,
+    agent_params,
+    check_grid_source,
+    check_q_agent,
+    grid_source,
+    network,
+)
 
 METRICS = ("distance", "completion", "moved", "steps")
 EXTRA_FILES: tuple[str, ...] = ()
 finish = None  # writes nothing besides the common result files
 configurations = None  # its configurations are those of the source run
-
-
-@dataclasses.dataclass(frozen=True)
-class SourceSection:
-    results: str = "results/grid_world"  # a finished grid-world run (relative to the repo)
-    horizons: tuple[int, ...] = (10,)  # the networks that get an agent
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,14 +87,7 @@ def validate(cfg: Config) -> None:
         f"must be a multiple of schedule.chunk_episodes ({s.chunk_episodes})",
     )
     check_agent(a)
-    source = results.source_folder(cfg.source.results)
-    source_cfg = source_sweep.check_finished_run(source)
-    missing = sorted(set(cfg.source.horizons) - set(source_cfg.grid.horizons))
-    require(
-        not missing,
-        f"source.horizons {missing} are not in the grid-world run in "
-        f"{source} (it has {list(source_cfg.grid.horizons)})",
-    )
+    check_grid_source(cfg.source)
 
 
 def check_agent(a: AgentSection) -> None:
@@ -107,49 +100,26 @@ def check_agent(a: AgentSection) -> None:
 
 def make_plan(cfg: Config) -> common.Plan:
     validate(cfg)
-    source = results.source_folder(cfg.source.results)
-    source_cfg, networks = source_sweep.trained_networks(source)
-    source_confs = source_sweep.configurations(source_cfg)
-    chosen = [cid for cid, c in enumerate(source_confs) if c["horizon"] in cfg.source.horizons]
-    confs = tuple(source_confs[cid] for cid in chosen)
-    new_id = {cid: i for i, cid in enumerate(chosen)}
-    gp = source_sweep.world_params(source_cfg.world)
-    # The agent's state and the network's input follow the "before_sensing" order (rl.py).
-    if gp.command_chosen != "before_sensing":
-        raise ConfigError(
-            f"{source}: Q-learning runs on networks trained with world.command_chosen = "
-            f'"before_sensing" only, not {gp.command_chosen!r}'
-        )
-    groups = []
-    for net in networks:
-        if net["horizon"] not in cfg.source.horizons:
-            continue
-        rows = {
-            "config_id": np.array([new_id[c] for c in net["config_id"]], np.int32),
-            "seed": net["seed"],
-            **{f"net_{k}": v for k, v in net["params"].items()},
-        }
-        spec = GroupSpec(
+    source = grid_source(
+        cfg.source,
+        lambda net, world: GroupSpec(
             hidden=net["hidden"],
             horizon=net["horizon"],
             q_hidden=cfg.agent.q_hidden,
-            world=gp,
+            world=world,
             schedule=cfg.schedule,
-        )
-        groups.append(
-            common.Group(name=f"n{net['horizon']}_h{net['hidden']}", static=spec, rows=rows)
-        )
-    worlds = source_sweep.make_data(source_cfg)["world"]
-    data = {"world": worlds, "agent": agent_params(cfg.agent)}
+        ),
+    )
+    data = {"world": source.worlds, "agent": agent_params(cfg.agent)}
     s = cfg.schedule
     return common.Plan(
-        groups=tuple(groups),
+        groups=source.groups,
         data=data,
         metric_names=METRICS,
         passes=s.training_episodes + s.greedy_episodes,
         eval_every=s.epoch,
         chunk_passes=s.chunk_episodes,
-        configurations=confs,
+        configurations=source.configurations,
         unit="episode",
     )
 

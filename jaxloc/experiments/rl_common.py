@@ -1,12 +1,25 @@
-"""What the Q-learning sweeps share: the Q agent's config section and its checks, the
-agent parameters `jaxloc.rl` reads, and a network carried in a batch row."""
+"""What the sweeps over a finished run's networks share: the Q agent's config section
+and its checks, the agent parameters `jaxloc.rl` reads, a network carried in a batch row,
+and the groups of a grid-world run's networks."""
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
-from jaxloc import rl
-from jaxloc.config import require
+import numpy as np
+
+from jaxloc import results, rl
+from jaxloc.config import ConfigError, require
+from jaxloc.envs import grid_world as gw
+from jaxloc.experiments import common
+from jaxloc.experiments import grid_world as source_sweep
+
+
+@dataclasses.dataclass(frozen=True)
+class SourceSection:
+    results: str = "results/grid_world"  # a finished grid-world run (relative to the repo)
+    horizons: tuple[int, ...] = (10,)  # the networks that get an agent
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,3 +56,61 @@ def agent_params(a: QAgentSection) -> rl.Agent:
 def network(row) -> dict:
     """The anticipation network of a batch row (its `net_*` columns)."""
     return {k[len("net_") :]: v for k, v in row.items() if k.startswith("net_")}
+
+
+def check_grid_source(source: SourceSection) -> None:
+    """The grid-world run exists, has finished and trained networks of `source.horizons`."""
+    folder = results.source_folder(source.results)
+    source_cfg = source_sweep.check_finished_run(folder)
+    missing = sorted(set(source.horizons) - set(source_cfg.grid.horizons))
+    require(
+        not missing,
+        f"source.horizons {missing} are not in the grid-world run in "
+        f"{folder} (it has {list(source_cfg.grid.horizons)})",
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class GridSource:
+    """A finished grid-world run's networks as groups of batch rows (one group per
+    network shape; rows `config_id`, `seed` and the `net_*` columns), with its worlds."""
+
+    groups: tuple[common.Group, ...]
+    configurations: tuple[dict, ...]
+    world: gw.GridWorldParams
+    worlds: np.ndarray  # [seeds, size, size, 3]
+
+
+def grid_source(source: SourceSection, make_spec: Callable[..., object]) -> GridSource:
+    """The networks of `source.horizons`; `make_spec(network, world)` gives a group's
+    static spec from `{"horizon", "hidden"}` and the run's `GridWorldParams`. Networks
+    must have been trained with `command_chosen = "before_sensing"`, the order the
+    agents' inputs follow."""
+    folder = results.source_folder(source.results)
+    source_cfg, networks = source_sweep.trained_networks(folder)
+    source_confs = source_sweep.configurations(source_cfg)
+    chosen = [cid for cid, c in enumerate(source_confs) if c["horizon"] in source.horizons]
+    new_id = {cid: i for i, cid in enumerate(chosen)}
+    gp = source_sweep.world_params(source_cfg.world)
+    if gp.command_chosen != "before_sensing":
+        raise ConfigError(
+            f"{folder}: agents learn on networks trained with world.command_chosen = "
+            f'"before_sensing" only, not {gp.command_chosen!r}'
+        )
+    groups = []
+    for net in networks:
+        if net["horizon"] not in source.horizons:
+            continue
+        rows = {
+            "config_id": np.array([new_id[c] for c in net["config_id"]], np.int32),
+            "seed": net["seed"],
+            **{f"net_{k}": v for k, v in net["params"].items()},
+        }
+        name = f"n{net['horizon']}_h{net['hidden']}"
+        groups.append(common.Group(name=name, static=make_spec(net, gp), rows=rows))
+    return GridSource(
+        groups=tuple(groups),
+        configurations=tuple(source_confs[cid] for cid in chosen),
+        world=gp,
+        worlds=source_sweep.make_data(source_cfg)["world"],
+    )
