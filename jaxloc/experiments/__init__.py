@@ -7,6 +7,8 @@ scans, and `finish(cfg, plan, states, out)` (or None), run once on the final sta
 from jaxloc.experiments import (
     alternating,
     grid_world,
+    grid_world_dqn,
+    grid_world_ppo,
     grid_world_recognition,
     grid_world_rl,
     sonar,
@@ -18,6 +20,8 @@ EXPERIMENTS = {
     "grid_world": grid_world,
     "alternating": alternating,
     "grid_world_rl": grid_world_rl,
+    "grid_world_ppo": grid_world_ppo,
+    "grid_world_dqn": grid_world_dqn,
     "grid_world_recognition": grid_world_recognition,
     "sonar": sonar,
     "sonar_rl": sonar_rl,

@@ -8,8 +8,9 @@ global state, no JAX), so this also runs on headless machines.
 
 One module per sweep, on the helpers of `common` (aggregation over seeds, drawing, saving):
 
-* `grid_world`, `alternating`, `grid_world_rl`, `recognition` (`grid_world_recognition`,
-  `sonar_recognition`): the figures of those sweeps;
+* `grid_world`, `alternating`, `grid_world_rl`, `learners` (`grid_world_ppo`,
+  `grid_world_dqn`), `recognition` (`grid_world_recognition`, `sonar_recognition`): the
+  figures of those sweeps;
 * `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`;
 * `localization`: `python -m jaxloc.localization`; `ablation`: `python -m jaxloc.ablation`.
 
@@ -57,6 +58,7 @@ from jaxloc.plots.grid_world import (
     training_curves_figure,
 )
 from jaxloc.plots.grid_world_rl import grid_world_rl_figures, rl_figure, source_control
+from jaxloc.plots.learners import learner_figures
 from jaxloc.plots.recognition import recognition_figures
 from jaxloc.plots.sonar import sonar_figures, sonar_rl_figures
 
@@ -101,6 +103,8 @@ PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
     "grid_world": lambda arrays, folder: grid_world_figures(arrays),
     "alternating": lambda arrays, folder: alternating_figures(arrays),
     "grid_world_rl": grid_world_rl_figures,
+    "grid_world_ppo": learner_figures("grid_world_ppo"),
+    "grid_world_dqn": learner_figures("grid_world_dqn"),
     "grid_world_recognition": recognition_figures,
     "sonar_recognition": recognition_figures,
     "sonar": sonar_figures,

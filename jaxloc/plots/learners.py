@@ -1,0 +1,78 @@
+"""Figure of a grid-world learner sweep (`grid_world_ppo`, `grid_world_dqn`) from its
+`metrics.npz`: greedy distance and completion against the environment steps each agent
+has trained on, with the predictive control of the source run's networks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from jaxloc.plots.common import configs, draw_band, new_figure, plural, seed_note, seed_runs, unique
+from jaxloc.plots.grid_world_rl import source_control
+
+TITLES = {"grid_world_ppo": "PPO", "grid_world_dqn": "DQN"}
+
+
+def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
+    """One column per hidden size, one curve per training-log count: greedy distance
+    (top) and completion % (bottom) against environment steps; dashed: predictive
+    control of the same networks."""
+    confs = configs(arrays)
+    hiddens = unique(c["hidden"] for c in confs)
+    logs = unique(c["train_logs"] for c in confs)
+    colours = dict(zip(logs, ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=False))
+    control = source_control(folder)
+
+    fig = new_figure(4.0 * len(hiddens) + 1.0, 6.4)
+    axes = fig.subplots(2, len(hiddens), sharex=True, sharey="row", squeeze=False)
+    for col, hidden in enumerate(hiddens):
+        top, bottom = axes[:, col]
+        for cid, c in enumerate(confs):
+            if c["hidden"] != hidden:
+                continue
+            colour = colours.get(c["train_logs"], "0.3")
+            steps = seed_runs(arrays, cid, "env_steps").mean(axis=0)
+            draw_band(top, steps, seed_runs(arrays, cid, "distance"), color=colour)
+            completion = 100 * seed_runs(arrays, cid, "completion")
+            draw_band(bottom, steps, completion, limits=(0, 100), color=colour)
+            ref = None if control is None else control.get((hidden, c["train_logs"], c["horizon"]))
+            if ref is not None:
+                top.axhline(ref["distance"], color=colour, linestyle="--", linewidth=1)
+                bottom.axhline(100 * ref["completion"], color=colour, linestyle="--", linewidth=1)
+        top.set_title(f"{hidden} hidden units", fontsize=10)
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=8)
+        bottom.set_xlabel("environment steps per agent", fontsize=9)
+    axes[0, 0].set_ylabel("greedy distance along the path (cells)", fontsize=9)
+    axes[1, 0].set_ylabel("greedy attempts completing it (%)", fontsize=9)
+    axes[0, 0].set_ylim(bottom=0)
+    axes[1, 0].set_ylim(-3, 103)
+    handles = [
+        Line2D([], [], color=col, linewidth=2, label=plural(n, "training log"))
+        for n, col in colours.items()
+    ]
+    if control is not None:
+        handles.append(
+            Line2D([], [], color="0.3", linestyle="--", linewidth=1, label="predictive control")
+        )
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
+    )
+    fig.suptitle(
+        f"Grid world: {title} from prediction error (mean ± std over {seed_note(arrays)})",
+        fontsize=11,
+    )
+    return fig
+
+
+def learner_figures(name: str):
+    """The `PLOTTERS` entry of learner sweep `name`."""
+
+    def figures(arrays: dict, folder: Path) -> dict[str, Figure]:
+        file = f"{name.removeprefix('grid_world_')}.png"
+        return {file: learner_figure(arrays, folder, TITLES[name])}
+
+    return figures
