@@ -51,9 +51,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import common  # before jax: it forces the CPU device count (the workers set their own)
+import common
+import numpy as np
 
-common.force_cpu_devices(2)
+if sys.argv[1:2] != ["--worker"]:  # a worker keeps the device count its setup gave it
+    common.force_cpu_devices(2)
 
 SWEEP_FILE = common.REPO / "jaxloc" / "sweeps" / "grid_world.toml"
 SETUPS = {"1x2": (1, 2), "2x1": (2, 1)}  # processes, devices per process
@@ -98,7 +100,11 @@ def run_setup(name: str, sweep_file: Path, folder: Path) -> list[dict]:
     for p in processes:
         if p.wait(timeout=3600) != 0:
             raise RuntimeError(f"a {name} process failed (exit code {p.returncode})")
-    return [json.loads((folder / f"{i}.json").read_text()) for i in range(n_processes)]
+    reports = [json.loads((folder / f"{i}.json").read_text()) for i in range(n_processes)]
+    counts = [len(r["devices"]) for r in reports]
+    if counts != [n_devices] * n_processes:
+        raise RuntimeError(f"the {name} processes had {counts} devices, not {n_devices} each")
+    return reports
 
 
 def worker(argv) -> None:
@@ -148,6 +154,7 @@ def worker(argv) -> None:
         chunks.append({s: times[s] - times[p] for p, s in zip(marks, marks[1:])})
     if primary:
         checkpoints.close()
+        np.savez(report.parent / "metrics.npz", **{g.name: m for g, m in zip(plan.groups, metrics)})
     sizes = {
         "metrics": sum(v.nbytes for v in values),
         "states": sum(leaf.nbytes for leaf in jax.tree.leaves(host_states)),
@@ -197,11 +204,18 @@ def benchmark(args) -> dict:
                 folder.mkdir()
                 reports[name] = run_setup(name, sweep_file, folder)
                 rounds[name].append(summarize_round(reports[name], args.chunk_passes))
-                seconds = rounds[name][-1]["wall_seconds_per_chunk"]
-                print(f"round {r} {name}: {seconds:.3f} s per chunk", flush=True)
-    hashes = {row["metrics_sha256"] for rows in rounds.values() for row in rows}
-    if len(hashes) != 1:
-        raise RuntimeError("the runs computed different metrics")
+                row = rounds[name][-1]
+                print(
+                    f"round {r} {name}: {row['wall_seconds_per_chunk']:.3f} s per chunk, "
+                    f"metrics {row['metrics_sha256'][:12]}",
+                    flush=True,
+                )
+        hashes = {row["metrics_sha256"] for rows in rounds.values() for row in rows}
+        if len(hashes) != 1:
+            raise RuntimeError(
+                "the runs computed different metrics (their hashes are printed above): "
+                + differences(Path(tmp), args.repeats - 1)
+            )
     best = {
         name: min(rows, key=lambda row: row["wall_seconds_per_chunk"])
         for name, rows in rounds.items()
@@ -234,6 +248,28 @@ def benchmark(args) -> dict:
         "bytes_per_chunk": sizes,
         "metrics_bit_identical": True,
     }
+
+
+def differences(tmp: Path, last_round: int) -> str:
+    """Where the last round's 1x2 and 2x1 metrics differ: per group, the experiments
+    that differ, the largest difference and the metrics it is in."""
+    from jaxloc.experiments import grid_world
+
+    names = grid_world.METRICS
+    one, two = (np.load(tmp / f"{name}_{last_round}" / "metrics.npz") for name in SETUPS)
+    parts = []
+    for group in one.files:
+        a, b = one[group], two[group]
+        differ = (a != b) & ~(np.isnan(a) & np.isnan(b))
+        if differ.any():
+            worst = np.nanmax(np.abs(a - b))
+            metrics = sorted({names[m] for m in np.nonzero(differ.any(axis=(0, 1)))[0]})
+            parts.append(
+                f"{group}: {int(differ.any(axis=(1, 2)).sum())} of {len(a)} experiments, "
+                f"first at evaluation {int(np.nonzero(differ.any(axis=(0, 2)))[0][0])}, "
+                f"at most {worst:.3g} apart, in {', '.join(metrics)}"
+            )
+    return "; ".join(parts) or "no group differs in its saved metrics"
 
 
 def extrapolate(one: dict, total_bytes: int, chunk_passes: int) -> dict:
