@@ -6,7 +6,8 @@
 `--agents` agents (270, the 10-step grid networks of the paper sweep), each in its own
 world with its own anticipation network of the paper's shape (80 hidden units, 10 steps;
 freshly initialised: a step costs the same whatever the weights), train in one jitted
-program: `jax.vmap(make_train(config, GridFollow()))` over agents. Environment steps per
+program: `jax.vmap(make_train(config, GridFollow()))` over agents, sharded over the two
+CPU devices (one per core) as a sweep shards them. Environment steps per
 second = agents x the config's `env_steps` / the best of `--repeats` timed runs (each
 waited for, after one untimed run; compile time apart).
 
@@ -16,32 +17,42 @@ The step cost is taken apart with programs of the same number of environment ste
 * world: `grid_world.GridWorld.step` (move, sense, auto-reset) alone;
 * task: `GridFollow.step`, the world plus the anticipation network's step, its online
   error and the reward;
-* PPO, DQN: the whole learner (policy, collection, updates). DQN's replay holds 4,096
-  transitions per agent here (270 agents' buffers of the default 20,000 would take
-  about 4 GB).
+* PPO, DQN: the whole learner (policy, collection, updates) with the settings of
+  `grid_world_ppo.toml` and `grid_world_dqn.toml`, for 2 PPO updates (2 x 16 x 128
+  steps) and 256 DQN iterations (x 16 environments).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
-import common
-import jax
-import jax.numpy as jnp
+import common  # before jax: it forces the CPU device count
 
-from jaxloc import elman
-from jaxloc.envs import grid_world as gw
-from jaxloc.learners import dqn, ppo
-from jaxloc.tasks.follow import GridFollow
+common.force_cpu_devices(2)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding  # noqa: E402
+from jax.sharding import PartitionSpec as P  # noqa: E402
+
+from jaxloc import config, elman  # noqa: E402
+from jaxloc.cli import SWEEPS  # noqa: E402
+from jaxloc.envs import grid_world as gw  # noqa: E402
+from jaxloc.experiments import grid_world_dqn, grid_world_ppo  # noqa: E402
+from jaxloc.learners import dqn, ppo  # noqa: E402
+from jaxloc.tasks.follow import GridFollow  # noqa: E402
 
 DEFAULTS = {"agents": 270, "hidden": 80, "horizon": 10, "repeats": 3}
 SMOKE = {"agents": 4, "hidden": 8, "horizon": 2, "repeats": 1}
-PPO_CONFIG = ppo.PPOConfig(num_envs=16, num_steps=64, num_updates=4)
-DQN_CONFIG = dqn.DQNConfig(
-    num_envs=16, num_iterations=256, buffer_size=4096, learning_starts=128, batch_size=128
-)
+# The sweeps' learner settings, run for about 1.1 M environment steps per program.
+SWEEP_PPO = config.load(SWEEPS / "grid_world_ppo.toml", grid_world_ppo.Config).ppo
+SWEEP_DQN = config.load(SWEEPS / "grid_world_dqn.toml", grid_world_dqn.Config).dqn
+PPO_CONFIG = dataclasses.replace(SWEEP_PPO, num_updates=2)
+DQN_CONFIG = dataclasses.replace(SWEEP_DQN, num_iterations=256)
 PPO_SMOKE = ppo.PPOConfig(num_envs=4, num_steps=8, num_updates=2, num_minibatches=2)
 DQN_SMOKE = dqn.DQNConfig(num_envs=4, num_iterations=16, learning_starts=8, batch_size=8)
 
@@ -102,9 +113,15 @@ def measure(name, fn, args, env_steps: int, repeats: int) -> dict:
     }
 
 
+def sharded(tree):
+    """`tree` with its leading (agent) axis split over every device, as a sweep shards."""
+    agents = NamedSharding(Mesh(np.array(jax.devices()), ("agents",)), P("agents"))
+    return jax.device_put(tree, agents)
+
+
 def benchmark(args, ppo_config, dqn_config) -> dict:
-    task = task_params(args.agents, args.hidden, args.horizon)
-    keys = jax.random.split(jax.random.key(0), args.agents)
+    task = sharded(task_params(args.agents, args.hidden, args.horizon))
+    keys = sharded(jax.random.split(jax.random.key(0), args.agents))
     n_envs, steps = ppo_config.num_envs, ppo_config.num_updates * ppo_config.num_steps
     env_steps = args.agents * ppo_config.env_steps
     rows = {
