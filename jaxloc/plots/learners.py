@@ -1,15 +1,26 @@
-"""Figure of a grid-world learner sweep (`grid_world_ppo`, `grid_world_dqn`) from its
-`metrics.npz`: greedy distance and completion against the environment steps each agent
-has trained on, with the predictive control of the source run's networks."""
+"""Figures of the grid-world learner sweeps (`grid_world_ppo`, `grid_world_dqn`): greedy
+distance and completion against the environment steps each agent has trained on, with
+the predictive control of the source run's networks; and `comparison_figure`, the
+learners side by side (`python -m jaxloc.learner_comparison`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from jaxloc.plots.common import configs, draw_band, new_figure, plural, seed_note, seed_runs, unique
+from jaxloc.plots.common import (
+    configs,
+    draw_band,
+    new_figure,
+    no_data,
+    plural,
+    seed_note,
+    seed_runs,
+    unique,
+)
 from jaxloc.plots.grid_world_rl import source_control
 
 TITLES = {"grid_world_ppo": "PPO", "grid_world_dqn": "DQN"}
@@ -76,3 +87,50 @@ def learner_figures(name: str):
         return {file: learner_figure(arrays, folder, TITLES[name])}
 
     return figures
+
+
+METHOD_COLOURS = {"Q-learning": "tab:blue", "PPO": "tab:orange", "DQN": "tab:green"}
+
+
+def comparison_figure(series: dict, control: dict) -> Figure:
+    """Greedy completion % against environment steps per agent, one panel per hidden size
+    (columns) and training-log count (rows); a band per learner over seeds, dashed:
+    predictive control of the same networks. `series`: `{learner: {(hidden, logs, horizon,
+    seed): {"steps", "completion", ...}}}`; `control`: `{key: {"completion", ...}}`."""
+    keys = sorted(set.intersection(*(set(s) for s in series.values())))
+    hiddens, logs = unique(k[0] for k in keys), unique(k[1] for k in keys)
+    fig = new_figure(3.6 * len(hiddens) + 1.0, 2.8 * len(logs) + 1.0)
+    axes = fig.subplots(len(logs), len(hiddens), sharex=True, sharey=True, squeeze=False)
+    for row, n_logs in enumerate(logs):
+        for col, hidden in enumerate(hiddens):
+            ax = axes[row, col]
+            chosen = [k for k in keys if k[:2] == (hidden, n_logs)]
+            ax.set_title(f"{hidden} hidden, {plural(n_logs, 'log')}", fontsize=9)
+            if not chosen:
+                no_data(ax, "not run")
+                continue
+            for method, table in series.items():
+                steps = np.mean([table[k]["steps"] for k in chosen], axis=0)
+                runs = 100 * np.array([table[k]["completion"] for k in chosen])
+                draw_band(ax, steps, runs, limits=(0, 100), color=METHOD_COLOURS.get(method))
+            if all(k in control for k in chosen):
+                level = 100 * np.mean([control[k]["completion"] for k in chosen])
+                ax.axhline(level, color="0.3", linestyle="--", linewidth=1)
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=8)
+        axes[row, 0].set_ylabel("greedy completion (%)", fontsize=9)
+    for ax in axes[-1]:
+        ax.set_xlabel("environment steps per agent", fontsize=9)
+    axes[0, 0].set_ylim(-3, 103)
+    handles = [Line2D([], [], color=METHOD_COLOURS.get(m), linewidth=2, label=m) for m in series]
+    handles.append(
+        Line2D([], [], color="0.3", linestyle="--", linewidth=1, label="predictive control")
+    )
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
+    )
+    fig.suptitle(
+        "Grid world: learners on the prediction-error reward (mean ± std over seeds)",
+        fontsize=11,
+    )
+    return fig
