@@ -127,6 +127,25 @@ def test_vmap_over_agents_with_their_own_worlds_and_networks():
     assert ENV.action_space().n == 4
 
 
+def test_the_hidden_layer_can_be_left_out_of_the_observation():
+    """Without `h_{t-1}` the observation is `(r_t, c_{t-1})`; the episode is the same (up to
+    rounding: the two programs fuse the network's step differently)."""
+    params = ENV.params_for(WORLD, elman.init_params(jax.random.key(1), gw.N_IN, 4, 3), PATH)
+    actions = jax.random.randint(jax.random.key(3), (20,), 0, 4)
+    blind = GridFollow(observe_hidden=False)
+    (obs, *outcome), (blind_obs, *blind_outcome) = (
+        rollout(env, params, actions) for env in (ENV, blind)
+    )
+    assert blind_obs.shape == (20, gw.N_IN) and obs.shape == (20, gw.N_IN + 4)
+    np.testing.assert_array_equal(blind_obs, obs[:, : gw.N_IN])
+    (reward, term, trunc, info), (b_reward, b_term, b_trunc, b_info) = outcome, blind_outcome
+    for got, want in ((b_reward, reward), (b_term, term), (b_trunc, trunc)):
+        np.testing.assert_array_equal(got, want)
+    for name in ("error", "distance", "completed", "moved", "following"):
+        np.testing.assert_allclose(b_info[name], info[name], rtol=1e-5, atol=1e-6)
+    assert blind.observation_space(params).shape == (gw.N_IN,)
+
+
 def test_bad_params_are_refused():
     net = elman.init_params(jax.random.key(1), gw.N_IN, 4, 3)
     with pytest.raises(ValueError, match="world"):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 
 from jaxloc.experiments import learner_common
-from jaxloc.experiments.learner_common import ScheduleSection
+from jaxloc.experiments.learner_common import ScheduleSection, TaskSection
 from jaxloc.experiments.rl_common import SourceSection
 from jaxloc.learners import dqn
 from jaxloc.learners.dqn import DQNConfig
@@ -31,6 +31,7 @@ class Config:
     source: SourceSection = SourceSection()
     schedule: ScheduleSection = ScheduleSection(eval_every=2_500, chunk_updates=10_000)
     reward: Thresholds = Thresholds()  # protocol §3's thresholds, as in grid_world_rl
+    task: TaskSection = TaskSection()
     dqn: DQNConfig = DQNConfig()  # `num_iterations` is the run's length
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 from jaxloc.experiments import learner_common
-from jaxloc.experiments.learner_common import ScheduleSection
+from jaxloc.experiments.learner_common import ScheduleSection, TaskSection
 from jaxloc.experiments.rl_common import SourceSection
 from jaxloc.learners import ppo
 from jaxloc.learners.ppo import PPOConfig
@@ -30,6 +30,7 @@ class Config:
     source: SourceSection = SourceSection()
     schedule: ScheduleSection = ScheduleSection()
     reward: Thresholds = Thresholds()  # protocol §3's thresholds, as in grid_world_rl
+    task: TaskSection = TaskSection()
     ppo: PPOConfig = PPOConfig()  # `num_updates` is the run's length
 
 

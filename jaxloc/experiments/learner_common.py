@@ -53,6 +53,11 @@ class ScheduleSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class TaskSection:
+    observe_hidden: bool = True  # ablation: false leaves the network's hidden layer out
+
+
+@dataclasses.dataclass(frozen=True)
 class LearnerKind:
     """A learner module seen by the sweep: `make(config, env) -> Learner` (its `init`
     and `update`), `policy(runner) -> (obs -> action)`, the greedy policy of a runner,
@@ -69,11 +74,12 @@ class GroupSpec:
     horizon: int
     learner: Any  # the learner's frozen config (PPOConfig, DQNConfig)
     schedule: ScheduleSection
+    task: TaskSection
     world: gw.GridWorldParams
 
 
 def validate(cfg, updates: int) -> None:
-    """`cfg` has `source`, `schedule` and `reward` sections; `updates` in all."""
+    """`cfg` has `source`, `schedule`, `reward` and `task` sections; `updates` in all."""
     s, r = cfg.schedule, cfg.reward
     for name in ("eval_every", "chunk_updates", "attempts", "max_steps"):
         require(getattr(s, name) > 0, f"schedule.{name} must be > 0, got {getattr(s, name)}")
@@ -103,6 +109,7 @@ def make_plan(cfg, learner_config, updates: int, unit: str) -> common.Plan:
             horizon=net["horizon"],
             learner=learner_config,
             schedule=cfg.schedule,
+            task=cfg.task,
             world=world,
         ),
     )
@@ -139,13 +146,13 @@ def _key(spec: GroupSpec, row, stream: int):
 
 
 def init(kind: LearnerKind, spec: GroupSpec, row, data):
-    learner = kind.make(spec.learner, GridFollow())
+    learner = kind.make(spec.learner, GridFollow(spec.task.observe_hidden))
     return learner.init(_key(spec, row, 0), task_params(spec, row, data))
 
 
 def block(kind: LearnerKind, spec: GroupSpec, state, row, data, eval_index):
     """`schedule.eval_every` updates, then a greedy evaluation: `(state, METRICS)`."""
-    s, env = spec.schedule, GridFollow()
+    s, env = spec.schedule, GridFollow(spec.task.observe_hidden)
     learner = kind.make(spec.learner, env)
     params = task_params(spec, row, data)
     update_key = _key(spec, row, 1)

@@ -67,7 +67,13 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
     - Termination: `e_t > thresholds.end_above`. Truncation: `max_steps_in_episode`.
 
     `step_env` splits its key into `(key_move, key_sense)` like `grid_world.step`.
+    `GridFollow(observe_hidden=False)` leaves `h_{t-1}` out of the observation (the
+    ablation: does an agent use the network's localisation?).
     """
+
+    def __init__(self, observe_hidden: bool = True):
+        super().__init__()
+        self.observe_hidden = observe_hidden
 
     @staticmethod
     def params_for(world, net: elman.Params, path, start=None, **fields) -> FollowParams:
@@ -96,9 +102,9 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
             size=params.world.shape[0], move_prob=params.move_prob, sensor_noise=params.sensor_noise
         )
 
-    @staticmethod
-    def _obs(sensed, command, hidden):
-        return jnp.concatenate([sensed, command, hidden])
+    def _obs(self, sensed, command, hidden):
+        parts = [sensed, command, hidden] if self.observe_hidden else [sensed, command]
+        return jnp.concatenate(parts)
 
     def reset_env(self, key: jax.Array, params: FollowParams):
         """Robot on `params.start`, zero command and context: `(obs, state)`."""
@@ -186,6 +192,7 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
         return spaces.Discrete(gw.N_ACTIONS)
 
     def observation_space(self, params: FollowParams) -> spaces.Box:
-        """`r_t`, `c_{t-1}` and `h_{t-1}`, all in [0, 1]."""
+        """`r_t`, `c_{t-1}` and (unless left out) `h_{t-1}`, all in [0, 1]."""
         _, n_hidden, _ = elman.shapes(params.net)
-        return spaces.Box(0.0, 1.0, (gw.N_IN + n_hidden,), jnp.float32)
+        size = gw.N_IN + (n_hidden if self.observe_hidden else 0)
+        return spaces.Box(0.0, 1.0, (size,), jnp.float32)
