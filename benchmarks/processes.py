@@ -4,14 +4,16 @@ with 2 CPU devices and by 2 processes with 1 device each, the overhead taken apa
     python benchmarks/processes.py            # -> results/benchmarks/processes.{json,md}
     python benchmarks/processes.py --smoke    # seconds, into a temporary folder
 
-Both runs execute the program of the paper sweep file (`jaxloc/sweeps/grid_world.toml`:
+Each setup executes the program of the paper sweep file (`jaxloc/sweeps/grid_world.toml`:
 all 18 configurations x `--seeds` seeds, 30 as in the paper, `--passes` passes in chunks
 of `--chunk-passes`, the strategies `auto` picks for two devices) chunk by chunk as
 `python -m jaxloc.sweep` does:
 
 * 1x2: one process, two CPU devices;
 * 2x1: two processes on this machine, one CPU device each, joined by `jax.distributed`
-  (gloo collectives over local TCP), as `--coordinator ... --num-processes 2` runs them.
+  (gloo collectives over local TCP), as `--coordinator ... --num-processes 2` runs them;
+* 2x1 pinned: the same, each process held to one core of its own (`sched_setaffinity`),
+  as each process of a cluster has its machine's cores to itself.
 
 They take turns, `--repeats` rounds. Every process times each chunk's steps:
 
@@ -28,7 +30,7 @@ differences. A gather's time includes waiting for the other process to arrive; t
 smaller of the two processes' times is the exchange itself. The bytes exchanged per chunk
 are the gathered metrics and states (their host size): in a run of N processes each one
 receives (N - 1) / N of them once per chunk, whatever N, while each process's share of
-the compute shrinks as 1 / N. Both runs must compute the same metrics bit for bit
+the compute shrinks as 1 / N. All runs must compute the same metrics bit for bit
 (checked with a hash of every chunk's metrics).
 
 Extrapolation to N machines like this one on a 1 Gbit/s network, for the paper's chunks
@@ -58,7 +60,9 @@ if sys.argv[1:2] != ["--worker"]:  # a worker keeps the device count its setup g
     common.force_cpu_devices(2)
 
 SWEEP_FILE = common.REPO / "jaxloc" / "sweeps" / "grid_world.toml"
-SETUPS = {"1x2": (1, 2), "2x1": (2, 1)}  # processes, devices per process
+# processes, devices per process, whether each process is held to a core of its own
+SETUPS = {"1x2": (1, 2, False), "2x1": (2, 1, False), "2x1 pinned": (2, 1, True)}
+TWO_PROCESS_SETUPS = ("2x1", "2x1 pinned")
 STEPS = ("compute", "metrics", "states", "save")
 PAPER_CHUNK_PASSES = 500  # grid_world.toml's chunk_passes
 NETWORK_BYTES_PER_SECOND = 1e9 / 8  # 1 Gbit/s Ethernet, for the extrapolation
@@ -88,12 +92,14 @@ def free_port() -> int:
 
 def run_setup(name: str, sweep_file: Path, folder: Path) -> list[dict]:
     """One run of setup `name`: its processes started together; their reports."""
-    n_processes, n_devices = SETUPS[name]
+    n_processes, n_devices, pinned = SETUPS[name]
     env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n_devices}"}
     cluster = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2"]
     processes = []
     for i in range(n_processes):
-        command = [sys.executable, __file__, "--worker", str(sweep_file), str(folder / f"{i}.json")]
+        report = folder / f"{i}.json"
+        command = [sys.executable, __file__, "--worker", str(sweep_file), str(report), str(i)]
+        command += ["--pin"] if pinned else []
         if n_processes > 1:
             command += [*cluster, "--process-id", str(i)]
         processes.append(subprocess.Popen(command, env=env))
@@ -104,16 +110,22 @@ def run_setup(name: str, sweep_file: Path, folder: Path) -> list[dict]:
     counts = [len(r["devices"]) for r in reports]
     if counts != [n_devices] * n_processes:
         raise RuntimeError(f"the {name} processes had {counts} devices, not {n_devices} each")
+    if pinned and [r["cores"] for r in reports] != [[i] for i in range(n_processes)]:
+        raise RuntimeError(f"the {name} processes were not held to a core each")
     return reports
 
 
 def worker(argv) -> None:
-    """One process of a run: `SWEEP_FILE REPORT [cluster options]`; writes REPORT (JSON)
-    and its checkpoints beside it."""
+    """One process of a run: `SWEEP_FILE REPORT CORE [--pin] [cluster options]`; writes
+    REPORT (JSON) and its checkpoints beside it. `--pin` holds it to core CORE."""
+    sweep_file, report, core, rest = Path(argv[0]), Path(argv[1]), int(argv[2]), argv[3:]
+    if rest[:1] == ["--pin"]:
+        # Before JAX starts: XLA sizes its thread pool by the cores a process may use.
+        os.sched_setaffinity(0, {core})
+        rest = rest[1:]
     from jaxloc import distributed
 
-    sweep_file, report = Path(argv[0]), Path(argv[1])
-    distributed.start(distributed.parse_known(argv[2:]))  # before JAX's backends start
+    distributed.start(distributed.parse_known(rest))  # before JAX's backends start
     import jax
     import numpy as np
 
@@ -164,6 +176,7 @@ def worker(argv) -> None:
             {
                 "process": distributed.index(),
                 "devices": [str(d) for d in jax.local_devices()],
+                "cores": sorted(os.sched_getaffinity(0)),
                 "experiments": sum(program.sizes),
                 "strategies": program.strategies,
                 "compile_seconds": compile_seconds,
@@ -200,7 +213,7 @@ def benchmark(args) -> dict:
         sweep_file.write_text(sweep_text(args))
         for r in range(args.repeats):
             for name in SETUPS:
-                folder = Path(tmp) / f"{name}_{r}"
+                folder = run_folder(Path(tmp), name, r)
                 folder.mkdir()
                 reports[name] = run_setup(name, sweep_file, folder)
                 rounds[name].append(summarize_round(reports[name], args.chunk_passes))
@@ -220,10 +233,13 @@ def benchmark(args) -> dict:
         name: min(rows, key=lambda row: row["wall_seconds_per_chunk"])
         for name, rows in rounds.items()
     }
-    one, two = best["1x2"], best["2x1"]
+    one = best["1x2"]
     overhead = {
-        step: two["seconds_per_chunk"][0][step] - one["seconds_per_chunk"][0][step]
-        for step in STEPS
+        name: {
+            step: best[name]["seconds_per_chunk"][0][step] - one["seconds_per_chunk"][0][step]
+            for step in STEPS
+        }
+        for name in TWO_PROCESS_SETUPS
     }
     sizes = reports["2x1"][0]["bytes_per_chunk"]
     return {
@@ -243,11 +259,18 @@ def benchmark(args) -> dict:
         "compile_seconds": {name: [r["compile_seconds"] for r in reports[name]] for name in SETUPS},
         "rounds": rounds,
         "best": best,
-        "efficiency": one["wall_seconds_per_chunk"] / two["wall_seconds_per_chunk"],
+        "efficiency": {
+            name: one["wall_seconds_per_chunk"] / best[name]["wall_seconds_per_chunk"]
+            for name in TWO_PROCESS_SETUPS
+        },
         "overhead_seconds_per_chunk": overhead,
         "bytes_per_chunk": sizes,
         "metrics_bit_identical": True,
     }
+
+
+def run_folder(tmp: Path, name: str, round_: int) -> Path:
+    return tmp / f"{name.replace(' ', '_')}_{round_}"
 
 
 def differences(tmp: Path, last_round: int) -> str:
@@ -256,7 +279,9 @@ def differences(tmp: Path, last_round: int) -> str:
     from jaxloc.experiments import grid_world
 
     names = grid_world.METRICS
-    one, two = (np.load(tmp / f"{name}_{last_round}" / "metrics.npz") for name in SETUPS)
+    one, two = (
+        np.load(run_folder(tmp, name, last_round) / "metrics.npz") for name in ("1x2", "2x1")
+    )
     parts = []
     for group in one.files:
         a, b = one[group], two[group]
@@ -296,14 +321,20 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
     for name in SETUPS:
         for i, p in enumerate(best[name]["seconds_per_chunk"]):
             rows.append([name, i, *(1e3 * p[k] for k in (*STEPS, "wall"))])
-    rows.append(
-        [
-            "2x1 - 1x2",
-            0,
-            *(1e3 * result["overhead_seconds_per_chunk"][k] for k in STEPS),
-            1e3 * (best["2x1"]["wall_seconds_per_chunk"] - best["1x2"]["wall_seconds_per_chunk"]),
-        ]
+    for name in TWO_PROCESS_SETUPS:
+        rows.append(
+            [
+                f"{name} - 1x2",
+                0,
+                *(1e3 * result["overhead_seconds_per_chunk"][name][k] for k in STEPS),
+                1e3
+                * (best[name]["wall_seconds_per_chunk"] - best["1x2"]["wall_seconds_per_chunk"]),
+            ]
+        )
+    throughput = ", ".join(
+        f"{name} {best[name]['experiment_passes_per_second']:.0f}" for name in SETUPS
     )
+    efficiency = ", ".join(f"{name} {e:.3f}" for name, e in result["efficiency"].items())
     total = sum(result["bytes_per_chunk"].values())
     exchange = best["2x1"]["exchange_seconds_per_chunk"]
     return "\n".join(
@@ -316,10 +347,8 @@ def to_markdown(result: dict, info: dict, command: str) -> str:
             f"rounds; strategies {', '.join(s['strategies'])}.\n",
             "## Milliseconds per chunk, by step and process\n",
             common.markdown_table(["setup", "process", *STEPS, "wall"], rows),
-            f"Throughput: 1x2 {best['1x2']['experiment_passes_per_second']:.0f}, 2x1 "
-            f"{best['2x1']['experiment_passes_per_second']:.0f} experiment-passes per second; "
-            f"2-process efficiency {result['efficiency']:.3f}. Metrics bit-identical in "
-            "every run.\n",
+            f"Throughput: {throughput} experiment-passes per second; 2-process efficiency "
+            f"{efficiency}. Metrics bit-identical in every run.\n",
             f"Exchanged per chunk: {result['bytes_per_chunk']['metrics'] / 1e6:.3f} MB of "
             f"metrics and {result['bytes_per_chunk']['states'] / 1e6:.2f} MB of states "
             f"({total / 1e6:.2f} MB), gathered in {1e3 * exchange:.0f} ms over local TCP. "
