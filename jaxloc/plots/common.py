@@ -71,6 +71,13 @@ def new_figure(width: float, height: float) -> Figure:
     return fig
 
 
+def legend_below(fig: Figure, handles: list) -> None:
+    """The figure's legend in one row under its panels."""
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
+    )
+
+
 def draw_band(
     ax,
     passes: np.ndarray,

@@ -11,6 +11,7 @@ from jaxloc.plots.common import (
     configs,
     draw_band,
     hidden_colours,
+    legend_below,
     new_figure,
     no_data,
     plural,
@@ -154,9 +155,7 @@ def control_figure(arrays: dict) -> Figure:
         Line2D([], [], color="0.3", linestyle=styles[n], linewidth=1.4, label=plural(n, "log"))
         for n in logs
     ]
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
-    )
+    legend_below(fig, handles)
     fig.suptitle(
         f"Grid world: predictive control during training (mean over {seed_note(arrays)})",
         fontsize=11,

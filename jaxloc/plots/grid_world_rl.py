@@ -10,7 +10,16 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from jaxloc import results
-from jaxloc.plots.common import configs, draw_band, new_figure, plural, seed_note, seed_runs, unique
+from jaxloc.plots.common import (
+    configs,
+    draw_band,
+    legend_below,
+    new_figure,
+    plural,
+    seed_note,
+    seed_runs,
+    unique,
+)
 
 
 def source_control(folder: Path) -> dict | None:
@@ -108,9 +117,7 @@ def rl_figure(arrays: dict, folder: Path) -> Figure:
         handles.append(
             Line2D([], [], color="0.5", linestyle=":", linewidth=0.8, label="greedy from here")
         )
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
-    )
+    legend_below(fig, handles)
     fig.suptitle(
         "Grid world: Q-learning from prediction error, per epoch "
         f"(mean ± std over {seed_note(arrays)})",

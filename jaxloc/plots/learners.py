@@ -14,6 +14,7 @@ from matplotlib.lines import Line2D
 from jaxloc.plots.common import (
     configs,
     draw_band,
+    legend_below,
     new_figure,
     no_data,
     plural,
@@ -69,9 +70,7 @@ def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
         handles.append(
             Line2D([], [], color="0.3", linestyle="--", linewidth=1, label="predictive control")
         )
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
-    )
+    legend_below(fig, handles)
     fig.suptitle(
         f"Grid world: {title} from prediction error (mean ± std over {seed_note(arrays)})",
         fontsize=11,
@@ -126,9 +125,7 @@ def comparison_figure(series: dict, control: dict) -> Figure:
     handles.append(
         Line2D([], [], color="0.3", linestyle="--", linewidth=1, label="predictive control")
     )
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
-    )
+    legend_below(fig, handles)
     fig.suptitle(
         "Grid world: learners on the prediction-error reward (mean ± std over seeds)",
         fontsize=11,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.lines import Line2D
 
-from jaxloc.plots.common import horizon_colours, new_figure, plural, save_figures
+from jaxloc.plots.common import horizon_colours, legend_below, new_figure, plural, save_figures
 
 PATH_TITLES = {
     "original": "original",
@@ -137,9 +137,7 @@ def hidden_figure(steps: dict):
         )
         for k, (u, s) in enumerate(zip(units, scores))
     ]
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9, frameon=False
-    )
+    legend_below(fig, handles)
     fig.suptitle(
         f"Hidden units with the highest position score (correlation ratio over the "
         f"held-out logs), {int(steps['horizon'])}-step network, {pictured(steps)}",
