@@ -12,7 +12,6 @@ As in `jaxloc.learners.ppo`, an episode cut by the step limit counts as ended [o
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -21,6 +20,7 @@ import optax
 from gymnax.environments import environment
 
 from jaxloc.learners import mlp
+from jaxloc.learners.learner import Learner, run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,15 +149,6 @@ class Runner(NamedTuple):
     iteration: jax.Array  # int32: iterations done
 
 
-class Learner(NamedTuple):
-    """`init(key, env_params) -> Runner`; `update(runner, key, env_params) -> (runner,
-    metrics)`: one iteration (a step of every environment and one gradient step). Split
-    so that a sweep can checkpoint between iterations; `make_train` scans `update`."""
-
-    init: Callable
-    update: Callable
-
-
 def make_learner(config: DQNConfig, env: environment.Environment) -> Learner:
     """The learner's two steps. `metrics` of an iteration: `return`, `episodes`,
     `completed` and `distance` of the episodes that ended at it (sums over the
@@ -227,11 +218,7 @@ def make_train(config: DQNConfig, env: environment.Environment):
     learner = make_learner(config, env)
 
     def train(key, env_params):
-        key_init, key_run = jax.random.split(key)
-        keys = jax.random.split(key_run, config.num_iterations)
-        runner, metrics = jax.lax.scan(
-            lambda r, k: learner.update(r, k, env_params), learner.init(key_init, env_params), keys
-        )
+        runner, metrics = run(learner, config.num_iterations, key, env_params)
         return runner.q, metrics
 
     return train

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -23,6 +22,7 @@ import optax
 from gymnax.environments import environment
 
 from jaxloc.learners import mlp
+from jaxloc.learners.learner import Learner, run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,15 +135,6 @@ class Runner(NamedTuple):
     episode_return: jax.Array  # [num_envs] of the running episodes
 
 
-class Learner(NamedTuple):
-    """`init(key, env_params) -> Runner`; `update(runner, key, env_params) -> (runner,
-    metrics)`: one update (collection, advantages, epochs). Split so that a sweep can
-    checkpoint between updates; `make_train` scans `update`."""
-
-    init: Callable
-    update: Callable
-
-
 def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
     """The learner's two steps. `metrics` of an update: `return`, `episodes`,
     `completed` and `distance` of the episodes that ended in it (sums over its steps and
@@ -239,11 +230,7 @@ def make_train(config: PPOConfig, env: environment.Environment):
     learner = make_learner(config, env)
 
     def train(key, env_params):
-        key_init, key_run = jax.random.split(key)
-        keys = jax.random.split(key_run, config.num_updates)
-        runner, metrics = jax.lax.scan(
-            lambda r, k: learner.update(r, k, env_params), learner.init(key_init, env_params), keys
-        )
+        runner, metrics = run(learner, config.num_updates, key, env_params)
         return runner.params, metrics
 
     return train
