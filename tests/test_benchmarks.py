@@ -22,7 +22,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 BENCHMARKS = REPO / "benchmarks"
-TIMEOUT_S = 300
+# A guard against a hang, not a timing: on a slow, shared 2-core machine one smoke run
+# spent 95 s compiling.
+TIMEOUT_S = 900
 
 
 def _load_common():
