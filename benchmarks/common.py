@@ -22,7 +22,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from jaxloc.results import cpu_model, git_commit  # no JAX import: safe before force_cpu_devices
+from jaxloc.runtime.results import (  # no JAX import: safe before force_cpu_devices
+    cpu_model,
+    git_commit,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "results" / "benchmarks"
@@ -134,7 +137,7 @@ def check_finite(obj, where: str = "result") -> None:
 def refuse_unrunnable(plan, strategy: str, n_devices: int, option: str) -> None:
     """Exit with one line naming `option` when `strategy` cannot run `plan`'s groups on
     `n_devices` (`program.check_strategies`); called before anything compiles."""
-    from jaxloc.program import check_strategies
+    from jaxloc.runtime.program import check_strategies
 
     try:
         check_strategies(plan, [strategy] * len(plan.groups), n_devices)

@@ -35,10 +35,11 @@ common.force_cpu_devices(2)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from jaxloc import config as config_lib  # noqa: E402
-from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world  # noqa: E402
-from jaxloc.program import Program, auto_strategies  # noqa: E402
+from jaxloc.runtime import config as config_lib  # noqa: E402
+from jaxloc.runtime import runs  # noqa: E402
+from jaxloc.runtime.plan import Plan  # noqa: E402
+from jaxloc.runtime.program import Program, auto_strategies  # noqa: E402
 
 DEFAULT_RUN = common.REPO / "results" / "grid_world"
 
@@ -111,7 +112,7 @@ def smoke_config() -> grid_world.Config:
     )
 
 
-def time_part(part: Part, plan: exp_common.Plan, host_states, repeats: int) -> dict:
+def time_part(part: Part, plan: Plan, host_states, repeats: int) -> dict:
     """Compile `part` as a program over `plan`, run one chunk untimed, then `repeats`."""
     program = Program(part, plan, auto_strategies(part, plan, jax.devices()[0].platform))
     states = program.init() if host_states is None else program.to_device(host_states)
@@ -137,7 +138,7 @@ def time_part(part: Part, plan: exp_common.Plan, host_states, repeats: int) -> d
 
 
 def benchmark(args, cfg: grid_world.Config) -> dict:
-    host_states = None if args.smoke else exp_common.final_states(args.run, cfg.sweep)
+    host_states = None if args.smoke else runs.final_states(args.run, cfg.sweep)
     # One evaluation per chunk.
     cfg = dataclasses.replace(
         cfg, sweep=dataclasses.replace(cfg.sweep, chunk_passes=cfg.sweep.eval_every)

@@ -39,11 +39,12 @@ import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding  # noqa: E402
 from jax.sharding import PartitionSpec as P  # noqa: E402
 
-from jaxloc import config, elman  # noqa: E402
-from jaxloc.cli import SWEEPS  # noqa: E402
 from jaxloc.envs import grid_world as gw  # noqa: E402
 from jaxloc.experiments import grid_world_dqn, grid_world_ppo  # noqa: E402
 from jaxloc.learners import dqn, ppo  # noqa: E402
+from jaxloc.models import elman  # noqa: E402
+from jaxloc.runtime import config  # noqa: E402
+from jaxloc.runtime.cli import SWEEPS  # noqa: E402
 from jaxloc.tasks.follow import GridFollow  # noqa: E402
 
 DEFAULTS = {"agents": 270, "hidden": 80, "horizon": 10, "repeats": 3}

@@ -3,7 +3,7 @@
 Written the way a researcher would write it: a Python loop over steps, one update per
 step, no JAX and no jaxloc code. It serves two purposes:
 
-* a cross-check of `jaxloc.elman`, `jaxloc.metrics` and `jaxloc.envs.grid_world`
+* a cross-check of `jaxloc.models.elman`, `jaxloc.algorithms.metrics` and `jaxloc.envs.grid_world`
   (tests/test_numpy_reference.py);
 * the per-step baseline that benchmark scripts compare jaxloc against
   (`time_train_step`, ratios measured in one run).

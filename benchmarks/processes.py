@@ -123,16 +123,16 @@ def worker(argv) -> None:
         # Before JAX starts: XLA sizes its thread pool by the cores a process may use.
         os.sched_setaffinity(0, {core})
         rest = rest[1:]
-    from jaxloc import distributed
+    from jaxloc.runtime import distributed
 
     distributed.start(distributed.parse_known(rest))  # before JAX's backends start
     import jax
     import numpy as np
 
-    from jaxloc import config as config_lib
-    from jaxloc.checkpoints import Checkpoints
     from jaxloc.experiments import EXPERIMENTS
-    from jaxloc.program import Program, auto_strategies
+    from jaxloc.runtime import config as config_lib
+    from jaxloc.runtime.checkpoints import Checkpoints
+    from jaxloc.runtime.program import Program, auto_strategies
 
     experiment = EXPERIMENTS["grid_world"]
     cfg = config_lib.load(sweep_file, experiment.Config)

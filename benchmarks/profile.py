@@ -52,8 +52,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxloc import elman  # noqa: E402
-from jaxloc.program import CPU_CACHE_BUDGET  # noqa: E402
+from jaxloc.models import elman  # noqa: E402
+from jaxloc.runtime.program import CPU_CACHE_BUDGET  # noqa: E402
 
 LR, MOMENTUM = 1e-3, 0.5
 # (name, n_in, hidden, horizon, log length, group size): the grid world's largest group

@@ -5,7 +5,7 @@ length, the hidden size and the device count (1 or 2 CPU devices).
     python benchmarks/scaling.py --quick    # seconds, into a temporary folder
 
 One timed program per point: `jax.jit` of a `lax.scan` over `--passes` passes of
-`jaxloc.elman.train_pass`, vmapped over a batch of B independent experiments (own
+`jaxloc.models.elman.train_pass`, vmapped over a batch of B independent experiments (own
 `elman.init_params` key and own random log `x [T, 7]` uniform in [0, 1] each, `length = T`
 passed per experiment and one trip count `steps = T - 1` for the batch as in the
 grid-world sweep, horizon `--horizon` (default 10), lr 1e-3, momentum 0.5). With 2 devices
@@ -78,7 +78,7 @@ def prepare_point(batch: int, length: int, hidden: int, horizon: int, passes: in
     import numpy as np
     from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
-    from jaxloc import elman
+    from jaxloc.models import elman
 
     if batch % len(devices):
         raise ValueError(f"batch {batch} does not split over {len(devices)} devices")

@@ -45,12 +45,14 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxloc import config as config_lib  # noqa: E402
-from jaxloc import control, elman, metrics  # noqa: E402
+from jaxloc.algorithms import control, metrics  # noqa: E402
 from jaxloc.envs import grid_world as env  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world  # noqa: E402
-from jaxloc.program import Program, auto_strategies  # noqa: E402
+from jaxloc.models import elman  # noqa: E402
+from jaxloc.runtime import config as config_lib  # noqa: E402
+from jaxloc.runtime.plan import Group, Plan  # noqa: E402
+from jaxloc.runtime.program import Program, auto_strategies  # noqa: E402
 
 SWEEP_FILE = common.REPO / "sweeps" / "grid_world.toml"
 ERROR_METRICS = ("train", "test", "overlapping", "different", "train_loss")
@@ -164,7 +166,7 @@ class PaddedGridWorld:
         return {"params": params, "velocity": velocity, "passes": passes}, values
 
 
-def padded_plan(plan: exp_common.Plan) -> exp_common.Plan:
+def padded_plan(plan: Plan) -> Plan:
     """All groups of `plan` as one group at the largest hidden size and horizon."""
     shapes = tuple((g.static.hidden, g.static.horizon) for g in plan.groups)
     base = dataclasses.replace(
@@ -180,7 +182,7 @@ def padded_plan(plan: exp_common.Plan) -> exp_common.Plan:
         ("horizon", [n for _, n in shapes]),
     ):
         rows[name] = np.repeat(np.asarray(list(values), np.int32), sizes)
-    group = exp_common.Group(
+    group = Group(
         name=f"padded_n{base.horizon}_h{base.hidden}",
         static=PaddedSpec(base=base, shapes=shapes),
         rows=rows,
@@ -188,7 +190,7 @@ def padded_plan(plan: exp_common.Plan) -> exp_common.Plan:
     return dataclasses.replace(plan, groups=(group,))
 
 
-def per_configuration_plans(plan: exp_common.Plan) -> list[exp_common.Plan]:
+def per_configuration_plans(plan: Plan) -> list[Plan]:
     """One plan per configuration id: its group's static, only its rows."""
     plans = []
     for config_id in range(len(plan.configurations)):
@@ -196,9 +198,7 @@ def per_configuration_plans(plan: exp_common.Plan) -> list[exp_common.Plan]:
             keep = group.rows["config_id"] == config_id
             if keep.any():
                 rows = {name: column[keep] for name, column in group.rows.items()}
-                one = exp_common.Group(
-                    name=f"{group.name}_c{config_id}", static=group.static, rows=rows
-                )
+                one = Group(name=f"{group.name}_c{config_id}", static=group.static, rows=rows)
                 plans.append(dataclasses.replace(plan, groups=(one,)))
     return plans
 
@@ -214,7 +214,7 @@ class Variant:
     seconds of every timed run of all of them."""
 
     name: str
-    plans: list[exp_common.Plan]
+    plans: list[Plan]
     programs: list[Program]
     strategies: list[str]
     setup: float
@@ -223,9 +223,7 @@ class Variant:
     metrics: np.ndarray | None = None
 
 
-def prepare(
-    name: str, experiment, plans: list[exp_common.Plan], strategy: str, platform: str
-) -> Variant:
+def prepare(name: str, experiment, plans: list[Plan], strategy: str, platform: str) -> Variant:
     """Build every program of a variant (`strategy` "auto" or a fixed one), make its
     initial states (compiling `init`) and compile its chunk program ahead of time."""
     setup = compile_seconds = 0.0

@@ -5,13 +5,13 @@ device count, against the plain-NumPy reference measured in the same run.
     python benchmarks/train_step.py --world sonar  # -> results/benchmarks/train_step_sonar.*
     python benchmarks/train_step.py --smoke        # seconds, into a temporary folder
 
-What is timed is the real runner: a `jaxloc.program.Program` over one shape group of the
+What is timed is the real runner: a `jaxloc.runtime.program.Program` over one shape group of the
 sweep's plan (grid world: 3 training-log counts x `--seeds` seeds = 30 experiments by
 default, real teacher logs; sonar: `--seeds` experiments on the teacher's training drive
 coded by the autoencoder), whose per-experiment block is the training half of the sweep's
 block (`elman.train_passes` over `eval_every` passes, cycling through the training logs)
 with the evaluation left out. So the timings include the batch strategy
-(`jaxloc.program._apply`), the `shard_map` over the devices (`--devices`: 1 and 2 CPU
+(`jaxloc.runtime.program._apply`), the `shard_map` over the devices (`--devices`: 1 and 2 CPU
 devices by default, 1 on an accelerator), buffer donation and
 the host round trip of one chunk, but no evaluation. One chunk = `--passes` passes of
 every experiment. The programs of one shape (every strategy on each device count) are
@@ -47,10 +47,11 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy_reference  # noqa: E402
 
-from jaxloc import elman  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world, sonar  # noqa: E402
-from jaxloc.program import Program, auto_strategies, parse_strategy  # noqa: E402
+from jaxloc.models import elman  # noqa: E402
+from jaxloc.runtime.plan import Group, Plan  # noqa: E402
+from jaxloc.runtime.program import Program, auto_strategies, parse_strategy  # noqa: E402
 
 TRAIN_LOGS = (1, 10, 100)
 
@@ -93,7 +94,7 @@ def train_only(experiment, logs) -> types.SimpleNamespace:
     return types.SimpleNamespace(init=experiment.init, block=block)
 
 
-def grid_plan(seeds: int, passes: int) -> exp_common.Plan:
+def grid_plan(seeds: int, passes: int) -> Plan:
     """The grid-world plan (six shape groups of 3 x `seeds` experiments, real teacher logs)
     with one block of `passes` passes per chunk."""
     sweep = exp_common.SweepSection(
@@ -108,7 +109,7 @@ def grid_plan(seeds: int, passes: int) -> exp_common.Plan:
     )
 
 
-def sonar_plan(seeds: int, passes: int) -> exp_common.Plan:
+def sonar_plan(seeds: int, passes: int) -> Plan:
     """The sonar plan (six shape groups of `seeds` experiments) with one block of `passes`
     passes per chunk. The autoencoder trains 1,000 passes instead of 10,000: the codes'
     values do not change the cost of a step."""
@@ -125,7 +126,7 @@ class World:
 
     shapes: tuple[tuple[int, int], ...]
     strategies: tuple[str, ...]
-    make_plan: Callable[[int, int], exp_common.Plan]
+    make_plan: Callable[[int, int], Plan]
     experiment: types.SimpleNamespace
     logs: Callable
     train_len: str  # the data entry with the training logs' lengths
@@ -166,7 +167,7 @@ WORLDS = {
 }
 
 
-def steps_per_chunk(world: World, group: exp_common.Group, data, passes: int, chunk: int) -> int:
+def steps_per_chunk(world: World, group: Group, data, passes: int, chunk: int) -> int:
     """Updating steps of every experiment of `group` during chunk number `chunk`."""
     total = 0
     for i in range(group.size):
@@ -177,14 +178,12 @@ def steps_per_chunk(world: World, group: exp_common.Group, data, passes: int, ch
     return total
 
 
-def one_group_plan(plan: exp_common.Plan, group: exp_common.Group) -> exp_common.Plan:
+def one_group_plan(plan: Plan, group: Group) -> Plan:
     """`plan` with `group` as its only group."""
     return dataclasses.replace(plan, groups=(group,))
 
 
-def prepare(
-    world: World, plan: exp_common.Plan, group: exp_common.Group, strategy: str, devices
-) -> dict:
+def prepare(world: World, plan: Plan, group: Group, strategy: str, devices) -> dict:
     """Build, compile (ahead of time) and run once untimed one chunk program of training of
     `group` under `strategy` on `devices`."""
     start = time.perf_counter()
@@ -222,7 +221,7 @@ def program_fingerprint(hlo: str) -> list[str]:
 
 
 def time_shape(
-    world: World, plan: exp_common.Plan, group: exp_common.Group, strategies, repeats: int, counts
+    world: World, plan: Plan, group: Group, strategies, repeats: int, counts
 ) -> dict[tuple[str, int], dict]:
     """Every (strategy, device count) program of one shape, timed in turns: all are
     prepared first, then each of `repeats` rounds runs every program once, starting one

@@ -46,7 +46,7 @@ common.force_cpu_devices(2)
 import jax  # noqa: E402
 import train_step  # noqa: E402
 
-from jaxloc.program import auto_strategies, device_order  # noqa: E402
+from jaxloc.runtime.program import auto_strategies, device_order  # noqa: E402
 
 FACTORS = ("batch", "cores", "sharding")
 

@@ -28,16 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxloc.cli import SWEEPS, Parser, UsageError, check_out_folder, use_every_core
+from jaxloc.runtime.cli import SWEEPS, Parser, UsageError, check_out_folder, use_every_core
 
 if __name__ == "__main__":  # `python -m jaxloc.ablation`: before the imports below start JAX
     use_every_core()
 
-from jaxloc import config as config_lib  # noqa: E402
-from jaxloc import results  # noqa: E402
-from jaxloc.config import ConfigError, require  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
-from jaxloc.experiments.common import shown  # noqa: E402
+from jaxloc.runtime import config as config_lib  # noqa: E402
+from jaxloc.runtime import results  # noqa: E402
+from jaxloc.runtime.config import ConfigError, require  # noqa: E402
+from jaxloc.runtime.runs import shown  # noqa: E402
 
 UNITS = {"pass": "passes"}  # the column naming what a run counts
 KEYS = ("sweep", "base", "compare", "final_points", "common", "variants", "quick")

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxloc import results
-from jaxloc.cli import Parser, UsageError, check_out_folder
+from jaxloc.runtime import results
+from jaxloc.runtime.cli import Parser, UsageError, check_out_folder
 
 LEARNERS = {"grid_world_rl": "Q-learning", "grid_world_ppo": "PPO", "grid_world_dqn": "DQN"}
 CONTROL = "predictive control"

@@ -27,12 +27,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import elman, metrics, results
-from jaxloc.cli import Parser, UsageError, check_out_folder
-from jaxloc.config import ConfigError
+from jaxloc.algorithms import metrics
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
 from jaxloc.experiments import grid_world as sweep_module
+from jaxloc.models import elman
+from jaxloc.runtime import results
+from jaxloc.runtime.cli import Parser, UsageError, check_out_folder
+from jaxloc.runtime.config import ConfigError
 
 RIDGE = 1e-3  # [ours]: per sample, on standardised features; keeps the 1-log fits stable
 PICTURE = {"hidden": 40, "train_logs": 10, "seed": 0}  # protocol §3: the pictured networks

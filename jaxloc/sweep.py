@@ -6,7 +6,7 @@ compiles the whole sweep as one program, and runs it chunk by chunk: a progress 
 orbax checkpoint and a NaN check after every chunk. `--resume` continues from the newest
 good checkpoint and gives bit-identical results. Bad input exits with code 2 and one line,
 writing nothing. `--coordinator`, `--num-processes` and `--process-id` make the run one of
-several processes, on one machine or many (`jaxloc.distributed`); process 0 writes the
+several processes, on one machine or many (`jaxloc.runtime.distributed`); process 0 writes the
 results, which are those of a single-process run.
 """
 
@@ -25,20 +25,20 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxloc import distributed
-from jaxloc.cli import SWEEPS, Parser, UsageError, check_out_folder, use_every_core
+from jaxloc.runtime import distributed
+from jaxloc.runtime.cli import SWEEPS, Parser, UsageError, check_out_folder, use_every_core
 
 if __name__ == "__main__":  # `python -m jaxloc.sweep`: before the imports below start JAX
     use_every_core()
     distributed.start_from_argv(sys.argv[1:])
 
-from jaxloc import config as config_lib  # noqa: E402
-from jaxloc import results  # noqa: E402
-from jaxloc.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
-from jaxloc.config import ConfigError  # noqa: E402
 from jaxloc.experiments import EXPERIMENTS  # noqa: E402
-from jaxloc.experiments.common import shown  # noqa: E402
-from jaxloc.experiments.protocol import Experiment  # noqa: E402
+from jaxloc.runtime import config as config_lib  # noqa: E402
+from jaxloc.runtime import results  # noqa: E402
+from jaxloc.runtime.checkpoints import Checkpoints, NoCheckpointError  # noqa: E402
+from jaxloc.runtime.config import ConfigError  # noqa: E402
+from jaxloc.runtime.protocol import Experiment  # noqa: E402
+from jaxloc.runtime.runs import shown  # noqa: E402
 
 
 def parse_args(argv):
@@ -89,7 +89,7 @@ def resolve(args):
         )
     if args.resume and args.force:
         raise UsageError("--resume and --force exclude each other")
-    from jaxloc.program import parse_strategy
+    from jaxloc.runtime.program import parse_strategy
 
     if args.strategy != "auto":
         try:
@@ -237,7 +237,7 @@ def run(args, argv: list[str]) -> Path:
     import jax
     from tqdm import tqdm
 
-    from jaxloc.program import Program, auto_strategies
+    from jaxloc.runtime.program import Program, auto_strategies
 
     started = time.perf_counter()
     plan = experiment.make_plan(cfg)

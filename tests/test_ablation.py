@@ -6,8 +6,9 @@ import tomllib
 
 import numpy as np
 
-from jaxloc import ablation, config, results
+from jaxloc import ablation
 from jaxloc.experiments import grid_world
+from jaxloc.runtime import config, results
 
 BASE = """
 [sweep]

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import autoencoder
+from jaxloc.models import autoencoder
 
 
 def test_train_pass_is_one_momentum_update_per_sample():

@@ -37,7 +37,7 @@ def test_importing_jaxloc_changes_no_environment_variable():
 def test_use_every_core_asks_for_one_device_per_core():
     out = run_python(
         "import os\n"
-        "from jaxloc import cli\n"
+        "from jaxloc.runtime import cli\n"
         "cli.use_every_core()\n"
         "import jax\n"
         "print(os.environ['XLA_FLAGS'], len(jax.devices('cpu')))\n"
@@ -65,7 +65,8 @@ def test_the_commands_use_every_core(module):
 @pytest.mark.parametrize("flags", ["--xla_force_host_platform_device_count=3", "--xla_dummy=1"])
 def test_a_count_already_asked_for_or_other_flags_stay(flags):
     out = run_python(
-        "import os\nfrom jaxloc import cli\ncli.use_every_core()\nprint(os.environ['XLA_FLAGS'])",
+        "import os\nfrom jaxloc.runtime import cli\n"
+        "cli.use_every_core()\nprint(os.environ['XLA_FLAGS'])",
         XLA_FLAGS=flags,
     )
     if "device_count" in flags:
@@ -78,7 +79,7 @@ def test_nothing_changes_once_jax_has_started():
     out = run_python(
         "import os, jax\n"
         "jax.devices()\n"
-        "from jaxloc import cli\n"
+        "from jaxloc.runtime import cli\n"
         "cli.use_every_core()\n"
         "print('XLA_FLAGS' in os.environ)\n"
     )

@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from jaxloc import config, results, sweep
+from jaxloc import sweep
 from jaxloc.experiments import EXPERIMENTS
+from jaxloc.runtime import config, results
 
 REPO = Path(__file__).resolve().parents[1]  # the repository whose results/ these are
 RUNS = sorted(path.parent for path in (REPO / "results").glob("*/config.json"))

@@ -6,9 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import control, elman
+from jaxloc.algorithms import control
 from jaxloc.envs import grid_world as gw
 from jaxloc.envs import sonar
+from jaxloc.models import elman
 
 GP = gw.GridWorldParams()
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import elman
+from jaxloc.models import elman
 
 
 def reference_pass(params, velocity, x, length, lr, momentum):

@@ -9,11 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import config, control, elman
-from jaxloc.config import ConfigError
+from jaxloc.algorithms import control
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common, sonar
 from jaxloc.experiments import grid_world as grid_sweep
+from jaxloc.models import elman
+from jaxloc.runtime import config
+from jaxloc.runtime.config import ConfigError
 
 BEFORE = gw.GridWorldParams()
 AFTER = gw.GridWorldParams(command_chosen="after_sensing")

@@ -1,5 +1,5 @@
 """The path-following task (`jaxloc.tasks.follow.GridFollow`): its error is protocol §1's
-online error, its reward and ending are `jaxloc.rl`'s, and it runs under jit, vmap and
+online error, its reward and ending are `jaxloc.algorithms.rl`'s, and it runs under jit, vmap and
 gymnax's wrappers."""
 
 import functools
@@ -11,8 +11,9 @@ import pytest
 from follow_helpers import STRAIGHT_CELLS, straight_params
 from gymnax.wrappers.purerl import LogWrapper
 
-from jaxloc import elman, metrics, rl
+from jaxloc.algorithms import metrics, rl
 from jaxloc.envs import grid_world as gw
+from jaxloc.models import elman
 from jaxloc.tasks.anticipation import Thresholds, thresholded_reward
 from jaxloc.tasks.follow import GridFollow
 

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from sweep_helpers import TINY_GRID_WORLD
 
-from jaxloc import program, sweep
+from jaxloc import sweep
+from jaxloc.runtime import program
 
 # Six chunks of 400 passes (about a second each): the kill lands well before the end.
 SIX_CHUNKS = TINY_GRID_WORLD.replace("passes = 40", "passes = 2400").replace(
@@ -123,7 +124,7 @@ def test_ctrl_c_prints_the_command_that_continues(tmp_path, monkeypatch, capsys,
 def test_ctrl_c_during_a_save_waits_for_it(tmp_path, monkeypatch, capsys):
     """Ctrl-C while the first checkpoint is written: the save completes, is counted in the
     message and the record, and the run resumes from it."""
-    from jaxloc import checkpoints as checkpoints_module
+    from jaxloc.runtime import checkpoints as checkpoints_module
 
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(TINY_GRID_WORLD)  # two chunks

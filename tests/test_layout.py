@@ -5,9 +5,10 @@ package's `__init__.py` is the package itself. `from jaxloc.pkg import name` is 
 the submodule `jaxloc.pkg.name` where there is one, else to `jaxloc.pkg`; the parent
 packages Python also runs on the way are not edges of the cycle rule.
 
-The rules: no cycle among jaxloc modules; the simulators (`jaxloc.envs`) stand alone; the
-figures (`jaxloc.plots`) are drawn from saved results, so they need no JAX and nothing of
-what runs a sweep.
+The rules: every module belongs to one layer of `LAYERS` and imports only from its own
+layer and those below (the simulators, `jaxloc.envs`, stand alone); no cycle among jaxloc
+modules; the figures (`jaxloc.plots`) are drawn from saved results, so they need no JAX
+and nothing of what runs a sweep.
 """
 
 from __future__ import annotations
@@ -21,7 +22,17 @@ SOURCE = Path(__file__).resolve().parents[1] / "jaxloc"
 # Importing any of these starts (or needs) JAX.
 JAX_STACK = {"jax", "jaxlib", "flax", "optax", "orbax", "chex", "gymnax"}
 # What runs a sweep: the figures must not depend on it.
-NOT_FOR_PLOTS = ("jaxloc.experiments", "jaxloc.program", "jaxloc.sweep")
+NOT_FOR_PLOTS = ("jaxloc.experiments", "jaxloc.runtime.program", "jaxloc.sweep")
+# The layers, lowest first (the package's docstring names them for users).
+LAYERS = (
+    ("jaxloc.envs",),
+    ("jaxloc.models",),
+    ("jaxloc.algorithms", "jaxloc.learners", "jaxloc.tasks"),
+    ("jaxloc.runtime",),
+    ("jaxloc.experiments",),
+    ("jaxloc.plots",),
+    ("jaxloc.sweep", "jaxloc.ablation", "jaxloc.localization", "jaxloc.learner_comparison"),
+)
 # Edges that break a rule, each with the reason it stays: (importer, imported) -> reason.
 KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
 
@@ -133,7 +144,7 @@ def test_the_graph_sees_the_package():
     # `from jaxloc.experiments import common` is the submodule, not the package.
     assert "jaxloc.experiments.common" in GRAPH["jaxloc.experiments.grid_world"]
     assert "jaxloc.experiments" not in GRAPH["jaxloc.experiments.grid_world"]
-    assert "jax" in {name.split(".")[0] for name in IMPORTS["jaxloc.elman"]}
+    assert "jax" in {name.split(".")[0] for name in IMPORTS["jaxloc.models.elman"]}
 
 
 def test_find_cycle_finds_one():
@@ -147,10 +158,34 @@ def test_no_import_cycle():
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
-@pytest.mark.parametrize("module", sorted(m for m in MODULES if within(m, "jaxloc.envs")))
-def test_simulators_import_only_simulators(module):
-    outside = {t for t in GRAPH[module] if not within(t, "jaxloc.envs") and not allowed(module, t)}
-    assert not outside, f"{module} imports {sorted(outside)}"
+def layer(module: str) -> int | None:
+    """The index in `LAYERS` of `module`'s layer; None for the package root `jaxloc`."""
+    if module == "jaxloc":
+        return None
+    found = [i for i, names in enumerate(LAYERS) for n in names if within(module, n)]
+    assert len(found) == 1, f"{module} is in {len(found)} layers of LAYERS, not one"
+    return found[0]
+
+
+def test_every_module_has_a_layer():
+    for module in MODULES:
+        layer(module)
+    assert layer("jaxloc.envs.sonar") == 0 and layer("jaxloc.sweep") == len(LAYERS) - 1
+
+
+def test_the_root_imports_nothing():
+    # `jaxloc` re-exports the modules that lived at its top lazily, by name only.
+    assert not GRAPH["jaxloc"]
+
+
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if m != "jaxloc"))
+def test_imports_point_down(module):
+    up = {
+        t
+        for t in GRAPH[module]
+        if t != "jaxloc" and layer(t) > layer(module) and not allowed(module, t)
+    }
+    assert not up, f"{module} (layer {layer(module)}) imports {sorted(up)} from above"
 
 
 PLOTS = sorted(m for m in MODULES if within(m, "jaxloc.plots"))
@@ -181,7 +216,7 @@ def loaded_on_import(module: str) -> set[str]:
 
 @pytest.mark.parametrize("module", PLOTS)
 def test_importing_figures_loads_no_jax(module):
-    # Modules the figures use (`jaxloc.results`) may import JAX inside a function they
+    # Modules the figures use (`jaxloc.runtime.results`) may import JAX inside a function they
     # never call from here; at module level, none may.
     loads = {
         (m, n)
@@ -204,7 +239,7 @@ def reachable(module: str) -> set[str]:
 
 @pytest.mark.parametrize("module", PLOTS)
 def test_figures_need_nothing_that_runs_a_sweep(module):
-    # Followed through every import (jaxloc.plots -> jaxloc.cli -> ... included).
+    # Followed through every import (jaxloc.plots -> jaxloc.runtime.cli -> ... included).
     bad = {
         t
         for t in reachable(module)
@@ -222,7 +257,7 @@ def test_every_sweep_is_an_experiment():
     """The runner, the CLI and the ablations use an experiment through the `Experiment`
     protocol's members alone; each registered module has all of them."""
     from jaxloc.experiments import EXPERIMENTS
-    from jaxloc.experiments.protocol import Experiment
+    from jaxloc.runtime.protocol import Experiment
 
     for name, module in EXPERIMENTS.items():
         assert isinstance(module, Experiment), name

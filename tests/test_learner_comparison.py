@@ -6,8 +6,9 @@ import json
 
 import numpy as np
 
-from jaxloc import learner_comparison, results
+from jaxloc import learner_comparison
 from jaxloc.experiments import learner_common
+from jaxloc.runtime import results
 
 CONFS = [
     {"horizon": 10, "hidden": 20, "train_logs": 1},

@@ -7,9 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from jaxloc import config, sweep
+from jaxloc import sweep
 from jaxloc.experiments import grid_world_dqn, grid_world_ppo, learner_common
-from jaxloc.program import Program
+from jaxloc.runtime import config
+from jaxloc.runtime.program import Program
 
 LEARNERS = {
     "grid_world_ppo": (

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from follow_helpers import STRAIGHT_CELLS, straight_params
 
-from jaxloc.learners import dqn, evaluate, mlp, ppo
+from jaxloc.learners import dqn, evaluate, ppo
+from jaxloc.models import mlp
 from jaxloc.tasks.follow import GridFollow
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from jaxloc import metrics
+from jaxloc.algorithms import metrics
 
 
 def literal_offline(P, x, length):

@@ -15,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import elman, metrics
+from jaxloc.algorithms import metrics
 from jaxloc.envs import grid_world
+from jaxloc.models import elman
 
 _REFERENCE_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "numpy_reference.py"
 

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import elman
+from jaxloc.models import elman
 
 
 def random_log(key, t_max, length, n_in=4):

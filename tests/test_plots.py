@@ -12,7 +12,8 @@ import pytest
 from matplotlib.collections import PolyCollection
 from matplotlib.colors import to_rgb
 
-from jaxloc import plots, results
+from jaxloc import plots
+from jaxloc.runtime import results
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 GRID_NAMES = (

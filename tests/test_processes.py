@@ -178,7 +178,7 @@ def test_bad_cluster_options_exit_2(tmp_path, capsys, flags, message):
 
 
 def test_a_single_process_run_initialises_no_runtime():
-    from jaxloc import distributed
+    from jaxloc.runtime import distributed
 
     plain = distributed.parse_known(["grid_world", "--quick"])
     assert distributed.settings(plain) is None

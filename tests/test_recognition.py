@@ -1,5 +1,5 @@
-"""Recognition by a bank of networks: `jaxloc.recognition` against hand-written loops, and
-the `grid_world_recognition` sweep end to end."""
+"""Recognition by a bank of networks: `jaxloc.algorithms.recognition` against hand-written
+loops, and the `grid_world_recognition` sweep end to end."""
 
 from __future__ import annotations
 
@@ -10,9 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import elman, recognition
-from jaxloc.config import ConfigError
+from jaxloc.algorithms import recognition
 from jaxloc.experiments import grid_world_recognition as rec
+from jaxloc.models import elman
+from jaxloc.runtime.config import ConfigError
 
 
 def sigmoid(z):
@@ -129,7 +130,7 @@ def test_parting_cells_of_the_six_paths():
     ],
 )
 def test_bad_recognition_configs_are_refused(table, message):
-    from jaxloc import config
+    from jaxloc.runtime import config
 
     cfg = config.from_dict(rec.Config, table)
     with pytest.raises(ConfigError, match=message):

@@ -9,10 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import elman, rl, sweep
+from jaxloc import sweep
+from jaxloc.algorithms import rl
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import grid_world, grid_world_rl
-from jaxloc.program import Program
+from jaxloc.models import elman
+from jaxloc.runtime.program import Program
 
 # A two-state MDP with a closed-form optimal Q (discount 0.9):
 # state 0: action 0 stays (reward 1), action 1 goes to state 1 (reward 0);
@@ -256,7 +258,7 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path,
     assert sweep.main(["grid_world_rl", *resume]) == 2
     assert "no longer holds the run this run started from" in capsys.readouterr().err
 
-    from jaxloc import config
+    from jaxloc.runtime import config
 
     plan = grid_world_rl.make_plan(config.load(cfg_path, grid_world_rl.Config))
     for strategy in ("vmap", "map"):
@@ -293,8 +295,8 @@ def test_the_source_run_is_never_the_output(source_run, tmp_path, capsys):
 
 
 def test_another_sweeps_run_as_source_is_named_and_not_offered_for_replacing(tmp_path, capsys):
-    from jaxloc import config
     from jaxloc.experiments import alternating
+    from jaxloc.runtime import config
 
     other = tmp_path / "alternating_run"
     other.mkdir()

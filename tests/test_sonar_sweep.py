@@ -9,10 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc import config, control, elman, sweep
+from jaxloc import sweep
+from jaxloc.algorithms import control
 from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import sonar as sonar_sweep
-from jaxloc.program import Program
+from jaxloc.models import elman
+from jaxloc.runtime import config
+from jaxloc.runtime.program import Program
 
 TINY_SONAR = """
 [sweep]

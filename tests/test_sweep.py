@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from sweep_helpers import TINY_GRID_WORLD
 
-from jaxloc import config, results, sweep
+from jaxloc import sweep
 from jaxloc.experiments import grid_world
-from jaxloc.program import Program, parse_strategy
+from jaxloc.runtime import config, results
+from jaxloc.runtime.program import Program, parse_strategy
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +174,7 @@ def test_a_checkpoint_moves_between_device_counts(tiny_cfg):
 
 
 def test_auto_chunks_divide_each_devices_share(tiny_cfg, monkeypatch):
-    from jaxloc import program
+    from jaxloc.runtime import program
 
     cfg = dataclasses.replace(tiny_cfg, sweep=dataclasses.replace(tiny_cfg.sweep, seeds=6))
     plan = grid_world.make_plan(cfg)  # groups of 12 experiments: 6 per device on 2 devices
@@ -194,7 +195,7 @@ def test_auto_chunks_divide_each_devices_share(tiny_cfg, monkeypatch):
 
 
 def test_auto_pads_batches_of_narrow_networks_to_whole_vectors(tiny_cfg):
-    from jaxloc import program
+    from jaxloc.runtime import program
 
     # One group per hidden size of 30 experiments (one training-log count): 15 per device.
     cfg = dataclasses.replace(
@@ -235,8 +236,8 @@ def test_padded_chunks_must_divide_each_devices_share(tiny_cfg):
 
 
 def test_devices_get_strided_shares_of_equal_cost():
-    from jaxloc import program
-    from jaxloc.experiments.common import Group
+    from jaxloc.runtime import program
+    from jaxloc.runtime.plan import Group
 
     # 5 experiments on 2 devices: 0, 2, 4 | 1, 3 and the repeated last one.
     assert program.device_order(5, 2).tolist() == [0, 2, 4, 1, 3, 4]

@@ -1,4 +1,4 @@
-"""One module per experiment, each an `Experiment` (`jaxloc.experiments.protocol`):
+"""One module per experiment, each an `Experiment` (`jaxloc.runtime.protocol`):
 `Config` (a frozen dataclass read from `sweeps/NAME.toml`), `validate(cfg)`,
 `make_plan(cfg)`, the per-experiment pure functions `init(spec, row, data)` and
 `block(spec, state, row, data, eval_index)` that the program runner batches, shards and

@@ -14,9 +14,11 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-from jaxloc import elman, metrics
-from jaxloc.config import require
+from jaxloc.algorithms import metrics
 from jaxloc.experiments import common
+from jaxloc.models import elman
+from jaxloc.runtime.config import require
+from jaxloc.runtime.plan import Plan
 
 METRICS = ("error", "accuracy_1step", "train_loss")
 EXTRA_FILES: tuple[str, ...] = ()
@@ -79,7 +81,7 @@ def configurations(cfg: Config) -> list[dict]:
     ]
 
 
-def make_plan(cfg: Config) -> common.Plan:
+def make_plan(cfg: Config) -> Plan:
     validate(cfg)
     confs = configurations(cfg)
     groups = common.seed_groups(
@@ -94,7 +96,7 @@ def make_plan(cfg: Config) -> common.Plan:
         ),
     )
     data = {"x": sequence(cfg.sequence.block, cfg.sequence.length)}
-    return common.Plan(
+    return Plan(
         groups=groups,
         data=data,
         metric_names=METRICS,

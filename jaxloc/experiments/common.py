@@ -1,22 +1,16 @@
-"""What every experiment shares: the sweep section of its config, the plan it hands to
-the program runner, and the keys derived from (configuration, seed) only."""
+"""What every experiment shares: the sweep and training sections of its config, their
+checks, and the keys derived from (configuration, seed) only."""
 
 from __future__ import annotations
 
 import dataclasses
-import json
-from pathlib import Path
-from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from jaxloc import config as config_lib
-from jaxloc import elman, results
-from jaxloc.checkpoints import Checkpoints, NoCheckpointError
-from jaxloc.cli import SWEEPS
-from jaxloc.config import ConfigError, require
+from jaxloc.models import elman
+from jaxloc.runtime.config import require
+from jaxloc.runtime.plan import Group, table
 
 # Pseudo configuration id for data drawn per seed and shared by every configuration.
 DATA_STREAM = 2**32 - 1
@@ -94,45 +88,6 @@ def check_sweep(s: SweepSection) -> None:
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class Group:
-    """Experiments that share array shapes. `static` fixes the shapes (hashable);
-    `rows` holds one entry per experiment (int32/float32 columns of equal length).
-
-    `cost_column` names a column whose value sets the trip count of a loop in `block`
-    (the grid world's training-log count). Experiments batched together with `vmap` run
-    such a loop to the largest count among them, so `program.auto_strategies` picks
-    batches of equal values; rows should then come in runs of equal value."""
-
-    name: str
-    static: Any
-    rows: dict[str, np.ndarray]
-    cost_column: str | None = None
-
-    @property
-    def size(self) -> int:
-        return len(next(iter(self.rows.values())))
-
-
-@dataclasses.dataclass(frozen=True)
-class Plan:
-    """Everything the runner needs: the groups, the data every experiment reads
-    (replicated on every device), the metric names and the evaluation schedule."""
-
-    groups: tuple[Group, ...]
-    data: Any
-    metric_names: tuple[str, ...]
-    passes: int
-    eval_every: int
-    chunk_passes: int
-    configurations: tuple[dict, ...]  # one dict of labels per configuration id
-    unit: str = "pass"  # what `passes` counts (an RL sweep counts episodes)
-
-    @property
-    def n_evals(self) -> int:
-        return self.passes // self.eval_every
-
-
 def seed_groups(
     configurations: list[dict], sweep: SweepSection, training: TrainingSection, make_spec
 ) -> tuple[Group, ...]:
@@ -160,101 +115,3 @@ def experiment_key(root_seed: int, config_id, seed) -> jax.Array:
 def data_key(root_seed: int, seed) -> jax.Array:
     """Key of the data of one seed, shared by all configurations (paired comparison)."""
     return experiment_key(root_seed, DATA_STREAM, seed)
-
-
-def table(records: list[dict]) -> dict[str, np.ndarray]:
-    """Columns from a list of per-experiment dicts of numbers."""
-    columns = {}
-    for name in records[0]:
-        values = np.array([r[name] for r in records])
-        columns[name] = values.astype(np.float32 if values.dtype.kind == "f" else np.int32)
-    return columns
-
-
-def finished_run_config(folder: Path, sweep_name: str, cls):
-    """The configuration (an instance of `cls`) of the finished `sweep_name` run in
-    `folder`; a `ConfigError` naming the command that makes or finishes it otherwise."""
-    folder = Path(folder).resolve()
-    saved = None
-    if (folder / "config.json").is_file():
-        try:
-            saved = json.loads((folder / "config.json").read_text())
-        except (ValueError, UnicodeDecodeError) as err:
-            raise ConfigError(f"{folder / 'config.json'} is unreadable ({err})") from None
-        try:  # first: the command suggested below must not replace another sweep's run
-            if not isinstance(saved, dict):
-                raise ConfigError("not a table")
-            cfg = config_lib.from_dict(cls, saved)
-        except ConfigError as err:
-            raise ConfigError(
-                f"{folder} holds a run that is not a {sweep_name} run "
-                f"({folder / 'config.json'}: {err})"
-            ) from None
-    make = make_command(folder, sweep_name, cls, saved)
-    if saved is None or not (folder / "checkpoints").is_dir():
-        missing = "checkpoints/ is" if saved is not None else "config.json and checkpoints/ are"
-        # Committed results come without their checkpoints: rerunning replaces them. A
-        # folder without config.json may hold anything: no --force is suggested there.
-        force = " --force" if saved is not None else ""
-        raise ConfigError(
-            f"no {sweep_name} run with checkpoints in {folder} ({missing} "
-            f"missing); make it with: {make}{force}"
-        )
-    if not (folder / "metrics.npz").is_file():
-        raise ConfigError(
-            f"the {sweep_name} run in {folder} is unfinished; finish it with: {make} --resume"
-        )
-    return cfg
-
-
-def make_command(folder: Path, sweep_name: str, cls, saved: dict | None) -> str:
-    """The `jaxloc.sweep` command that makes the `sweep_name` run in `folder`: from the
-    shipped sweep file (paper or quick profile) whose configuration is `saved` (the run's
-    config.json), else from the sweep's own file."""
-    sweep_file, quick = SWEEPS / f"{sweep_name}.toml", folder.name == "quick"
-    if saved is not None:
-        candidates = [(path, q) for path in sorted(SWEEPS.glob("*.toml")) for q in (False, True)]
-        for path, q in candidates:
-            try:
-                cfg = config_lib.load(path, cls, quick=q)
-            except ConfigError:
-                continue  # another experiment's sweep file
-            if config_lib.matches(saved, cfg):
-                sweep_file, quick = path, q
-                break
-    words = ["python -m jaxloc.sweep", sweep_name]
-    if sweep_file.stem != sweep_name:
-        words.append(f"--config {shown(sweep_file)}")
-    if quick:
-        words.append("--quick")
-    if folder != results.default_folder(sweep_file, quick).resolve():
-        words.append(f"--out {shown(folder)}")
-    return " ".join(words)
-
-
-def shown(path: Path) -> str:
-    """`path` as a command typed here would give it: relative below the current folder; a
-    shipped sweep file as `sweeps/NAME.toml` where that reaches it (in the repository)."""
-    path = Path(path).resolve()
-    typed = Path("sweeps") / path.name
-    if path.parent == SWEEPS and typed.resolve() == path:
-        return str(typed)
-    return str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
-
-
-def final_states(folder: Path, sweep: SweepSection) -> list:
-    """Per group, the training states (numpy) of a finished run's last checkpoint."""
-    store = Checkpoints(Path(folder).resolve() / "checkpoints", create=False)
-    try:
-        saved = store.restore_latest()
-    except NoCheckpointError as err:
-        raise ConfigError(str(err)) from None
-    finally:
-        store.close()
-    n_chunks = sweep.passes // sweep.chunk_passes
-    if int(saved["next_chunk"]) != n_chunks:
-        raise ConfigError(
-            f"the newest checkpoint in {folder} is from chunk "
-            f"{int(saved['next_chunk'])} of {n_chunks}, not the end of the run"
-        )
-    return saved["states"]

@@ -18,10 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import control, elman, metrics
-from jaxloc.config import ConfigError, require
+from jaxloc.algorithms import control, metrics
 from jaxloc.envs import grid_world
 from jaxloc.experiments import common
+from jaxloc.models import elman
+from jaxloc.runtime import runs
+from jaxloc.runtime.config import ConfigError, require
+from jaxloc.runtime.plan import Group, Plan, table
 
 METRICS = (
     "train",
@@ -252,7 +255,7 @@ def group_records(cfg: Config) -> list[tuple[tuple[int, int], list[dict]]]:
     ]
 
 
-def make_plan(cfg: Config) -> common.Plan:
+def make_plan(cfg: Config) -> Plan:
     validate(cfg)
     gp = world_params(cfg.world)
     groups = []
@@ -268,11 +271,9 @@ def make_plan(cfg: Config) -> common.Plan:
             bias_init=cfg.training.bias_init,
         )
         groups.append(
-            common.Group(
-                name=f"n{n}_h{h}", static=spec, rows=common.table(records), cost_column="train_logs"
-            )
+            Group(name=f"n{n}_h{h}", static=spec, rows=table(records), cost_column="train_logs")
         )
-    return common.Plan(
+    return Plan(
         groups=tuple(groups),
         data=trim_logs(make_data(cfg)),
         metric_names=METRICS,
@@ -286,7 +287,7 @@ def make_plan(cfg: Config) -> common.Plan:
 def check_finished_run(folder: Path) -> Config:
     """The configuration of the finished grid-world run in `folder` (`ConfigError` naming
     the command that makes it when there is none)."""
-    return common.finished_run_config(folder, "grid_world", Config)
+    return runs.finished_run_config(folder, "grid_world", Config)
 
 
 def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
@@ -296,7 +297,7 @@ def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
     "seed" [n], "params": {name: [n, ...]}}` in plan order.
     """
     cfg = check_finished_run(folder)
-    states = common.final_states(folder, cfg.sweep)
+    states = runs.final_states(folder, cfg.sweep)
     groups = []
     for ((n, h), records), state in zip(group_records(cfg), states):
         params = {k: np.asarray(v) for k, v in state["params"].items()}

@@ -5,8 +5,8 @@ Per seed, one network per path trains on that path's teacher logs in the seed's 
 batch, each group looping to its own path's longest log). Each evaluation scores every
 network's offline error on its own path and its online error on held-out drives of its
 own and of the other paths. After training, `finish` runs every held-out drive through
-each seed's bank (`jaxloc.recognition.recognize`) and through the nearest-window baseline,
-and writes `recognition.npz`, `recognition.json` and `recognition.md`.
+each seed's bank (`jaxloc.algorithms.recognition.recognize`) and through the
+nearest-window baseline, and writes `recognition.npz`, `recognition.json` and `recognition.md`.
 """
 
 from __future__ import annotations
@@ -19,11 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import elman
-from jaxloc.config import require
 from jaxloc.envs import grid_world
 from jaxloc.experiments import common, recognition_common
 from jaxloc.experiments import grid_world as grid_experiment
+from jaxloc.models import elman
+from jaxloc.runtime.config import require
+from jaxloc.runtime.plan import Group, Plan, table
 
 METRICS = ("train", "held_out", "online_own", "online_others", "train_loss")
 EXTRA_FILES = recognition_common.EXTRA_FILES  # written by `finish`
@@ -179,7 +180,7 @@ def make_data(cfg: Config):
     return data
 
 
-def make_plan(cfg: Config) -> common.Plan:
+def make_plan(cfg: Config) -> Plan:
     validate(cfg)
     confs = configurations(cfg)
     groups = []
@@ -204,14 +205,14 @@ def make_plan(cfg: Config) -> common.Plan:
             eval_every=cfg.sweep.eval_every,
         )
         groups.append(
-            common.Group(
+            Group(
                 name=f"h{h}_{path}",
                 static=spec,
-                rows=common.table(records),
+                rows=table(records),
                 cost_column="train_logs",
             )
         )
-    return common.Plan(
+    return Plan(
         groups=tuple(groups),
         data=make_data(cfg),
         metric_names=METRICS,
@@ -267,7 +268,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
 # --------------------------------------------------------------------------------------
 
 
-def banks(cfg: Config, plan: common.Plan, states) -> dict[tuple[int, int], dict]:
+def banks(cfg: Config, plan: Plan, states) -> dict[tuple[int, int], dict]:
     """Per `(hidden, train_logs)`, the banks of all seeds: params `[seeds, paths, ...]`."""
     out = {}
     for h, k in itertools.product(cfg.grid.hidden, cfg.grid.train_logs):
@@ -290,7 +291,7 @@ def parting_steps(drive_index, drive_len, cells) -> np.ndarray:
     return np.where(off.any(-1), off.argmax(-1), drive_len).astype(np.int32)
 
 
-def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
+def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     """Recognise every held-out drive with each seed's bank and with the baseline; write
     `recognition.npz`, `recognition.json` and `recognition.md` into `out`."""
     data = plan.data

@@ -14,8 +14,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxloc import rl
-from jaxloc.config import require
+from jaxloc.algorithms import rl
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
 from jaxloc.experiments.rl_common import (
@@ -27,6 +26,8 @@ from jaxloc.experiments.rl_common import (
     grid_source,
     network,
 )
+from jaxloc.runtime.config import require
+from jaxloc.runtime.plan import Plan
 
 METRICS = ("distance", "completion", "moved", "steps")
 EXTRA_FILES: tuple[str, ...] = ()
@@ -98,7 +99,7 @@ def check_agent(a: AgentSection) -> None:
     )
 
 
-def make_plan(cfg: Config) -> common.Plan:
+def make_plan(cfg: Config) -> Plan:
     validate(cfg)
     source = grid_source(
         cfg.source,
@@ -112,7 +113,7 @@ def make_plan(cfg: Config) -> common.Plan:
     )
     data = {"world": source.worlds, "agent": agent_params(cfg.agent)}
     s = cfg.schedule
-    return common.Plan(
+    return Plan(
         groups=source.groups,
         data=data,
         metric_names=METRICS,

@@ -20,11 +20,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxloc.config import require
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
 from jaxloc.experiments.rl_common import check_grid_source, grid_source, network
 from jaxloc.learners import evaluate
+from jaxloc.runtime.config import require
+from jaxloc.runtime.plan import Plan
 from jaxloc.tasks.follow import GridFollow
 
 # Greedy evaluation (over the attempts), then training (over the episodes that ended
@@ -100,7 +101,7 @@ def validate(cfg, updates: int) -> None:
     check_grid_source(cfg.source)
 
 
-def make_plan(cfg, learner_config, updates: int, unit: str) -> common.Plan:
+def make_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
     validate(cfg, updates)
     source = grid_source(
         cfg.source,
@@ -114,7 +115,7 @@ def make_plan(cfg, learner_config, updates: int, unit: str) -> common.Plan:
         ),
     )
     s = cfg.schedule
-    return common.Plan(
+    return Plan(
         groups=source.groups,
         data={"world": source.worlds, "reward": cfg.reward},
         metric_names=METRICS,

@@ -1,5 +1,5 @@
 """What the recognition sweeps share: every held-out drive recognised by each seed's bank
-of networks (`jaxloc.recognition`) and by the nearest-window baseline, summarised over
+of networks (`jaxloc.algorithms.recognition`) and by the nearest-window baseline, summarised over
 seeds, and written as `recognition.npz`, `recognition.json` and `recognition.md`.
 
 Drives come as `[paths, drives, T, d]` with their lengths `[paths, drives]`, reference
@@ -15,7 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import elman, metrics, recognition, results
+from jaxloc.algorithms import metrics, recognition
+from jaxloc.models import elman
+from jaxloc.runtime import results
 
 EXTRA_FILES = ("recognition.npz", "recognition.json", "recognition.md")
 LAG_TARGET = 10  # steps after the paths part: the target for telling overlapping apart

@@ -1,5 +1,5 @@
 """What the sweeps over a finished run's networks share: the Q agent's config section
-and its checks, the agent parameters `jaxloc.rl` reads, a network carried in a batch row,
+and its checks, the agent parameters `jaxloc.algorithms.rl` reads, a network carried in a batch row,
 and the groups of a grid-world run's networks."""
 
 from __future__ import annotations
@@ -9,11 +9,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jaxloc import results, rl
-from jaxloc.config import ConfigError, require
+from jaxloc.algorithms import rl
 from jaxloc.envs import grid_world as gw
-from jaxloc.experiments import common
 from jaxloc.experiments import grid_world as source_sweep
+from jaxloc.runtime import results
+from jaxloc.runtime.config import ConfigError, require
+from jaxloc.runtime.plan import Group
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +76,7 @@ class GridSource:
     """A finished grid-world run's networks as groups of batch rows (one group per
     network shape; rows `config_id`, `seed` and the `net_*` columns), with its worlds."""
 
-    groups: tuple[common.Group, ...]
+    groups: tuple[Group, ...]
     configurations: tuple[dict, ...]
     world: gw.GridWorldParams
     worlds: np.ndarray  # [seeds, size, size, 3]
@@ -107,7 +108,7 @@ def grid_source(source: SourceSection, make_spec: Callable[..., object]) -> Grid
             **{f"net_{k}": v for k, v in net["params"].items()},
         }
         name = f"n{net['horizon']}_h{net['hidden']}"
-        groups.append(common.Group(name=name, static=make_spec(net, gp), rows=rows))
+        groups.append(Group(name=name, static=make_spec(net, gp), rows=rows))
     return GridSource(
         groups=tuple(groups),
         configurations=tuple(source_confs[cid] for cid in chosen),

@@ -23,10 +23,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import autoencoder, control, elman, metrics, results
-from jaxloc.config import ConfigError, require
+from jaxloc.algorithms import control, metrics
 from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import common
+from jaxloc.models import autoencoder, elman
+from jaxloc.runtime import results, runs
+from jaxloc.runtime.config import ConfigError, require
+from jaxloc.runtime.plan import Plan
 
 METRICS = ("train", "overlapping", "different", "train_loss")
 ROUTES = ("training", "overlapping", "different")
@@ -217,7 +220,7 @@ def make_data(cfg: Config):
     return data
 
 
-def make_plan(cfg: Config) -> common.Plan:
+def make_plan(cfg: Config) -> Plan:
     validate(cfg)
     confs = configurations(cfg)
     groups = common.seed_groups(
@@ -232,7 +235,7 @@ def make_plan(cfg: Config) -> common.Plan:
             eval_every=cfg.sweep.eval_every,
         ),
     )
-    return common.Plan(
+    return Plan(
         groups=groups,
         data=make_data(cfg),
         metric_names=METRICS,
@@ -244,7 +247,7 @@ def make_plan(cfg: Config) -> common.Plan:
 
 
 def check_finished_run(folder: Path) -> Config:
-    return common.finished_run_config(folder, "sonar", Config)
+    return runs.finished_run_config(folder, "sonar", Config)
 
 
 def trained_networks(folder: Path, horizon: int, hidden: int) -> tuple[Config, dict]:
@@ -257,7 +260,7 @@ def trained_networks(folder: Path, horizon: int, hidden: int) -> tuple[Config, d
         raise ConfigError(
             f"the sonar run in {folder} has no {horizon}-step {hidden}-hidden networks"
         )
-    state = common.final_states(folder, cfg.sweep)[confs.index(wanted)]
+    state = runs.final_states(folder, cfg.sweep)[confs.index(wanted)]
     return cfg, {k: np.asarray(v) for k, v in state["params"].items()}
 
 
@@ -370,7 +373,7 @@ def online_errors(data, params) -> dict[str, np.ndarray]:
     return out
 
 
-def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
+def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     """Control and per-step errors of every longest-horizon, largest network; writes
     `control.npz` (with the per-step errors) and `control.json` into `out`."""
     n, h = max(cfg.grid.horizons), max(cfg.grid.hidden)

@@ -19,11 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import autoencoder, elman
-from jaxloc.config import require
 from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import common, recognition_common
 from jaxloc.experiments import sonar as sonar_experiment
+from jaxloc.models import autoencoder, elman
+from jaxloc.runtime.config import require
+from jaxloc.runtime.plan import Group, Plan, table
 
 METRICS = ("train", "online_own", "online_others", "train_loss")
 EXTRA_FILES = recognition_common.EXTRA_FILES  # written by `finish`
@@ -176,7 +177,7 @@ def make_data(cfg: Config):
     return data
 
 
-def make_plan(cfg: Config) -> common.Plan:
+def make_plan(cfg: Config) -> Plan:
     validate(cfg)
     confs = configurations(cfg)
     groups = []
@@ -198,8 +199,8 @@ def make_plan(cfg: Config) -> common.Plan:
             root_seed=cfg.sweep.root_seed,
             eval_every=cfg.sweep.eval_every,
         )
-        groups.append(common.Group(name=f"h{h}_{route}", static=spec, rows=common.table(records)))
-    return common.Plan(
+        groups.append(Group(name=f"h{h}_{route}", static=spec, rows=table(records)))
+    return Plan(
         groups=tuple(groups),
         data=make_data(cfg),
         metric_names=METRICS,
@@ -273,7 +274,7 @@ def parting_steps(poses, length, routes: tuple[str, ...], radius: float) -> np.n
     return out
 
 
-def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
+def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     """Recognise every held-out drive with each seed's bank and with the baseline; write
     `recognition.npz`, `recognition.json` and `recognition.md` into `out`."""
     data = plan.data

@@ -17,11 +17,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc import autoencoder, results, rl
-from jaxloc.config import require
+from jaxloc.algorithms import rl
 from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import common, rl_common
 from jaxloc.experiments import sonar as source_sweep
+from jaxloc.models import autoencoder
+from jaxloc.runtime import results
+from jaxloc.runtime.config import require
+from jaxloc.runtime.plan import Group, Plan
 
 METRICS = ("steps", "arrived", "collisions", "ended_by_error")
 configurations = None  # its configurations are those of the source run
@@ -93,7 +96,7 @@ def validate(cfg: Config) -> None:
     source_sweep.check_finished_run(results.source_folder(cfg.source.results))
 
 
-def make_plan(cfg: Config) -> common.Plan:
+def make_plan(cfg: Config) -> Plan:
     validate(cfg)
     source = results.source_folder(cfg.source.results)
     source_cfg = source_sweep.check_finished_run(source)
@@ -122,9 +125,9 @@ def make_plan(cfg: Config) -> common.Plan:
         control=source_cfg.control,
         robot=source_cfg.robot,
     )
-    group = common.Group(name=f"n{n}_h{h}", static=spec, rows=rows)
+    group = Group(name=f"n{n}_h{h}", static=spec, rows=rows)
     s = cfg.schedule
-    return common.Plan(
+    return Plan(
         groups=(group,),
         data=data,
         metric_names=METRICS,
@@ -199,7 +202,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     return {"q": q, "velocity": velocity}, values.mean(axis=0)
 
 
-def finish(cfg: Config, plan: common.Plan, states, out: Path) -> None:
+def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     """Every agent drives greedily (no exploration, no learning) from the sonar run's
     perturbed starts; writes `greedy.npz` and `greedy.json`."""
     group, data = plan.groups[0], plan.data

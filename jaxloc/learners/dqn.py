@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import optax
 from gymnax.environments import environment
 
-from jaxloc.learners import mlp
 from jaxloc.learners.learner import Learner, run
+from jaxloc.models import mlp
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,7 +5,7 @@ environments, computes generalised advantage estimates and takes `update_epochs`
 of minibatch steps on the clipped objective. `jax.vmap(train)` trains one agent per
 `env_params`; `make_learner` gives the update alone, for runs that checkpoint.
 
-The actor and the critic are separate MLPs (`jaxloc.learners.mlp`). An episode cut by
+The actor and the critic are separate MLPs (`jaxloc.models.mlp`). An episode cut by
 the step limit is treated as ended [ours, as PureJaxRL]: gymnax's auto-reset replaces
 the observation it would bootstrap from.
 """
@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import optax
 from gymnax.environments import environment
 
-from jaxloc.learners import mlp
 from jaxloc.learners.learner import Learner, run
+from jaxloc.models import mlp
 
 
 @dataclasses.dataclass(frozen=True)

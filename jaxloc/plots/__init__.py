@@ -27,7 +27,6 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from jaxloc import results
 from jaxloc.plots.alternating import alternating_figure, alternating_figures
 from jaxloc.plots.common import (
     BAND_ALPHA,
@@ -61,6 +60,7 @@ from jaxloc.plots.grid_world_rl import grid_world_rl_figures, rl_figure, source_
 from jaxloc.plots.learners import learner_figures
 from jaxloc.plots.recognition import recognition_figures
 from jaxloc.plots.sonar import sonar_figures, sonar_rl_figures
+from jaxloc.runtime import results
 
 __all__ = [
     "BAND_ALPHA",
@@ -142,7 +142,7 @@ def swept_by(folder: Path) -> str | None:
 
 def main(argv=None) -> int:
     """`python -m jaxloc.plots NAME FOLDER` (see `__main__`): 0, or 2 on a usage error."""
-    from jaxloc.cli import Parser, UsageError
+    from jaxloc.runtime.cli import Parser, UsageError
 
     parser = Parser(
         prog="python -m jaxloc.plots", description="Regenerate the figures of a finished sweep."

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from jaxloc import results
 from jaxloc.plots.common import draw_band, new_figure, save_figures
+from jaxloc.runtime import results
 
 TITLES = {
     "control_completion": "predictive control: completion",

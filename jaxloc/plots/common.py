@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxloc import results
+from jaxloc.runtime import results
 
 BAND_ALPHA = 0.2
 DPI = 120

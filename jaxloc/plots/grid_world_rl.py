@@ -9,7 +9,6 @@ from pathlib import Path
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from jaxloc import results
 from jaxloc.plots.common import (
     configs,
     draw_band,
@@ -20,6 +19,7 @@ from jaxloc.plots.common import (
     seed_runs,
     unique,
 )
+from jaxloc.runtime import results
 
 
 def source_control(folder: Path) -> dict | None:

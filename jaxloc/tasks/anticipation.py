@@ -2,7 +2,7 @@
 
 Shared by the tasks: the network reads `x_t = (r_t, c_t)` and its context `h_{t-1}`, its
 online error on `x_t` is thresholded into a reward, and an error above `end_above` ends
-the episode, as in `jaxloc.rl`'s Q-learning episode.
+the episode, as in `jaxloc.algorithms.rl`'s Q-learning episode.
 """
 
 from __future__ import annotations
@@ -11,7 +11,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxloc import elman, metrics
+from jaxloc.algorithms import metrics
+from jaxloc.models import elman
 
 
 @struct.dataclass

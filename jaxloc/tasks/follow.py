@@ -3,7 +3,7 @@
 
 The environment wraps the grid world and one trained anticipation network (fixed). Its
 observation at step `t` is `(r_t, c_{t-1}, h_{t-1})`, everything known before the action
-is chosen, as in `jaxloc.rl`: the sensed colour, the last command (zero at the start) and
+is chosen, as in `jaxloc.algorithms.rl`: the sensed colour, the last command (zero at the start) and
 the network's context. The action `a_t` makes `x_t = (r_t, onehot(a_t))`; the network's
 online error `e_t` on it, thresholded (`Thresholds`), is the reward, and `e_t >
 end_above` terminates the episode. The step limit truncates it (180 steps). Networks are
@@ -21,8 +21,8 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from jaxloc import elman
 from jaxloc.envs import grid_world as gw
+from jaxloc.models import elman
 from jaxloc.tasks.anticipation import Thresholds, anticipate, thresholded_reward
 
 

@@ -14,7 +14,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxloc import elman, metrics
+from jaxloc.algorithms import metrics
+from jaxloc.models import elman
 
 
 def window_means(values, length, window):

@@ -21,8 +21,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxloc import elman, metrics
+from jaxloc.algorithms import metrics
 from jaxloc.envs import grid_world, sonar
+from jaxloc.models import elman
 
 QParams = dict[str, jax.Array]
 

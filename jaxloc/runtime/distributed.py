@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from jaxloc.cli import Parser, UsageError
+from jaxloc.runtime.cli import Parser, UsageError
 
 # Process 0 writes the results and the figures after the last chunk while the others wait
 # at the runtime's shutdown barrier; a process that dies meanwhile is still noticed by its

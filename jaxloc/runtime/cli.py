@@ -9,7 +9,7 @@ from pathlib import Path
 
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 # The sweep files shipped with jaxloc (package data; `sweeps/` of the repository links here).
-SWEEPS = Path(__file__).resolve().parent / "sweeps"
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 
 
 class UsageError(Exception):

@@ -18,7 +18,7 @@ experiments `d, d + D, d + 2D, ...`, so that a group whose rows come in runs of 
 cost gives every device the same mix. Host-side order (results, checkpoints) is always
 the plan's.
 
-In a run of several processes (`jaxloc.distributed`) the mesh holds every process's
+In a run of several processes (`jaxloc.runtime.distributed`) the mesh holds every process's
 devices: each process places its own shards, from the host copy of the plan that every
 process builds alike, and the chunk's results are gathered from all of them.
 """
@@ -34,9 +34,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from jaxloc import distributed, elman
-from jaxloc.experiments.common import Plan
-from jaxloc.experiments.protocol import Experiment
+from jaxloc.models import elman
+from jaxloc.runtime import distributed
+from jaxloc.runtime.plan import Plan
+from jaxloc.runtime.protocol import Experiment
 
 AXIS = "exp"
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxloc import elman
 from jaxloc.envs import grid_world, sonar
+from jaxloc.models import elman
 
 
 def shift_and_add(pending: jax.Array, newest: jax.Array) -> jax.Array:

@@ -30,7 +30,7 @@ import numpy as np
 
 # The repository, where jaxloc runs from a checkout of it (an editable install); from an
 # installed package, the folder that holds the package, which no commit names.
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 RESULT_FILES = ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json")
 
 

@@ -1,7 +1,7 @@
 """What an experiment module provides: the `Experiment` protocol.
 
 An experiment is a module (`jaxloc.experiments.grid_world`, ...) that the program runner
-(`jaxloc.program`), the CLI (`jaxloc.sweep`) and the ablations (`jaxloc.ablation`) use
+(`jaxloc.runtime.program`), the CLI (`jaxloc.sweep`) and the ablations (`jaxloc.ablation`) use
 through these members only. Modules satisfy a protocol structurally (PEP 544), so a type
 checker checks each module of `EXPERIMENTS` against it, and `isinstance(module,
 Experiment)` checks at run time that every member is there.
@@ -13,13 +13,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-from jaxloc.experiments.common import Plan
+from jaxloc.runtime.plan import Plan
 
 
 @runtime_checkable
 class Experiment(Protocol):
     Config: type
-    """Frozen dataclass of the sweep file's tables (`jaxloc.config.load` reads it)."""
+    """Frozen dataclass of the sweep file's tables (`jaxloc.runtime.config.load` reads it)."""
 
     METRICS: tuple[str, ...]
     """Names of the metrics `block` reports at every evaluation."""
