@@ -24,7 +24,6 @@ from jaxloc.experiments.rl_common import (
     check_grid_source,
     check_q_agent,
     grid_source,
-    network,
 )
 from jaxloc.runtime.config import require
 from jaxloc.runtime.plan import Plan
@@ -139,7 +138,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     key = jax.random.fold_in(common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
     world = data["world"][row["seed"]]
     path = gw.make_paths(spec.world)["original"]
-    net = network(row)
+    net = row["net"]
 
     def one_episode(carry, i):
         q, velocity, best = carry

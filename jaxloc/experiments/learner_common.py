@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
-from jaxloc.experiments.rl_common import check_grid_source, grid_source, network
+from jaxloc.experiments.rl_common import check_grid_source, grid_source
 from jaxloc.learners import evaluate
 from jaxloc.runtime.config import require
 from jaxloc.runtime.plan import Plan
@@ -132,7 +132,7 @@ def task_params(spec: GroupSpec, row, data):
     path = gw.make_paths(spec.world)["original"]
     return GridFollow.params_for(
         data["world"][row["seed"]],
-        network(row),
+        row["net"],
         path,
         thresholds=data["reward"],
         move_prob=spec.world.move_prob,

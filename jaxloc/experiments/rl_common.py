@@ -54,11 +54,6 @@ def agent_params(a: QAgentSection) -> rl.Agent:
     return rl.Agent(**{k: v for k, v in dataclasses.asdict(a).items() if k in fields})
 
 
-def network(row) -> dict:
-    """The anticipation network of a batch row (its `net_*` columns)."""
-    return {k[len("net_") :]: v for k, v in row.items() if k.startswith("net_")}
-
-
 def check_grid_source(source: SourceSection) -> None:
     """The grid-world run exists, has finished and trained networks of `source.horizons`."""
     folder = results.source_folder(source.results)
@@ -74,7 +69,7 @@ def check_grid_source(source: SourceSection) -> None:
 @dataclasses.dataclass(frozen=True)
 class GridSource:
     """A finished grid-world run's networks as groups of batch rows (one group per
-    network shape; rows `config_id`, `seed` and the `net_*` columns), with its worlds."""
+    network shape; rows `config_id`, `seed` and `net`, the network's weights), with its worlds."""
 
     groups: tuple[Group, ...]
     configurations: tuple[dict, ...]
@@ -105,7 +100,7 @@ def grid_source(source: SourceSection, make_spec: Callable[..., object]) -> Grid
         rows = {
             "config_id": np.array([new_id[c] for c in net["config_id"]], np.int32),
             "seed": net["seed"],
-            **{f"net_{k}": v for k, v in net["params"].items()},
+            "net": net["params"],
         }
         name = f"n{net['horizon']}_h{net['hidden']}"
         groups.append(Group(name=name, static=make_spec(net, gp), rows=rows))

@@ -106,7 +106,7 @@ def make_plan(cfg: Config) -> Plan:
     rows = {
         "config_id": np.zeros(seeds, np.int32),
         "seed": np.arange(seeds, dtype=np.int32),
-        **{f"net_{k}": v for k, v in params.items()},
+        "net": params,
     }
     source_data = source_sweep.make_data(source_cfg)
     data = {
@@ -159,12 +159,11 @@ def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, rec
         record_steps=record,
     )
     env, stats = rl.sonar_start(start, record_steps=record)
-    net = rl_common.network(row)
     return rl.q_episode(
         key,
         q,
         velocity,
-        net,
+        row["net"],
         data["agent"],
         task,
         env,
@@ -238,7 +237,7 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
 
     per_agent, arrays = [], {}
     for i in range(group.size):
-        row = {k: jnp.asarray(v[i]) for k, v in group.rows.items()}
+        row = jax.tree.map(lambda v, i=i: jnp.asarray(v[i]), group.rows)
         q = jax.tree.map(lambda a, i=i: jnp.asarray(a[i]), states[0]["q"])
         stats, steps, ended = jax.device_get(drive_all(q, row))
         visited = np.arange(s.max_steps)[None, :] < steps[:, None]

@@ -6,13 +6,15 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import jax
 import numpy as np
 
 
 @dataclasses.dataclass(frozen=True)
 class Group:
     """Experiments that share array shapes. `static` fixes the shapes (hashable);
-    `rows` holds one entry per experiment (int32/float32 columns of equal length).
+    `rows` holds one entry per experiment: named int32/float32 columns of equal length,
+    or pytrees of them (a network's weights under one name).
 
     `cost_column` names a column whose value sets the trip count of a loop in `block`
     (the grid world's training-log count). Experiments batched together with `vmap` run
@@ -21,12 +23,12 @@ class Group:
 
     name: str
     static: Any
-    rows: dict[str, np.ndarray]
+    rows: dict[str, Any]
     cost_column: str | None = None
 
     @property
     def size(self) -> int:
-        return len(next(iter(self.rows.values())))
+        return len(jax.tree.leaves(self.rows)[0])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -192,7 +192,7 @@ class Program:
             np.argsort(order, kind="stable")[:n] for order, n in zip(self.orders, self.sizes)
         ]
         self.rows = tuple(
-            place({k: v[order] for k, v in g.rows.items()}, self.batched)
+            place(jax.tree.map(lambda v, o=order: v[o], g.rows), self.batched)
             for g, order in zip(plan.groups, self.orders)
         )
         self.data = place(plan.data, self.replicated)
