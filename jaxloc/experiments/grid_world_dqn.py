@@ -8,9 +8,8 @@ from __future__ import annotations
 import dataclasses
 
 from jaxloc.experiments import learner_common
-from jaxloc.experiments.learner_common import ScheduleSection, TaskSection
+from jaxloc.experiments.learner_common import DQN, GRID, ScheduleSection, TaskSection
 from jaxloc.experiments.rl_common import SourceSection
-from jaxloc.learners import dqn
 from jaxloc.learners.dqn import DQNConfig
 from jaxloc.tasks.anticipation import Thresholds
 
@@ -18,12 +17,6 @@ METRICS = learner_common.METRICS
 EXTRA_FILES = learner_common.EXTRA_FILES
 finish = None  # writes nothing besides the common result files
 configurations = None  # its configurations are those of the source run
-
-KIND = learner_common.LearnerKind(
-    make=dqn.make_learner,
-    policy=lambda runner: dqn.greedy_policy(runner.q),
-    steps=lambda c: c.num_envs,
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,16 +29,16 @@ class Config:
 
 
 def validate(cfg: Config) -> None:
-    learner_common.validate(cfg, cfg.dqn.num_iterations)
+    learner_common.validate_grid(cfg, cfg.dqn.num_iterations)
 
 
 def make_plan(cfg: Config):
-    return learner_common.make_plan(cfg, cfg.dqn, cfg.dqn.num_iterations, unit="iteration")
+    return learner_common.make_grid_plan(cfg, cfg.dqn, cfg.dqn.num_iterations, unit="iteration")
 
 
 def init(spec, row, data):
-    return learner_common.init(KIND, spec, row, data)
+    return learner_common.init(DQN, GRID, spec, row, data)
 
 
 def block(spec, state, row, data, eval_index):
-    return learner_common.block(KIND, spec, state, row, data, eval_index)
+    return learner_common.block(DQN, GRID, spec, state, row, data, eval_index)

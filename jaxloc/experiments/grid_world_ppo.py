@@ -7,9 +7,8 @@ from __future__ import annotations
 import dataclasses
 
 from jaxloc.experiments import learner_common
-from jaxloc.experiments.learner_common import ScheduleSection, TaskSection
+from jaxloc.experiments.learner_common import GRID, PPO, ScheduleSection, TaskSection
 from jaxloc.experiments.rl_common import SourceSection
-from jaxloc.learners import ppo
 from jaxloc.learners.ppo import PPOConfig
 from jaxloc.tasks.anticipation import Thresholds
 
@@ -17,12 +16,6 @@ METRICS = learner_common.METRICS
 EXTRA_FILES = learner_common.EXTRA_FILES
 finish = None  # writes nothing besides the common result files
 configurations = None  # its configurations are those of the source run
-
-KIND = learner_common.LearnerKind(
-    make=ppo.make_learner,
-    policy=lambda runner: ppo.greedy_policy(runner.params),
-    steps=lambda c: c.num_envs * c.num_steps,
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,16 +28,16 @@ class Config:
 
 
 def validate(cfg: Config) -> None:
-    learner_common.validate(cfg, cfg.ppo.num_updates)
+    learner_common.validate_grid(cfg, cfg.ppo.num_updates)
 
 
 def make_plan(cfg: Config):
-    return learner_common.make_plan(cfg, cfg.ppo, cfg.ppo.num_updates, unit="update")
+    return learner_common.make_grid_plan(cfg, cfg.ppo, cfg.ppo.num_updates, unit="update")
 
 
 def init(spec, row, data):
-    return learner_common.init(KIND, spec, row, data)
+    return learner_common.init(PPO, GRID, spec, row, data)
 
 
 def block(spec, state, row, data, eval_index):
-    return learner_common.block(KIND, spec, state, row, data, eval_index)
+    return learner_common.block(PPO, GRID, spec, state, row, data, eval_index)

@@ -1,14 +1,15 @@
-"""What the sweeps of modern learners on a grid-world run's networks share (beyond the
-thesis): every 10-step network of the run gets one agent, which learns the
-`jaxloc.tasks.follow.GridFollow` task in its own seed's world (reward: the network's
-thresholded online error) and is evaluated greedily, like the Q-learning sweep, by
-`schedule.attempts` attempts from the path's first cell every `schedule.eval_every`
-updates.
+"""What the sweeps of modern learners on a finished run's networks share (beyond the
+thesis): every chosen network of the run gets one agent, which learns to follow the
+route the network was taught (reward: the network's thresholded online error) and is
+evaluated greedily every `schedule.eval_every` updates.
 
-A learner module (`jaxloc.learners.ppo`, `.dqn`) enters as a `LearnerKind`; all agents
-are one compiled program. Keys come from `fold_in(fold_in(root, config_id), seed)`: then
-0 for the learner's start, 1 and the update number for each update, 2 and the evaluation
-number for each evaluation.
+A learner module (`jaxloc.learners.ppo`, `.dqn`) enters as a `LearnerKind` (`PPO`,
+`DQN`), a world as a `World`: its task environment, an agent's task and the greedy
+evaluation. `GRID` is the grid world's (`GridFollow` in the seed's own world,
+`schedule.attempts` attempts from the path's first cell, like the Q-learning sweep); the
+sonar robot's is in `sonar_learner_common`. All agents are one compiled program. Keys
+come from `fold_in(fold_in(root, config_id), seed)`: then 0 for the learner's start, 1
+and the update number for each update, 2 and the evaluation number for each evaluation.
 """
 
 from __future__ import annotations
@@ -23,22 +24,17 @@ import jax.numpy as jnp
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common
 from jaxloc.experiments.rl_common import check_grid_source, grid_source
-from jaxloc.learners import evaluate
+from jaxloc.learners import dqn, evaluate, ppo
 from jaxloc.runtime.config import require
 from jaxloc.runtime.plan import Plan
 from jaxloc.tasks.follow import GridFollow
 
-# Greedy evaluation (over the attempts), then training (over the episodes that ended
-# in the evaluation period), then the environment steps each agent has taken so far.
-METRICS = (
-    "distance",
-    "completion",
-    "steps",
-    "train_return",
-    "train_completion",
-    "train_distance",
-    "env_steps",
-)
+# After a world's greedy evaluation: training (over the episodes that ended in the
+# evaluation period), then the environment steps each agent has taken so far.
+TRAIN_METRICS = ("train_return", "train_completion", "train_distance", "env_steps")
+# The grid world's greedy evaluation: means over the attempts.
+GRID_GREEDY = ("distance", "completion", "steps")
+METRICS = GRID_GREEDY + TRAIN_METRICS
 EXTRA_FILES: tuple[str, ...] = ()
 finish = None  # writes nothing besides the common result files
 configurations = None  # its configurations are those of the source run
@@ -69,6 +65,31 @@ class LearnerKind:
     steps: Callable[[Any], int]
 
 
+PPO = LearnerKind(
+    make=ppo.make_learner,
+    policy=lambda runner: ppo.greedy_policy(runner.params),
+    steps=lambda c: c.num_envs * c.num_steps,
+)
+# A DQN update is one iteration: a step of every environment and one gradient step.
+DQN = LearnerKind(
+    make=dqn.make_learner,
+    policy=lambda runner: dqn.greedy_policy(runner.q),
+    steps=lambda c: c.num_envs,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class World:
+    """A learner sweep's world. `env(task) -> Environment` for a `TaskSection`;
+    `task_params(spec, row, data)`, an agent's task; `evaluate(key, policy, env,
+    env_params, spec, data)`, the greedy evaluation's means, named by `greedy`."""
+
+    env: Callable
+    task_params: Callable
+    evaluate: Callable
+    greedy: tuple[str, ...]
+
+
 @dataclasses.dataclass(frozen=True)
 class GroupSpec:
     hidden: int
@@ -76,14 +97,16 @@ class GroupSpec:
     learner: Any  # the learner's frozen config (PPOConfig, DQNConfig)
     schedule: ScheduleSection
     task: TaskSection
-    world: gw.GridWorldParams
+    world: Any  # what the world's functions need of it (the grid's `GridWorldParams`)
 
 
 def validate(cfg, updates: int) -> None:
-    """`cfg` has `source`, `schedule`, `reward` and `task` sections; `updates` in all."""
+    """`cfg` has `schedule`, `reward` and `task` sections; `updates` in all. The source
+    is the world's to check."""
     s, r = cfg.schedule, cfg.reward
     for name in ("eval_every", "chunk_updates", "attempts", "max_steps"):
-        require(getattr(s, name) > 0, f"schedule.{name} must be > 0, got {getattr(s, name)}")
+        if hasattr(s, name):
+            require(getattr(s, name) > 0, f"schedule.{name} must be > 0, got {getattr(s, name)}")
     require(s.root_seed >= 0, f"schedule.root_seed must be >= 0, got {s.root_seed}")
     require(
         s.chunk_updates % s.eval_every == 0,
@@ -98,11 +121,15 @@ def validate(cfg, updates: int) -> None:
         r.good_below <= r.end_above,
         f"reward.good_below ({r.good_below}) exceeds reward.end_above ({r.end_above})",
     )
+
+
+def validate_grid(cfg, updates: int) -> None:
+    validate(cfg, updates)
     check_grid_source(cfg.source)
 
 
-def make_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
-    validate(cfg, updates)
+def make_grid_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
+    validate_grid(cfg, updates)
     source = grid_source(
         cfg.source,
         lambda net, world: GroupSpec(
@@ -127,7 +154,7 @@ def make_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
     )
 
 
-def task_params(spec: GroupSpec, row, data):
+def grid_task_params(spec: GroupSpec, row, data):
     """The agent's task: its seed's world, its network, the original path."""
     path = gw.make_paths(spec.world)["original"]
     return GridFollow.params_for(
@@ -141,21 +168,42 @@ def task_params(spec: GroupSpec, row, data):
     )
 
 
+def grid_evaluate(key, policy, env, params, spec: GroupSpec, data) -> dict:
+    """`schedule.attempts` greedy attempts from the path's first cell: the means of
+    `GRID_GREEDY`."""
+    s = spec.schedule
+    greedy = evaluate.greedy_attempts(key, policy, env, params, s.attempts, s.max_steps)
+    return {
+        "distance": greedy["distance"].mean(dtype=jnp.float32),
+        "completion": greedy["completed"].mean(dtype=jnp.float32),
+        "steps": greedy["steps"].mean(dtype=jnp.float32),
+    }
+
+
+GRID = World(
+    env=lambda task: GridFollow(task.observe_hidden),
+    task_params=grid_task_params,
+    evaluate=grid_evaluate,
+    greedy=GRID_GREEDY,
+)
+
+
 def _key(spec: GroupSpec, row, stream: int):
     key = common.experiment_key(spec.schedule.root_seed, row["config_id"], row["seed"])
     return jax.random.fold_in(key, stream)
 
 
-def init(kind: LearnerKind, spec: GroupSpec, row, data):
-    learner = kind.make(spec.learner, GridFollow(spec.task.observe_hidden))
-    return learner.init(_key(spec, row, 0), task_params(spec, row, data))
+def init(kind: LearnerKind, world: World, spec: GroupSpec, row, data):
+    learner = kind.make(spec.learner, world.env(spec.task))
+    return learner.init(_key(spec, row, 0), world.task_params(spec, row, data))
 
 
-def block(kind: LearnerKind, spec: GroupSpec, state, row, data, eval_index):
-    """`schedule.eval_every` updates, then a greedy evaluation: `(state, METRICS)`."""
-    s, env = spec.schedule, GridFollow(spec.task.observe_hidden)
+def block(kind: LearnerKind, world: World, spec: GroupSpec, state, row, data, eval_index):
+    """`schedule.eval_every` updates, then a greedy evaluation: `(state, metrics)`, the
+    world's greedy means, then `TRAIN_METRICS`."""
+    s, env = spec.schedule, world.env(spec.task)
     learner = kind.make(spec.learner, env)
-    params = task_params(spec, row, data)
+    params = world.task_params(spec, row, data)
     update_key = _key(spec, row, 1)
 
     def one_update(runner, i):
@@ -166,13 +214,11 @@ def block(kind: LearnerKind, spec: GroupSpec, state, row, data, eval_index):
     trained = jax.tree.map(jnp.sum, trained)
     episodes = jnp.maximum(trained["episodes"], 1.0)
     key = jax.random.fold_in(_key(spec, row, 2), eval_index)
-    greedy = evaluate.greedy_attempts(key, kind.policy(state), env, params, s.attempts, s.max_steps)
+    greedy = world.evaluate(key, kind.policy(state), env, params, spec, data)
     steps = (eval_index + 1) * s.eval_every * kind.steps(spec.learner)
     values = jnp.stack(
         [
-            greedy["distance"].mean(dtype=jnp.float32),
-            greedy["completed"].mean(dtype=jnp.float32),
-            greedy["steps"].mean(dtype=jnp.float32),
+            *(greedy[name] for name in world.greedy),
             trained["return"] / episodes,
             trained["completed"] / episodes,
             trained["distance"] / episodes,
