@@ -1,5 +1,6 @@
-"""Sonar Q-learning on the networks of a tiny sonar run: it runs, reports per epoch, drives
-greedily from the perturbed starts, and refuses a missing source."""
+"""Sonar Q-learning, PPO and DQN on the networks of a tiny sonar run: they run, report
+per evaluation, drive greedily from the perturbed starts, and refuse a missing source or
+bad settings."""
 
 import json
 
@@ -9,6 +10,7 @@ from sweep_helpers import run_tiny
 from test_sonar_sweep import TINY_SONAR
 
 from jaxloc import sweep
+from jaxloc.experiments import sonar_learner_common
 
 
 @pytest.fixture(scope="module")
@@ -60,3 +62,67 @@ def test_missing_sonar_run_names_the_command(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert "python -m jaxloc.sweep sonar" in err and not out.exists()
+
+
+SONAR_LEARNERS = {
+    "sonar_ppo": (
+        "[ppo]\nnum_envs = 2\nnum_steps = 8\nnum_updates = 4\nupdate_epochs = 2\n"
+        "num_minibatches = 2\nhidden = [8]",
+        2 * 8,  # environment steps per update
+    ),
+    "sonar_dqn": (
+        "[dqn]\nnum_envs = 2\nnum_iterations = 4\nbuffer_size = 16\nbatch_size = 4\n"
+        "learning_starts = 4\ntarget_period = 2\nhidden = [8]",
+        2,
+    ),
+}
+
+
+def learner_file(tmp_path, source, learner_table, training_starts=8):
+    path = tmp_path / "learner.toml"
+    path.write_text(f"""
+[source]
+results = "{source}"
+[schedule]
+eval_every = 2
+chunk_updates = 2
+max_steps = 30
+training_starts = {training_starts}
+{learner_table}
+""")
+    return path
+
+
+@pytest.mark.parametrize("name", sorted(SONAR_LEARNERS))
+def test_sonar_learners_run_and_drive_greedily_from_the_starts(name, source_run, tmp_path):
+    table, steps_per_update = SONAR_LEARNERS[name]
+    out = tmp_path / name
+    assert (
+        sweep.main(
+            [name, "--config", str(learner_file(tmp_path, source_run, table)), "--out", str(out)]
+        )
+        == 0
+    )
+    saved = np.load(out / "metrics.npz")
+    names = list(saved["metric_names"])
+    assert names == list(sonar_learner_common.METRICS)
+    values = saved["metrics"]
+    assert values.shape == (2, 2, len(names))  # 2 agents (the tiny run's seeds), 2 evaluations
+    got = {n: values[..., i] for i, n in enumerate(names)}
+    np.testing.assert_array_equal(got["env_steps"][0], [2 * steps_per_update, 4 * steps_per_update])
+    # One greedy drive from each of the 3 perturbed starts: fractions in thirds.
+    for metric in ("first_corner", "completion"):
+        np.testing.assert_allclose(got[metric] * 3, np.round(got[metric] * 3), atol=1e-5)
+    assert ((got["distance"] >= 0) & (got["distance"] <= 3)).all()
+    assert (got["first_corner"] <= (got["distance"] > 0)).all()
+    assert ((got["steps"] >= 1) & (got["steps"] <= 30)).all()
+    assert (out / "figures" / f"{name.removeprefix('sonar_')}.png").is_file()
+
+
+def test_sonar_learners_refuse_bad_settings(source_run, tmp_path, capsys):
+    table, _ = SONAR_LEARNERS["sonar_ppo"]
+    path = learner_file(tmp_path, source_run, table, training_starts=0)
+    out = tmp_path / "run"
+    assert sweep.main(["sonar_ppo", "--config", str(path), "--out", str(out)]) == 2
+    assert "schedule.training_starts must be > 0, got 0" in capsys.readouterr().err
+    assert not out.exists()

@@ -12,6 +12,8 @@ from jaxloc.experiments import (
     grid_world_recognition,
     grid_world_rl,
     sonar,
+    sonar_dqn,
+    sonar_ppo,
     sonar_recognition,
     sonar_rl,
 )
@@ -25,5 +27,7 @@ EXPERIMENTS = {
     "grid_world_recognition": grid_world_recognition,
     "sonar": sonar,
     "sonar_rl": sonar_rl,
+    "sonar_ppo": sonar_ppo,
+    "sonar_dqn": sonar_dqn,
     "sonar_recognition": sonar_recognition,
 }

@@ -9,8 +9,8 @@ global state, no JAX), so this also runs on headless machines.
 One module per sweep, on the helpers of `common` (aggregation over seeds, drawing, saving):
 
 * `grid_world`, `alternating`, `grid_world_rl`, `learners` (`grid_world_ppo`,
-  `grid_world_dqn`), `recognition` (`grid_world_recognition`, `sonar_recognition`): the
-  figures of those sweeps;
+  `grid_world_dqn`, `sonar_ppo`, `sonar_dqn`), `recognition` (`grid_world_recognition`,
+  `sonar_recognition`): the figures of those sweeps;
 * `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`;
 * `localization`: `python -m jaxloc.localization`; `ablation`: `python -m jaxloc.ablation`.
 
@@ -109,6 +109,8 @@ PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
     "sonar_recognition": recognition_figures,
     "sonar": sonar_figures,
     "sonar_rl": sonar_rl_figures,
+    "sonar_ppo": learner_figures("sonar_ppo"),
+    "sonar_dqn": learner_figures("sonar_dqn"),
 }
 
 

@@ -1,10 +1,13 @@
-"""Figures of the grid-world learner sweeps (`grid_world_ppo`, `grid_world_dqn`): greedy
-distance and completion against the environment steps each agent has trained on, with
-the predictive control of the source run's networks; and `comparison_figure`, the
+"""Figures of the learner sweeps: for the grid world (`grid_world_ppo`, `grid_world_dqn`),
+greedy distance and completion against the environment steps each agent has trained on,
+with the predictive control of the source run's networks; for the sonar robot
+(`sonar_ppo`, `sonar_dqn`), the first corner made from the perturbed starts, with replay
+and predictive control from the same starts; and `comparison_figure`, the
 learners side by side (`python -m jaxloc.learner_comparison`)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +26,9 @@ from jaxloc.plots.common import (
     unique,
 )
 from jaxloc.plots.grid_world_rl import source_control
+from jaxloc.runtime import results
 
-TITLES = {"grid_world_ppo": "PPO", "grid_world_dqn": "DQN"}
+TITLES = {"grid_world_ppo": "PPO", "grid_world_dqn": "DQN", "sonar_ppo": "PPO", "sonar_dqn": "DQN"}
 
 
 def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
@@ -78,12 +82,70 @@ def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
     return fig
 
 
+def sonar_source_control(folder: Path) -> dict | None:
+    """The fraction of the sonar run's perturbed starts from which replay and predictive
+    control made the first corner (mean over its networks); None when that run's
+    `control.json` is not at hand."""
+    try:
+        cfg = json.loads((folder / "config.json").read_text())
+        source = results.source_folder(cfg["source"]["results"])
+        control = json.loads((source / "control.json").read_text())
+        starts, per_seed = control["starts"], control["per_seed"]
+    except (OSError, KeyError, ValueError):
+        return None
+    return {
+        method: 1 - np.mean([s[f"{method}_first_corner_missed"] for s in per_seed]) / starts
+        for method in ("replay", "predictive")
+    }
+
+
+SONAR_REFERENCES = {"replay": "tab:gray", "predictive": "tab:purple"}
+
+
+def sonar_learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
+    """The first corner made from the sonar run's perturbed starts (%, top) and the
+    route's marks passed (bottom) against environment steps: one thin line per agent,
+    their mean bold; dashed: replay and predictive control from the same starts."""
+    control = sonar_source_control(folder)
+    fig = new_figure(6.0, 6.4)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    steps = seed_runs(arrays, 0, "env_steps").mean(axis=0)
+    for ax, metric, scale in ((top, "first_corner", 100), (bottom, "distance", 1)):
+        runs = scale * seed_runs(arrays, 0, metric)
+        for run in runs:
+            ax.plot(steps, run, color="tab:orange", linewidth=0.6, alpha=0.4)
+        ax.plot(steps, runs.mean(axis=0), color="tab:orange", linewidth=2)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=8)
+    if control is not None:
+        for method, colour in SONAR_REFERENCES.items():
+            top.axhline(100 * control[method], color=colour, linestyle="--", linewidth=1)
+    top.set_ylabel("greedy drives past the first corner (%)", fontsize=9)
+    bottom.set_ylabel("route marks passed", fontsize=9)
+    bottom.set_xlabel("environment steps per agent", fontsize=9)
+    top.set_ylim(-3, 103)
+    bottom.set_ylim(bottom=0)
+    handles = [
+        Line2D([], [], color="tab:orange", linewidth=2, label=f"{title}, mean of the agents")
+    ]
+    if control is not None:
+        handles += [
+            Line2D([], [], color=c, linestyle="--", linewidth=1, label=f"{m} (sonar run)")
+            for m, c in SONAR_REFERENCES.items()
+        ]
+    legend_below(fig, handles)
+    fig.suptitle(f"Sonar robot: {title} from prediction error ({seed_note(arrays)})", fontsize=11)
+    return fig
+
+
 def learner_figures(name: str):
     """The `PLOTTERS` entry of learner sweep `name`."""
 
+    draw = sonar_learner_figure if name.startswith("sonar_") else learner_figure
+
     def figures(arrays: dict, folder: Path) -> dict[str, Figure]:
-        file = f"{name.removeprefix('grid_world_')}.png"
-        return {file: learner_figure(arrays, folder, TITLES[name])}
+        file = f"{name.rpartition('_')[2]}.png"
+        return {file: draw(arrays, folder, TITLES[name])}
 
     return figures
 
