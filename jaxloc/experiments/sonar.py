@@ -264,6 +264,21 @@ def trained_networks(folder: Path, horizon: int, hidden: int) -> tuple[Config, d
     return cfg, {k: np.asarray(v) for k, v in state["params"].items()}
 
 
+def largest_networks(folder: Path) -> tuple[Config, dict, dict]:
+    """The agents' networks of a finished sonar run: `(config, configuration, rows)`, its
+    longest-horizon, largest networks as batch rows (`config_id` 0, `seed`, `net`)."""
+    cfg = check_finished_run(folder)
+    n, h = max(cfg.grid.horizons), max(cfg.grid.hidden)
+    _, params = trained_networks(folder, n, h)
+    seeds = params["w_in"].shape[0]
+    rows = {
+        "config_id": np.zeros(seeds, np.int32),
+        "seed": np.arange(seeds, dtype=np.int32),
+        "net": params,
+    }
+    return cfg, {"horizon": n, "hidden": h}, rows
+
+
 def init(spec: GroupSpec, row, data):
     return common.init_network(spec.root_seed, row, spec.n_in, spec.hidden, spec.horizon)
 

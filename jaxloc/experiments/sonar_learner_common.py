@@ -12,7 +12,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxloc.envs import hospital
 from jaxloc.experiments import common, learner_common
@@ -53,16 +52,10 @@ def validate(cfg, updates: int) -> None:
 
 def make_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
     validate(cfg, updates)
-    source = results.source_folder(cfg.source.results)
-    source_cfg = source_sweep.check_finished_run(source)
-    n, h = max(source_cfg.grid.horizons), max(source_cfg.grid.hidden)
-    _, params = source_sweep.trained_networks(source, n, h)
-    seeds = params["w_in"].shape[0]
-    rows = {
-        "config_id": np.zeros(seeds, np.int32),
-        "seed": np.arange(seeds, dtype=np.int32),
-        "net": params,
-    }
+    source_cfg, network, rows = source_sweep.largest_networks(
+        results.source_folder(cfg.source.results)
+    )
+    n, h = network["horizon"], network["hidden"]
     s = cfg.schedule
     # Drawn from their own stream of the source run's data key [ours].
     key = jax.random.fold_in(common.data_key(source_cfg.sweep.root_seed, 0), 300)
@@ -94,7 +87,7 @@ def make_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
         passes=updates,
         eval_every=s.eval_every,
         chunk_passes=s.chunk_updates,
-        configurations=({"horizon": n, "hidden": h},),
+        configurations=(network,),
         unit=unit,
     )
 

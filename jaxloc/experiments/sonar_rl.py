@@ -98,16 +98,10 @@ def validate(cfg: Config) -> None:
 
 def make_plan(cfg: Config) -> Plan:
     validate(cfg)
-    source = results.source_folder(cfg.source.results)
-    source_cfg = source_sweep.check_finished_run(source)
-    n, h = max(source_cfg.grid.horizons), max(source_cfg.grid.hidden)
-    _, params = source_sweep.trained_networks(source, n, h)
-    seeds = params["w_in"].shape[0]
-    rows = {
-        "config_id": np.zeros(seeds, np.int32),
-        "seed": np.arange(seeds, dtype=np.int32),
-        "net": params,
-    }
+    source_cfg, network, rows = source_sweep.largest_networks(
+        results.source_folder(cfg.source.results)
+    )
+    n, h = network["horizon"], network["hidden"]
     source_data = source_sweep.make_data(source_cfg)
     data = {
         "autoencoder": source_data["autoencoder"],
@@ -134,7 +128,7 @@ def make_plan(cfg: Config) -> Plan:
         passes=s.episodes,
         eval_every=s.epoch,
         chunk_passes=s.chunk_episodes,
-        configurations=({"horizon": n, "hidden": h},),
+        configurations=(network,),
         unit="episode",
     )
 
