@@ -1,8 +1,9 @@
-"""One step of a fixed anticipation network and the reward it gives (protocol §1, §3).
+"""What the tasks share (protocol §1, §3): one step of a fixed anticipation network and
+the reward it gives, and `FollowTask`, the environment around them.
 
-Shared by the tasks: the network reads `x_t = (r_t, c_t)` and its context `h_{t-1}`, its
-online error on `x_t` is thresholded into a reward, and an error above `end_above` ends
-the episode, as in `jaxloc.algorithms.rl`'s Q-learning episode.
+The network reads `x_t = (r_t, c_t)` and its context `h_{t-1}`, its online error on
+`x_t` is thresholded into a reward, and an error above `end_above` ends the episode, as
+in `jaxloc.algorithms.rl`'s Q-learning episode.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
+from gymnax.environments import environment, spaces
 
 from jaxloc.algorithms import metrics
 from jaxloc.models import elman
@@ -43,3 +45,45 @@ def anticipate(net: elman.Params, x_t, h_prev, prev_preds, time):
     hidden, preds = elman.forward(net, x_t, h_prev)
     error = jnp.where(time == 0, 0.0, metrics.online_step_error(prev_preds, preds, x_t))
     return hidden, preds, error
+
+
+class FollowTask(environment.Environment):
+    """A world's "follow the route you were taught" task: the observation is `(r_t,
+    c_{t-1}, h_{t-1})`, everything known before the command is chosen (`observe_hidden
+    = False` leaves `h_{t-1}` out: does an agent use the network's localisation?), and an
+    error above `thresholds.end_above` terminates the episode. A subclass's state has
+    `sensed`, `motor`, `hidden` and `error`, its params `net` and `thresholds`, and it
+    sets `n_actions`."""
+
+    n_actions: int
+
+    def __init__(self, observe_hidden: bool = True):
+        super().__init__()
+        self.observe_hidden = observe_hidden
+
+    def _obs(self, sensed, motor, hidden):
+        parts = [sensed, motor, hidden] if self.observe_hidden else [sensed, motor]
+        return jnp.concatenate(parts)
+
+    def observe(self, key, state, action, params):
+        """`(r_t, c_{t-1}, h_{t-1})` of `state` (the sensing is in the state already)."""
+        del key, action, params
+        return self._obs(state.sensed, state.motor, state.hidden)
+
+    def is_terminated(self, state, params) -> jax.Array:
+        """Whether the last step's error ended the episode."""
+        return state.error > params.thresholds.end_above
+
+    @property
+    def num_actions(self) -> int:
+        return self.n_actions
+
+    def action_space(self, params=None) -> spaces.Discrete:
+        del params
+        return spaces.Discrete(self.n_actions)
+
+    def observation_space(self, params) -> spaces.Box:
+        """`r_t`, `c_{t-1}` and (unless left out) `h_{t-1}`, all in [0, 1]."""
+        n_in, n_hidden, _ = elman.shapes(params.net)
+        size = n_in + (n_hidden if self.observe_hidden else 0)
+        return spaces.Box(0.0, 1.0, (size,), jnp.float32)

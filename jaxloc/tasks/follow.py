@@ -19,11 +19,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
-from gymnax.environments import environment, spaces
+from gymnax.environments import environment
 
 from jaxloc.envs import grid_world as gw
 from jaxloc.models import elman
-from jaxloc.tasks.anticipation import Thresholds, anticipate, thresholded_reward
+from jaxloc.tasks.anticipation import FollowTask, Thresholds, anticipate, thresholded_reward
 
 
 @struct.dataclass
@@ -32,7 +32,7 @@ class FollowState(environment.EnvState):
 
     pos: jax.Array  # [2] int32 (row, col)
     sensed: jax.Array  # [3] r_t, sensed on arrival at `pos`
-    command: jax.Array  # [4] c_{t-1}, zero at the start
+    motor: jax.Array  # [4] c_{t-1}, zero at the start
     hidden: jax.Array  # [H] h_{t-1}, zero at the start
     preds: jax.Array  # [horizon, 7] P[t-1]
     error: jax.Array  # e_{t-1}, the last step's online error
@@ -58,7 +58,7 @@ class FollowParams(environment.EnvParams):
     max_steps_in_episode: int = 180
 
 
-class GridFollow(environment.Environment[FollowState, FollowParams]):
+class GridFollow(FollowTask):
     """The grid world with an anticipation network's online error as reward.
 
     - Observation: `Box(0, 1, (7 + H,))`: `r_t [3]`, `c_{t-1} [4]`, `h_{t-1} [H]`.
@@ -71,9 +71,7 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
     ablation: does an agent use the network's localisation?).
     """
 
-    def __init__(self, observe_hidden: bool = True):
-        super().__init__()
-        self.observe_hidden = observe_hidden
+    n_actions = gw.N_ACTIONS
 
     @staticmethod
     def params_for(world, net: elman.Params, path, start=None, **fields) -> FollowParams:
@@ -102,10 +100,6 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
             size=params.world.shape[0], move_prob=params.move_prob, sensor_noise=params.sensor_noise
         )
 
-    def _obs(self, sensed, command, hidden):
-        parts = [sensed, command, hidden] if self.observe_hidden else [sensed, command]
-        return jnp.concatenate(parts)
-
     def reset_env(self, key: jax.Array, params: FollowParams):
         """Robot on `params.start`, zero command and context: `(obs, state)`."""
         _, n_hidden, horizon = elman.shapes(params.net)
@@ -114,7 +108,7 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
         state = FollowState(
             pos=start,
             sensed=sensed,
-            command=jnp.zeros((gw.N_ACTIONS,), jnp.float32),
+            motor=jnp.zeros((gw.N_ACTIONS,), jnp.float32),
             hidden=jnp.zeros((n_hidden,), jnp.float32),
             preds=jnp.zeros((horizon, gw.N_IN), jnp.float32),
             error=jnp.float32(0.0),
@@ -123,7 +117,7 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
             moved=jnp.int32(0),
             time=jnp.int32(0),
         )
-        return self._obs(state.sensed, state.command, state.hidden), state
+        return self._obs(state.sensed, state.motor, state.hidden), state
 
     def step_env(self, key: jax.Array, state: FollowState, action, params: FollowParams):
         """The network judges `x_t = (r_t, a_t)`, then the robot moves and senses."""
@@ -149,7 +143,7 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
         state = FollowState(
             pos=pos,
             sensed=sensed,
-            command=command,
+            motor=command,
             hidden=hidden,
             preds=preds,
             error=error,
@@ -169,30 +163,6 @@ class GridFollow(environment.Environment[FollowState, FollowParams]):
         obs, state = self._apply_transition_gradient_policy(obs, state)
         return obs, state, reward, ends, info
 
-    def observe(self, key, state: FollowState, action, params: FollowParams):
-        """`(r_t, c_{t-1}, h_{t-1})` of `state` (the sensing is in the state already)."""
-        del key, action, params
-        return self._obs(state.sensed, state.command, state.hidden)
-
-    def is_terminated(self, state: FollowState, params: FollowParams) -> jax.Array:
-        """Whether the last step's error ended the episode."""
-        return state.error > params.thresholds.end_above
-
     @property
     def name(self) -> str:
         return "GridFollow-jaxloc"
-
-    @property
-    def num_actions(self) -> int:
-        return gw.N_ACTIONS
-
-    def action_space(self, params: FollowParams | None = None) -> spaces.Discrete:
-        """UP, DOWN, LEFT, RIGHT."""
-        del params
-        return spaces.Discrete(gw.N_ACTIONS)
-
-    def observation_space(self, params: FollowParams) -> spaces.Box:
-        """`r_t`, `c_{t-1}` and (unless left out) `h_{t-1}`, all in [0, 1]."""
-        _, n_hidden, _ = elman.shapes(params.net)
-        size = gw.N_IN + (n_hidden if self.observe_hidden else 0)
-        return spaces.Box(0.0, 1.0, (size,), jnp.float32)

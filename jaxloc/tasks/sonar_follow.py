@@ -25,11 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from gymnax.environments import environment, spaces
+from gymnax.environments import environment
 
 from jaxloc.envs import sonar
 from jaxloc.models import autoencoder, elman
-from jaxloc.tasks.anticipation import Thresholds, anticipate, thresholded_reward
+from jaxloc.tasks.anticipation import FollowTask, Thresholds, anticipate, thresholded_reward
 
 # Protocol §4's reward: 1 below 0.03, 0.1 up to 0.1875, and 0 and the end above it.
 SONAR_THRESHOLDS = Thresholds(good_below=0.03, end_above=0.1875, middle=0.1, end_reward=0.0)
@@ -77,7 +77,7 @@ class SonarFollowParams(environment.EnvParams):
     max_steps_in_episode: int = 700
 
 
-class SonarFollow(environment.Environment[SonarFollowState, SonarFollowParams]):
+class SonarFollow(FollowTask):
     """The sonar robot with an anticipation network's online error as reward.
 
     - Observation: `Box(0, 1, (n_code + 8 + H,))`: `r_t`, `c_{t-1}`, `h_{t-1}`.
@@ -92,9 +92,7 @@ class SonarFollow(environment.Environment[SonarFollowState, SonarFollowParams]):
     `h_{t-1}` out of the observation.
     """
 
-    def __init__(self, observe_hidden: bool = True):
-        super().__init__()
-        self.observe_hidden = observe_hidden
+    n_actions = sonar.N_COMMANDS
 
     @staticmethod
     def params_for(walls, starts, coder, net, marks, **fields) -> SonarFollowParams:
@@ -127,10 +125,6 @@ class SonarFollow(environment.Environment[SonarFollowState, SonarFollowParams]):
     @property
     def default_params(self) -> SonarFollowParams:
         raise ValueError("SonarFollow has no default network: build params with params_for")
-
-    def _obs(self, sensed, motor, hidden):
-        parts = [sensed, motor, hidden] if self.observe_hidden else [sensed, motor]
-        return jnp.concatenate(parts)
 
     def _sense(self, key, pose, params: SonarFollowParams):
         readings = sonar.sense(key, pose, params.walls, params.robot)
@@ -198,30 +192,6 @@ class SonarFollow(environment.Environment[SonarFollowState, SonarFollowParams]):
         obs, state = self._apply_transition_gradient_policy(obs, state)
         return obs, state, reward, ends, info
 
-    def observe(self, key, state: SonarFollowState, action, params: SonarFollowParams):
-        """`(r_t, c_{t-1}, h_{t-1})` of `state` (the sensing is in the state already)."""
-        del key, action, params
-        return self._obs(state.sensed, state.motor, state.hidden)
-
-    def is_terminated(self, state: SonarFollowState, params: SonarFollowParams) -> jax.Array:
-        """Whether the last step's error ended the episode."""
-        return state.error > params.thresholds.end_above
-
     @property
     def name(self) -> str:
         return "SonarFollow-jaxloc"
-
-    @property
-    def num_actions(self) -> int:
-        return sonar.N_COMMANDS
-
-    def action_space(self, params: SonarFollowParams | None = None) -> spaces.Discrete:
-        """The six commands, STOP to FORWARD_RIGHT."""
-        del params
-        return spaces.Discrete(sonar.N_COMMANDS)
-
-    def observation_space(self, params: SonarFollowParams) -> spaces.Box:
-        """`r_t`, `c_{t-1}` and (unless left out) `h_{t-1}`, all in [0, 1]."""
-        n_in, n_hidden, _ = elman.shapes(params.net)
-        size = n_in + (n_hidden if self.observe_hidden else 0)
-        return spaces.Box(0.0, 1.0, (size,), jnp.float32)
