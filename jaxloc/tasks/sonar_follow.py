@@ -70,9 +70,7 @@ class SonarFollowParams(environment.EnvParams):
     net: elman.Params
     marks: jax.Array  # [M, 2]
     mark_radius: float = 1.0
-    thresholds: Thresholds = Thresholds(
-        good_below=0.03, end_above=0.1875, middle=0.1, end_reward=0.0
-    )
+    thresholds: Thresholds = SONAR_THRESHOLDS
     robot: sonar.SonarParams = struct.field(default_factory=sonar.SonarParams)
     max_steps_in_episode: int = 700
 
