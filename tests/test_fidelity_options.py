@@ -222,3 +222,40 @@ def test_equalized_worlds_cover_the_range_evenly_in_the_same_order():
         np.testing.assert_array_equal(np.argsort(equalized[:, c]), np.argsort(stretched[:, c]))
     with pytest.raises(ValueError, match="contrast"):
         gw.make_world(key, gw.GridWorldParams(contrast="gamma"))
+
+
+def turns(cells: np.ndarray) -> list[tuple[int, int]]:
+    """The changes of command along a path, as (from, to) action pairs."""
+    steps = np.diff(cells, axis=0)
+    actions = [int(np.flatnonzero((gw.MOVES == s).all(1))[0]) for s in steps]
+    return [(a, b) for a, b in zip(actions, actions[1:], strict=False) if a != b]
+
+
+def test_the_varied_path_makes_seven_different_turns_where_the_spiral_repeats_them():
+    spiral = gw.make_paths(BEFORE)
+    varied = gw.make_paths(gw.GridWorldParams(original_path="varied_turns"))
+    for name in ("overlapping", "different", "cross", "long_down", "comb"):
+        np.testing.assert_array_equal(varied[name], spiral[name])  # only the original changes
+    np.testing.assert_array_equal(spiral["original"], gw.path_from_runs(gw.PATH_RUNS["original"]))
+    for paths, distinct in ((spiral, 4), (varied, 7)):
+        cells = paths["original"]
+        assert len(cells) == 150 and len(turns(cells)) == 7
+        assert len(set(turns(cells))) == distinct
+        assert cells.min() >= 1 and cells.max() <= 30  # inside the border
+        # Legs two cells apart: cells more than 3 steps apart along it are not neighbours.
+        gap = np.abs(cells[:, None] - cells[None]).max(-1)
+        apart = np.abs(np.arange(150)[:, None] - np.arange(150)[None]) > 3
+        assert gap[apart].min() == 2
+        np.testing.assert_array_equal(cells[:42], paths["overlapping"][:42])
+        assert not {tuple(c) for c in cells} & {tuple(c) for c in paths["different"][1:]}
+    with pytest.raises(ValueError, match="original_path"):
+        gw.make_paths(gw.GridWorldParams(original_path="zigzag"))
+
+
+def test_a_sweep_file_names_the_original_path():
+    cfg = config.from_dict(grid_sweep.Config, {"world": {"original_path": "varied_turns"}})
+    grid_sweep.validate(cfg)
+    assert grid_sweep.world_params(cfg.world).original_path == "varied_turns"
+    bad = config.from_dict(grid_sweep.Config, {"world": {"original_path": "zigzag"}})
+    with pytest.raises(ConfigError, match="world.original_path must be one of spiral"):
+        grid_sweep.validate(bad)

@@ -29,12 +29,16 @@ MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int32)
 UP, DOWN, LEFT, RIGHT = range(4)
 
 START = (1, 1)
-# Paths as runs of (action, cells moved) from START. [ours]: the thesis shows its paths
-# only as pictures. "original": 150 cells, seven turns (eight straight runs), an inward
-# spiral. "overlapping" follows its first 42 cells, then leaves. "different" shares only
-# the start cell and, from its second step on, keeps at least two cells away.
-PATH_RUNS: dict[str, tuple[tuple[int, int], ...]] = {
-    "original": (
+# The original path's two shapes, as runs of (action, cells moved) from START; both have
+# 150 cells and seven turns (eight straight runs). [ours]: the thesis shows its paths only
+# as pictures. "spiral" (the default) turns right seven times, so each change of command
+# comes twice (RIGHT to DOWN, DOWN to LEFT, ...). "varied_turns" makes seven different
+# changes of command, four right turns and then three left ones; it is the first such path
+# a random search found that stays inside the grid's border, keeps its legs two cells
+# apart like the spiral and shares no cell with "different". Both start with the 42 cells that
+# "overlapping" follows.
+ORIGINAL_PATHS: dict[str, tuple[tuple[int, int], ...]] = {
+    "spiral": (
         (RIGHT, 29),
         (DOWN, 29),
         (LEFT, 25),
@@ -44,6 +48,22 @@ PATH_RUNS: dict[str, tuple[tuple[int, int], ...]] = {
         (LEFT, 10),
         (UP, 3),
     ),
+    "varied_turns": (
+        (RIGHT, 29),
+        (DOWN, 24),
+        (LEFT, 22),
+        (UP, 3),
+        (RIGHT, 19),
+        (UP, 11),
+        (LEFT, 22),
+        (DOWN, 19),
+    ),
+}
+# The six paths with the spiral as "original". "overlapping" follows the original's
+# first 42 cells, then leaves. "different" shares only the start cell and, from its second
+# step on, keeps at least two cells away (from the spiral).
+PATH_RUNS: dict[str, tuple[tuple[int, int], ...]] = {
+    "original": ORIGINAL_PATHS["spiral"],
     "overlapping": ((RIGHT, 29), (DOWN, 12), (LEFT, 4), (DOWN, 15), (LEFT, 18)),
     "different": ((DOWN, 28), (RIGHT, 2), (UP, 21), (RIGHT, 18), (UP, 4), (LEFT, 14)),
     "cross": ((RIGHT, 15), (DOWN, 20), (RIGHT, 5)),
@@ -70,6 +90,8 @@ class GridWorldParams:
     # (protocol §3): "stretch" [ours] maps each channel's range onto [0, 1]; "equalize"
     # maps each channel's values to their ranks, so that [0, 1] is evenly covered.
     contrast: str = struct.field(pytree_node=False, default="stretch")
+    # The original path's shape, a key of ORIGINAL_PATHS: "spiral" [ours].
+    original_path: str = struct.field(pytree_node=False, default="spiral")
 
 
 COMMAND_CHOICES = ("before_sensing", "after_sensing")
@@ -128,8 +150,14 @@ def path_from_runs(runs, start=START) -> np.ndarray:
 
 
 def make_paths(params: GridWorldParams) -> dict[str, np.ndarray]:
-    """The six paths as `[N, 2]` int32 cell arrays; checks they fit the grid."""
-    paths = {name: path_from_runs(runs) for name, runs in PATH_RUNS.items()}
+    """The six paths as `[N, 2]` int32 cell arrays, the original of the shape that
+    `params.original_path` names; checks they fit the grid."""
+    if params.original_path not in ORIGINAL_PATHS:
+        raise ValueError(
+            f"original_path must be one of {tuple(ORIGINAL_PATHS)}, got {params.original_path!r}"
+        )
+    runs_of = {**PATH_RUNS, "original": ORIGINAL_PATHS[params.original_path]}
+    paths = {name: path_from_runs(runs) for name, runs in runs_of.items()}
     for name, cells in paths.items():
         if cells.min() < 0 or cells.max() >= params.size:
             raise ValueError(f"path {name!r} leaves a {params.size}x{params.size} grid")

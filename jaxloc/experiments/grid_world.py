@@ -56,6 +56,7 @@ class WorldSection:
     sensor_noise: float = 0.05
     command_chosen: str = "before_sensing"  # [ours]; or "after_sensing" (protocol §3)
     contrast: str = "stretch"  # [ours]; or "equalize" (protocol §3)
+    original_path: str = "spiral"  # [ours]; or "varied_turns" (grid_world.ORIGINAL_PATHS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +101,7 @@ def world_params(w: WorldSection) -> grid_world.GridWorldParams:
         sensor_noise=w.sensor_noise,
         command_chosen=w.command_chosen,
         contrast=w.contrast,
+        original_path=w.original_path,
     )
 
 
@@ -152,6 +154,11 @@ def check_world(w: WorldSection) -> dict[str, np.ndarray]:
     require(
         w.contrast in grid_world.CONTRASTS,
         f"world.contrast must be one of {', '.join(grid_world.CONTRASTS)}, got {w.contrast!r}",
+    )
+    require(
+        w.original_path in grid_world.ORIGINAL_PATHS,
+        f"world.original_path must be one of {', '.join(grid_world.ORIGINAL_PATHS)}, "
+        f"got {w.original_path!r}",
     )
     try:
         return grid_world.make_paths(world_params(w))
