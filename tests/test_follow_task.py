@@ -72,6 +72,26 @@ def test_errors_are_the_online_errors_of_the_teachers_log():
     np.testing.assert_array_equal(info["distance"], np.arange(1, n + 1))  # one cell a step
 
 
+def test_the_offline_reward_error_is_the_offline_error_of_the_teachers_log():
+    """`reward_error="offline"`: stepping the teacher's commands gives, step by step,
+    `metrics.offline_prediction_error` of the teacher's log, and the reward thresholds it."""
+    net = elman.init_params(jax.random.key(1), gw.N_IN, 6, 3)
+    x, length = gw.teacher_log(jax.random.key(2), WORLD, PATH, GP)
+    n = 40
+    actions = jnp.argmax(x[:n, gw.N_SENSORS :], axis=-1)
+    th = Thresholds(good_below=0.3, end_above=1e9)
+    params = ENV.params_for(WORLD, net, PATH, move_prob=1.0, sensor_noise=0.0, thresholds=th)
+    _, reward, _, _, info = rollout(GridFollow(reward_error="offline"), params, actions)
+    preds, _ = elman.predict_log(net, x, length)
+    want = metrics.offline_prediction_error(preds, x, length)[:n]
+    np.testing.assert_allclose(info["error"], want, rtol=1e-5, atol=1e-6)
+    online = metrics.online_prediction_error(preds, x, length)[:n]
+    assert want[0] == 0 and not np.allclose(want, online)  # not the default's error
+    np.testing.assert_allclose(reward, thresholded_reward(want, th)[0])
+    with pytest.raises(ValueError, match="reward_error"):
+        GridFollow(reward_error="delayed")
+
+
 def test_always_right_runs_the_first_straight():
     """rl.py's known episode: certain moves, always RIGHT: the robot runs the original
     path's first straight (29 cells), one cell past it, and stops at the grid's edge."""

@@ -119,6 +119,12 @@ def test_learner_sweep_runs_and_does_not_depend_on_the_strategy(name, tiny_grid_
             3,
             "schedule.chunk_updates (3) must be a multiple of schedule.eval_every (2)",
         ),
+        (
+            "grid_world_dqn",
+            '[task]\nreward_error = "delayed"',
+            4,
+            "task.reward_error must be one of online, offline, got 'delayed'",
+        ),
     ],
 )
 def test_bad_settings_are_one_line_and_write_nothing(
@@ -130,3 +136,13 @@ def test_bad_settings_are_one_line_and_write_nothing(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
     assert not out.exists()
+
+
+def test_the_task_section_builds_the_environment():
+    from jaxloc.experiments.learner_common import GRID, TaskSection
+    from jaxloc.experiments.sonar_learner_common import SONAR
+
+    for world in (GRID, SONAR):
+        env = world.env(TaskSection(observe_hidden=False, reward_error="offline"))
+        assert not env.observe_hidden and env.reward_error == "offline"
+        assert world.env(TaskSection()).reward_error == "online"

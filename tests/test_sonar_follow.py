@@ -92,6 +92,22 @@ def test_the_teachers_commands_give_its_drive_and_its_online_errors(teacher):
     assert not term.any() and not trunc.any() and not info["collided"].any()
 
 
+def test_the_offline_reward_error_is_the_offline_error_of_the_teachers_drive(teacher):
+    """`reward_error="offline"` over the teacher's drive gives
+    `metrics.offline_prediction_error` of its coded log (an 80-step network, as the
+    sweep's)."""
+    readings, motor, _, length = teacher
+    x = jnp.concatenate([jax.vmap(lambda r: autoencoder.encode(CODER, r))(readings), motor], 1)
+    x = jnp.where(jnp.arange(x.shape[0])[:, None] < length, x, 0.0)
+    actions = jnp.argmax(motor[:length, 2:], axis=-1)
+    net = elman.init_params(jax.random.key(3), N_CODE + sonar.N_MOTOR, 6, 80)
+    env_params = params(net, thresholds=Thresholds(end_above=1e9))
+    info = rollout(SonarFollow(reward_error="offline"), env_params, actions)[4]
+    preds, _ = elman.predict_log(net, x, length)
+    want = metrics.offline_prediction_error(preds, x, length)[:length]
+    np.testing.assert_allclose(info["error"], want, rtol=1e-4, atol=1e-6)
+
+
 def test_errors_above_the_end_threshold_terminate_and_reset():
     """The zero network predicts 0.5 everywhere: its error from the second step on is far
     above protocol §4's end threshold, so each episode ends at its second step."""

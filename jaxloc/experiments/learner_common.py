@@ -27,6 +27,7 @@ from jaxloc.experiments.rl_common import check_grid_source, grid_source
 from jaxloc.learners import dqn, evaluate, ppo
 from jaxloc.runtime.config import require
 from jaxloc.runtime.plan import Plan
+from jaxloc.tasks.anticipation import REWARD_ERRORS
 from jaxloc.tasks.follow import GridFollow
 
 # After a world's greedy evaluation: training (over the episodes that ended in the
@@ -52,6 +53,7 @@ class ScheduleSection:
 @dataclasses.dataclass(frozen=True)
 class TaskSection:
     observe_hidden: bool = True  # ablation: false leaves the network's hidden layer out
+    reward_error: str = "online"  # protocol §3; ablation: "offline" (tasks.anticipation)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +123,11 @@ def validate(cfg, updates: int) -> None:
         r.good_below <= r.end_above,
         f"reward.good_below ({r.good_below}) exceeds reward.end_above ({r.end_above})",
     )
+    require(
+        cfg.task.reward_error in REWARD_ERRORS,
+        f"task.reward_error must be one of {', '.join(REWARD_ERRORS)}, "
+        f"got {cfg.task.reward_error!r}",
+    )
 
 
 def validate_grid(cfg, updates: int) -> None:
@@ -181,7 +188,7 @@ def grid_evaluate(key, policy, env, params, spec: GroupSpec, data) -> dict:
 
 
 GRID = World(
-    env=lambda task: GridFollow(task.observe_hidden),
+    env=lambda task: GridFollow(task.observe_hidden, task.reward_error),
     task_params=grid_task_params,
     evaluate=grid_evaluate,
     greedy=GRID_GREEDY,

@@ -3,7 +3,9 @@ the reward it gives, and `FollowTask`, the environment around them.
 
 The network reads `x_t = (r_t, c_t)` and its context `h_{t-1}`, its online error on
 `x_t` is thresholded into a reward, and an error above `end_above` ends the episode, as
-in `jaxloc.algorithms.rl`'s Q-learning episode.
+in `jaxloc.algorithms.rl`'s Q-learning episode. The ablation `reward_error = "offline"`
+thresholds the offline error instead: `x_t` against what the last `n` steps predicted of
+it, also known at step `t`.
 """
 
 from __future__ import annotations
@@ -47,19 +49,71 @@ def anticipate(net: elman.Params, x_t, h_prev, prev_preds, time):
     return hidden, preds, error
 
 
+@struct.dataclass
+class Expected:
+    """What the steps so far predicted of the coming inputs: `total [horizon, n_in]`, row
+    `k` the sum of the predictions of `x_{t+k}` made before step `t`, and `square
+    [horizon]`, the sum of their squared norms. Sums, not the predictions themselves, keep
+    it `O(horizon)` (the sonar networks predict 80 steps)."""
+
+    total: jax.Array
+    square: jax.Array
+
+    @classmethod
+    def none(cls, horizon: int, n_in: int) -> Expected:
+        return cls(jnp.zeros((horizon, n_in), jnp.float32), jnp.zeros((horizon,), jnp.float32))
+
+
+def offline_step(expected: Expected, preds, x_t, time):
+    """The offline error of step `t`, `sum_{j=1..n, t-j>=0} |x_t - P[t-j, j-1]|^2 / n`,
+    from the sums in `expected` (`count |x|^2 - 2 x.total + square`, `count = min(t,
+    n)`), and `expected` moved on by a step with `P[t] = preds` added. Returns `(error,
+    expected)`."""
+    n = preds.shape[0]
+    count = jnp.minimum(time, n).astype(jnp.float32)
+    sum_sq = count * jnp.sum(x_t * x_t) - 2.0 * jnp.dot(x_t, expected.total[0])
+    error = jnp.maximum(sum_sq + expected.square[0], 0.0) / n  # >= 0 despite rounding
+
+    def shift(a):
+        return jnp.concatenate([a[1:], jnp.zeros_like(a[:1])])
+
+    moved = Expected(
+        total=shift(expected.total) + preds,
+        square=shift(expected.square) + jnp.sum(preds * preds, axis=-1),
+    )
+    return error, moved
+
+
+REWARD_ERRORS = ("online", "offline")
+
+
 class FollowTask(environment.Environment):
     """A world's "follow the route you were taught" task: the observation is `(r_t,
     c_{t-1}, h_{t-1})`, everything known before the command is chosen (`observe_hidden
     = False` leaves `h_{t-1}` out: does an agent use the network's localisation?), and an
-    error above `thresholds.end_above` terminates the episode. A subclass's state has
-    `sensed`, `motor`, `hidden` and `error`, its params `net` and `thresholds`, and it
-    sets `n_actions`."""
+    error above `thresholds.end_above` terminates the episode. The error is the online one
+    (protocol §1), or with `reward_error = "offline"` the offline one. A subclass's state
+    has `sensed`, `motor`, `hidden`, `preds`, `expected`, `error` and `time`, its params
+    `net` and `thresholds`, and it sets `n_actions`."""
 
     n_actions: int
 
-    def __init__(self, observe_hidden: bool = True):
+    def __init__(self, observe_hidden: bool = True, reward_error: str = "online"):
         super().__init__()
+        if reward_error not in REWARD_ERRORS:
+            raise ValueError(f"reward_error must be one of {REWARD_ERRORS}, got {reward_error!r}")
         self.observe_hidden = observe_hidden
+        self.reward_error = reward_error
+
+    def judge(self, net: elman.Params, x_t, state):
+        """The network's step on `x_t` from `state`, and the error the reward comes
+        from: `(hidden, preds, expected, error)`. With the online error `expected` stays
+        as it is (nothing reads it)."""
+        hidden, preds, error = anticipate(net, x_t, state.hidden, state.preds, state.time)
+        expected = state.expected
+        if self.reward_error == "offline":
+            error, expected = offline_step(expected, preds, x_t, state.time)
+        return hidden, preds, expected, error
 
     def _obs(self, sensed, motor, hidden):
         parts = [sensed, motor, hidden] if self.observe_hidden else [sensed, motor]

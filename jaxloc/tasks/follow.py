@@ -23,7 +23,7 @@ from gymnax.environments import environment
 
 from jaxloc.envs import grid_world as gw
 from jaxloc.models import elman
-from jaxloc.tasks.anticipation import FollowTask, Thresholds, anticipate, thresholded_reward
+from jaxloc.tasks.anticipation import Expected, FollowTask, Thresholds, thresholded_reward
 
 
 @struct.dataclass
@@ -35,7 +35,8 @@ class FollowState(environment.EnvState):
     motor: jax.Array  # [4] c_{t-1}, zero at the start
     hidden: jax.Array  # [H] h_{t-1}, zero at the start
     preds: jax.Array  # [horizon, 7] P[t-1]
-    error: jax.Array  # e_{t-1}, the last step's online error
+    expected: Expected  # the predictions of x_t, x_{t+1}, ... (the offline error's)
+    error: jax.Array  # e_{t-1}, the last step's error
     following: jax.Array  # bool: never left the path's one-cell band
     distance: jax.Array  # int32: furthest path index reached while following
     moved: jax.Array  # int32: cells moved
@@ -68,7 +69,8 @@ class GridFollow(FollowTask):
 
     `step_env` splits its key into `(key_move, key_sense)` like `grid_world.step`.
     `GridFollow(observe_hidden=False)` leaves `h_{t-1}` out of the observation (the
-    ablation: does an agent use the network's localisation?).
+    ablation: does an agent use the network's localisation?);
+    `GridFollow(reward_error="offline")` thresholds the offline error instead.
     """
 
     n_actions = gw.N_ACTIONS
@@ -111,6 +113,7 @@ class GridFollow(FollowTask):
             motor=jnp.zeros((gw.N_ACTIONS,), jnp.float32),
             hidden=jnp.zeros((n_hidden,), jnp.float32),
             preds=jnp.zeros((horizon, gw.N_IN), jnp.float32),
+            expected=Expected.none(horizon, gw.N_IN),
             error=jnp.float32(0.0),
             following=jnp.bool_(True),
             distance=jnp.int32(0),
@@ -123,7 +126,7 @@ class GridFollow(FollowTask):
         """The network judges `x_t = (r_t, a_t)`, then the robot moves and senses."""
         command = jax.nn.one_hot(action, gw.N_ACTIONS, dtype=jnp.float32)
         x_t = jnp.concatenate([state.sensed, command])
-        hidden, preds, error = anticipate(params.net, x_t, state.hidden, state.preds, state.time)
+        hidden, preds, expected, error = self.judge(params.net, x_t, state)
         reward, ends = thresholded_reward(error, params.thresholds)
 
         key_move, key_sense = jax.random.split(key)
@@ -146,6 +149,7 @@ class GridFollow(FollowTask):
             motor=command,
             hidden=hidden,
             preds=preds,
+            expected=expected,
             error=error,
             following=following,
             distance=distance,

@@ -29,7 +29,7 @@ from gymnax.environments import environment
 
 from jaxloc.envs import sonar
 from jaxloc.models import autoencoder, elman
-from jaxloc.tasks.anticipation import FollowTask, Thresholds, anticipate, thresholded_reward
+from jaxloc.tasks.anticipation import Expected, FollowTask, Thresholds, thresholded_reward
 
 # Protocol §4's reward: 1 below 0.03, 0.1 up to 0.1875, and 0 and the end above it.
 SONAR_THRESHOLDS = Thresholds(good_below=0.03, end_above=0.1875, middle=0.1, end_reward=0.0)
@@ -52,7 +52,8 @@ class SonarFollowState(environment.EnvState):
     motor: jax.Array  # [8] c_{t-1}, zero at the start
     hidden: jax.Array  # [H] h_{t-1}, zero at the start
     preds: jax.Array  # [horizon, n_in] P[t-1]
-    error: jax.Array  # e_{t-1}, the last step's online error
+    expected: Expected  # the predictions of x_t, x_{t+1}, ... (the offline error's)
+    error: jax.Array  # e_{t-1}, the last step's error
     distance: jax.Array  # int32: marks passed in order
     collisions: jax.Array  # int32: steps that hit a wall
     time: jax.Array  # int32: steps taken
@@ -87,7 +88,8 @@ class SonarFollow(FollowTask):
 
     `reset_env` splits its key into `(key_start, key_sense)`, `step_env` into
     `(key_move, key_sense)` like `sonar.step`. `SonarFollow(observe_hidden=False)` leaves
-    `h_{t-1}` out of the observation.
+    `h_{t-1}` out of the observation; `SonarFollow(reward_error="offline")` thresholds
+    the offline error instead.
     """
 
     n_actions = sonar.N_COMMANDS
@@ -140,6 +142,7 @@ class SonarFollow(FollowTask):
             motor=jnp.zeros((sonar.N_MOTOR,), jnp.float32),
             hidden=jnp.zeros((n_hidden,), jnp.float32),
             preds=jnp.zeros((horizon, n_in), jnp.float32),
+            expected=Expected.none(horizon, n_in),
             error=jnp.float32(0.0),
             distance=jnp.int32(0),
             collisions=jnp.int32(0),
@@ -152,7 +155,7 @@ class SonarFollow(FollowTask):
         and senses."""
         motor = sonar.motor_vector(state.velocity, action, params.robot)
         x_t = jnp.concatenate([state.sensed, motor])
-        hidden, preds, error = anticipate(params.net, x_t, state.hidden, state.preds, state.time)
+        hidden, preds, expected, error = self.judge(params.net, x_t, state)
         reward, ends = thresholded_reward(error, params.thresholds)
 
         key_move, key_sense = jax.random.split(key)
@@ -174,6 +177,7 @@ class SonarFollow(FollowTask):
             motor=motor,
             hidden=hidden,
             preds=preds,
+            expected=expected,
             error=error,
             distance=distance,
             collisions=collisions,
