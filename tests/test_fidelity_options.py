@@ -237,15 +237,16 @@ def test_the_varied_path_makes_seven_different_turns_where_the_spiral_repeats_th
     for name in ("overlapping", "different", "cross", "long_down", "comb"):
         np.testing.assert_array_equal(varied[name], spiral[name])  # only the original changes
     np.testing.assert_array_equal(spiral["original"], gw.path_from_runs(gw.PATH_RUNS["original"]))
-    for paths, distinct in ((spiral, 4), (varied, 7)):
+    for paths, distinct, spacing in ((spiral, 4, 6), (varied, 7, 3)):
         cells = paths["original"]
         assert len(cells) == 150 and len(turns(cells)) == 7
         assert len(set(turns(cells))) == distinct
         assert cells.min() >= 1 and cells.max() <= 30  # inside the border
-        # Legs two cells apart: cells more than 3 steps apart along it are not neighbours.
+        # The path never touches itself, and its parallel legs run `spacing` cells apart
+        # (the least Chebyshev distance of cells more than 10 steps apart along it).
         gap = np.abs(cells[:, None] - cells[None]).max(-1)
-        apart = np.abs(np.arange(150)[:, None] - np.arange(150)[None]) > 3
-        assert gap[apart].min() == 2
+        steps_apart = np.abs(np.arange(150)[:, None] - np.arange(150)[None])
+        assert gap[steps_apart > 3].min() == 2 and gap[steps_apart > 10].min() == spacing
         np.testing.assert_array_equal(cells[:42], paths["overlapping"][:42])
         assert not {tuple(c) for c in cells} & {tuple(c) for c in paths["different"][1:]}
     with pytest.raises(ValueError, match="original_path"):

@@ -34,9 +34,10 @@ START = (1, 1)
 # as pictures. "spiral" (the default) turns right seven times, so each change of command
 # comes twice (RIGHT to DOWN, DOWN to LEFT, ...). "varied_turns" makes seven different
 # changes of command, four right turns and then three left ones; it is the first such path
-# a random search found that stays inside the grid's border, keeps its legs two cells
-# apart like the spiral and shares no cell with "different". Both start with the 42 cells that
-# "overlapping" follows.
+# a random search found that stays inside the grid's border, never touches itself and
+# shares no cell with "different". Its parallel legs run 3 cells apart, the spiral's 6 or
+# more (the search found no such path as widely spaced). Both start with the 42 cells
+# that "overlapping" follows.
 ORIGINAL_PATHS: dict[str, tuple[tuple[int, int], ...]] = {
     "spiral": (
         (RIGHT, 29),
