@@ -139,17 +139,19 @@ def test_a_variant_stopped_before_its_first_checkpoint_starts_again(tmp_path, ca
     assert (folder / "metrics.npz").read_bytes() == before  # the same run, bit for bit
 
 
-def test_the_learner_ablation_varies_only_the_task():
+def test_the_learner_ablation_varies_one_field_each():
     """`sweeps/learner_ablation.toml` (its source run is not in the repository, so it is
     read as TOML): its reference is the PPO sweep's own, each other variant changes one
-    field of the task."""
+    field of the task or of PPO."""
     from jaxloc.experiments.learner_common import TaskSection
+    from jaxloc.learners.ppo import PPOConfig
     from jaxloc.tasks.anticipation import REWARD_ERRORS
 
     table = tomllib.loads((ablation.SWEEPS / "learner_ablation.toml").read_text())
     assert table["sweep"] == "grid_world_ppo" and table["variants"]["paper"] == {}
     for name, variant in table["variants"].items():
-        assert set(variant) <= {"task"}, name
-        assert len(variant.get("task", {})) == (name != "paper"), name
+        assert set(variant) <= {"task", "ppo"}, name
+        assert sum(len(section) for section in variant.values()) == (name != "paper"), name
         task = TaskSection(**variant.get("task", {}))  # a typo would be a TypeError
         assert task.reward_error in REWARD_ERRORS
+        PPOConfig(**variant.get("ppo", {}))
