@@ -20,6 +20,13 @@ The step cost is taken apart with programs of the same number of environment ste
 * PPO, DQN: the whole learner (policy, collection, updates) with the settings of
   `grid_world_ppo.toml` and `grid_world_dqn.toml`, for 2 PPO updates (2 x 16 x 128
   steps) and 256 DQN iterations (x 16 environments).
+
+What bounds PPO: its dense layers' floating-point operations per environment step,
+counted from the shapes (`ppo_step_flops`), set beside two measured matmul rates of the
+machine, each sharded over the devices like the learners and run as a chain of products
+in one loop: one large square matmul per device (near the machine's peak), and the
+learners' own shape, one `[minibatch, 64] @ [64, 64]` per agent. The ceiling is the rate
+a PPO step could reach if all its dense work ran at the learners'-shape matmul rate.
 """
 
 from __future__ import annotations
@@ -95,6 +102,44 @@ def stepping(env, n_envs: int, steps: int):
     return jax.vmap(one_agent)
 
 
+def dense_flops(sizes) -> int:
+    """Floating-point operations (2 per multiply-add) of one row through dense layers
+    `sizes[0] -> ... -> sizes[-1]`."""
+    return 2 * sum(a * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def ppo_step_flops(config: ppo.PPOConfig, hidden: int, horizon: int) -> dict:
+    """Dense-layer operations per environment step of PPO on the grid-world task: the
+    anticipation network's step, and the actor's and critic's MLPs once to collect the
+    step and, in each of `update_epochs` epochs, forward and backward (about 3 forwards)."""
+    n_obs = gw.N_IN + hidden  # (r_t, c_{t-1}, h_{t-1})
+    mlps = dense_flops((n_obs, *config.hidden, gw.N_ACTIONS)) + dense_flops(
+        (n_obs, *config.hidden, 1)
+    )
+    network = dense_flops((gw.N_IN + hidden, hidden)) + dense_flops((hidden, horizon * gw.N_IN))
+    return {"network": network, "mlps": mlps * (1 + 3 * config.update_epochs)}
+
+
+def matmul_rate(name: str, batch: int, rows: int, width: int, flop: float, repeats: int):
+    """Measured FLOP/s of `batch` independent chains of `[rows, width] @ [width, width]`
+    float32 matmuls, the batch sharded over the devices; each chain runs in one loop
+    (about `flop` operations in all) so that dispatch costs nothing."""
+    key_x, key_w = jax.random.split(jax.random.key(1))
+    x = sharded(jax.random.normal(key_x, (batch, rows, width), jnp.float32))
+    w = sharded(jax.random.normal(key_w, (batch, width, width), jnp.float32))
+    per_matmul = 2 * batch * rows * width * width
+    iters = max(1, round(flop / per_matmul))
+
+    def chain(x, w):  # each product feeds the next, so no matmul can be left out
+        return jax.lax.fori_loop(0, iters, lambda _, x: (x @ w) * width**-0.5, x)
+
+    compiled, _ = common.compile_ahead(chain, (x, w))
+    _, times, _ = common.time_runs(compiled, (x, w), repeats)
+    rate = per_matmul * iters / min(times)
+    print(f"{name}: {rate / 1e9:.1f} GFLOP/s")
+    return {"shape": [batch, rows, width, width], "matmuls": iters, "flop_per_s": rate}
+
+
 def world_params_of(task):
     """The plain grid world's params for each agent's world (same robot parameters)."""
     return jax.vmap(lambda w, s: gw.GridWorld.params_for(w, start=s))(task.world, task.start)
@@ -151,9 +196,28 @@ def benchmark(args, ppo_config, dqn_config) -> dict:
             args.repeats,
         ),
     }
+    devices = len(jax.devices())
+    minibatch = ppo_config.num_envs * ppo_config.num_steps // ppo_config.num_minibatches
+    width = ppo_config.hidden[0]
+    flop = 1e10 if args.agents > SMOKE["agents"] else 1e8
+    matmuls = {
+        "square": matmul_rate("square matmul", devices, 1024, 1024, flop, args.repeats),
+        "learner shape": matmul_rate(
+            "learner-shape matmul", args.agents, minibatch, width, flop, args.repeats
+        ),
+    }
+    flops = ppo_step_flops(ppo_config, args.hidden, args.horizon)
+    per_step = sum(flops.values())
+    ppo_rate = rows["ppo"]["env_steps_per_s"]
     return {
         "agents": args.agents,
         "network": {"hidden": args.hidden, "horizon": args.horizon},
+        "matmuls": matmuls,
+        "ppo_flops": {
+            "per_env_step": flops,
+            "achieved_flop_per_s": per_step * ppo_rate,
+            "ceiling_env_steps_per_s": matmuls["learner shape"]["flop_per_s"] / per_step,
+        },
         "ppo_config": vars_of(ppo_config),
         "dqn_config": vars_of(dqn_config),
         "programs": rows,
@@ -169,12 +233,32 @@ def markdown(result: dict, info: dict, command: str) -> str:
         (name, row["env_steps"], row["env_steps_per_s"], row["compile_s"])
         for name, row in result["programs"].items()
     ]
-    net = result["network"]
+    net, flops = result["network"], result["ppo_flops"]
     return (
         f"# Learner throughput on the grid-world task\n\n{common.machine_markdown(info, command)}\n"
         f"{result['agents']} agents, networks of {net['hidden']} hidden units and "
         f"{net['horizon']} steps.\n\n"
         + common.markdown_table(("program", "env steps", "env steps / s", "compile s"), rows)
+        + "\n## What bounds PPO\n\n"
+        + common.markdown_table(
+            ("dense-layer work", "value"),
+            [
+                ("anticipation network, FLOP per env step", flops["per_env_step"]["network"]),
+                ("PPO's MLPs, FLOP per env step", flops["per_env_step"]["mlps"]),
+                ("PPO achieved, GFLOP/s", flops["achieved_flop_per_s"] / 1e9),
+                *(
+                    (
+                        f"{name} matmul {'x'.join(map(str, m['shape']))}, GFLOP/s",
+                        m["flop_per_s"] / 1e9,
+                    )
+                    for name, m in result["matmuls"].items()
+                ),
+                (
+                    "PPO ceiling at the learner-shape rate, env steps/s",
+                    flops["ceiling_env_steps_per_s"],
+                ),
+            ],
+        )
     )
 
 
