@@ -139,19 +139,21 @@ def test_a_variant_stopped_before_its_first_checkpoint_starts_again(tmp_path, ca
     assert (folder / "metrics.npz").read_bytes() == before  # the same run, bit for bit
 
 
-def test_the_learner_ablation_varies_one_field_each():
+def test_the_learner_ablation_varies_only_the_task_the_reward_or_ppo():
     """`sweeps/learner_ablation.toml` (its source run is not in the repository, so it is
-    read as TOML): its reference is the PPO sweep's own, each other variant changes one
-    field of the task or of PPO."""
+    read as TOML): its reference is the PPO sweep's own with PureJaxRL's entropy bonus,
+    each other variant changes fields of the task, the reward or PPO, all valid."""
     from jaxloc.experiments.learner_common import TaskSection
     from jaxloc.learners.ppo import PPOConfig
-    from jaxloc.tasks.anticipation import REWARD_ERRORS
+    from jaxloc.tasks.anticipation import REWARD_ERRORS, Thresholds
 
     table = tomllib.loads((ablation.SWEEPS / "learner_ablation.toml").read_text())
     assert table["sweep"] == "grid_world_ppo" and table["variants"]["paper"] == {}
+    assert table["common"]["ppo"] == {"ent_coef": 0.01}
     for name, variant in table["variants"].items():
-        assert set(variant) <= {"task", "ppo"}, name
-        assert sum(len(section) for section in variant.values()) == (name != "paper"), name
+        assert set(variant) <= {"task", "reward", "ppo"}, name
+        assert bool(variant) == (name != "paper"), name
         task = TaskSection(**variant.get("task", {}))  # a typo would be a TypeError
         assert task.reward_error in REWARD_ERRORS
+        Thresholds(**variant.get("reward", {}))
         PPOConfig(**variant.get("ppo", {}))
