@@ -4,36 +4,17 @@ thresholds)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import math
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_helpers import load_benchmark, positive
 
 from jaxloc.envs import hospital, sonar
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
-
-def _load_envs_benchmark():
-    if str(BENCHMARKS) not in sys.path:
-        sys.path.insert(0, str(BENCHMARKS))  # for its `import common`
-    spec = importlib.util.spec_from_file_location("bench_envs", BENCHMARKS / "envs.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-bench = _load_envs_benchmark()
+bench = load_benchmark("envs")
 WALLS = hospital.walls()
-
-
-def positive(value) -> bool:
-    return isinstance(value, int | float) and math.isfinite(value) and value > 0
 
 
 def test_numpy_reference_matches_jaxloc():

@@ -4,31 +4,13 @@ thresholds)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import math
-import sys
-from pathlib import Path
+
+from bench_helpers import load_benchmark, positive
 
 from jaxloc.learners.ppo import PPOConfig
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
-
-def _load_learners_benchmark():
-    if str(BENCHMARKS) not in sys.path:
-        sys.path.insert(0, str(BENCHMARKS))  # for its `import common`
-    spec = importlib.util.spec_from_file_location("bench_learners", BENCHMARKS / "learners.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-bench = _load_learners_benchmark()
-
-
-def positive(value) -> bool:
-    return isinstance(value, int | float) and math.isfinite(value) and value > 0
+bench = load_benchmark("learners")
 
 
 def test_dense_flops_count_two_per_multiply_add():
