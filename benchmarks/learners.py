@@ -199,7 +199,7 @@ def benchmark(args, ppo_config, dqn_config) -> dict:
     devices = len(jax.devices())
     minibatch = ppo_config.num_envs * ppo_config.num_steps // ppo_config.num_minibatches
     width = ppo_config.hidden[0]
-    flop = 1e10 if args.agents > SMOKE["agents"] else 1e8
+    flop = 1e8 if args.smoke else 1e10  # matmul work per rate measured
     matmuls = {
         "square": matmul_rate("square matmul", devices, 1024, 1024, flop, args.repeats),
         "learner shape": matmul_rate(
