@@ -9,7 +9,6 @@ one per core at a time: more at once only made them slower on two cores.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -19,19 +18,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from bench_helpers import load_benchmark, positive
 
 REPO = Path(__file__).resolve().parents[1]
 BENCHMARKS = REPO / "benchmarks"
 # A guard against a hang, not a timing: on a slow, shared 2-core machine one smoke run
 # spent 95 s compiling.
 TIMEOUT_S = 900
-
-
-def _load_common():
-    spec = importlib.util.spec_from_file_location("bench_common", BENCHMARKS / "common.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 # Longest first, so that two at a time end together.
@@ -76,10 +69,6 @@ def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
         assert markdown.read_text().count("|") > 10
         results[name] = (out, json.loads(result.read_text()))
     return results
-
-
-def positive(value) -> bool:
-    return isinstance(value, int | float) and math.isfinite(value) and value > 0
 
 
 def check_header(result: dict, script: str) -> None:
@@ -331,7 +320,7 @@ def test_a_padded_chunk_that_does_not_divide_is_refused_before_compiling(
 
 
 def test_smoke_never_writes_into_results(tmp_path):
-    common = _load_common()
+    common = load_benchmark("common")
     with pytest.raises(SystemExit):
         common.output_folder(REPO / "results" / "benchmarks", smoke=True)
     assert common.output_folder(tmp_path / "bench", smoke=True) == (tmp_path / "bench").resolve()
@@ -344,7 +333,7 @@ def test_smoke_never_writes_into_results(tmp_path):
 def test_the_device_count_is_fixed_once_jax_is_imported():
     import jax
 
-    common = _load_common()  # the test process has imported JAX (conftest sets the count)
+    common = load_benchmark("common")  # the test process has imported JAX (conftest sets the count)
     count = len(jax.devices("cpu"))
     common.force_cpu_devices(count)  # already so: nothing to do
     with pytest.raises(RuntimeError, match="before jax is imported"):
