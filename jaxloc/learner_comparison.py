@@ -1,29 +1,41 @@
-"""Q-learning, PPO, DQN and predictive control on the same grid-world networks (beyond
-the thesis).
+"""Q-learning, PPO, DQN and the network's own control on the same networks (beyond the
+thesis), for the grid world or the sonar robot.
 
-`python -m jaxloc.learner_comparison [--runs results] [--quick] [--out DIR] [--force]`
-reads the finished runs of `grid_world_rl`, `grid_world_ppo` and `grid_world_dqn` in
-`RUNS/NAME` (`RUNS/NAME/quick` with `--quick`; a missing one is left out, at least one is
-needed) and the predictive control of the grid-world run they learned from. All must have
-learned from the same run. It writes to `DIR` (default `RUNS/grid_world_learners`, with
-`/quick`):
+`python -m jaxloc.learner_comparison [grid_world|sonar] [--runs results] [--source DIR]
+[--quick] [--out DIR] [--force]` reads the finished learner runs of that world in
+`RUNS/NAME` (`grid_world_rl`, `grid_world_ppo`, `grid_world_dqn`, or `sonar_rl`,
+`sonar_ppo`, `sonar_dqn`; `RUNS/NAME/quick` with `--quick`; a missing one is left out, at
+least one is needed). All must have learned from the same run, and `DIR` (default
+`RUNS/grid_world` or `RUNS/sonar`, with `/quick`) must be that run: its references come
+from there. It writes to `--out` (default `RUNS/WORLD_learners`, with `/quick`):
 
-* `comparison.md`, `comparison.json`: per configuration, mean ± std over seeds of the
-  final greedy completion and distance of each learner and of predictive control, the
-  environment steps each agent trained on, and each run's wall time;
-* `figures/comparison.png`: greedy completion against environment steps;
+* `comparison.md`, `comparison.json`: per configuration, mean ± std over seeds of each
+  learner's final greedy values and of the references, the environment steps each agent
+  trained on, and each run's wall time;
+* `figures/comparison.png`: the headline value against environment steps;
 * `provenance.json`.
 
-A learner's final values are those of its last evaluation: 100 greedy attempts for PPO
-and DQN, the last epoch of 100 (greedy) episodes for Q-learning. Q-learning's environment
-steps are the sum of its episodes' lengths.
+Grid world: the values are completion and distance, the reference predictive control at
+the source run's last evaluation. A learner's final values are those of its last
+evaluation: 100 greedy attempts for PPO and DQN, the last epoch of 100 (greedy) episodes
+for Q-learning.
+
+Sonar robot: the values are the fractions of the source run's perturbed starts from which
+a greedy drive makes the first corner and arrives, the references open-loop replay and
+predictive control from the same starts. Q-learning is evaluated once, after training
+(`greedy.json`); PPO and DQN at every evaluation.
+
+Q-learning's environment steps are the sum of its episodes' lengths.
 """
 
 from __future__ import annotations
 
+import json
 import shlex
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,102 +43,229 @@ import numpy as np
 from jaxloc.runtime import results
 from jaxloc.runtime.cli import Parser, UsageError, check_out_folder
 
-LEARNERS = {"grid_world_rl": "Q-learning", "grid_world_ppo": "PPO", "grid_world_dqn": "DQN"}
 CONTROL = "predictive control"
+REPLAY = "replay"
 
 
-def _key(c: dict, seed) -> tuple:
-    return (int(c["hidden"]), int(c["train_logs"]), int(c["horizon"]), int(seed))
+@dataclass(frozen=True)
+class World:
+    """What the comparison reads and reports for one world."""
+
+    label: str  # for messages and titles
+    learners: dict[str, str]  # sweep name -> method
+    configuration: tuple[str, ...]  # the configuration fields that name a network
+    columns: tuple[str, ...]  # those the tables show
+    metrics: tuple[tuple[str, str], ...]  # (metric, table title)
+    headline: str  # the metric of the figure
+    curves: Callable[[str, Path, tuple], dict]
+    references: Callable[[Path, tuple], dict]
 
 
-def curves(name: str, folder: Path) -> dict:
+def _runs_of(folder: Path, configuration: tuple) -> tuple[dict, list, np.ndarray, list]:
+    """A run's arrays, a network key per row, its metrics and metric names."""
+    arrays = results.load_metrics(folder)
+    confs = results.configurations_of(arrays)
+    keys = [
+        (*(int(confs[cid][f]) for f in configuration), int(seed))
+        for cid, seed in zip(arrays["config_id"], arrays["seed"])
+    ]
+    return (
+        arrays,
+        keys,
+        arrays["metrics"].astype(np.float64),
+        [str(n) for n in arrays["metric_names"]],
+    )
+
+
+def _q_learning_steps(arrays: dict, metrics: np.ndarray, names: list) -> np.ndarray:
+    """Environment steps so far at each epoch: episodes per epoch x mean length, summed."""
+    epoch = np.diff(arrays["passes"], prepend=0)
+    return np.cumsum(metrics[:, :, names.index("steps")] * epoch, axis=1)
+
+
+def grid_curves(name: str, folder: Path, configuration: tuple) -> dict:
     """`{(hidden, train_logs, horizon, seed): {"steps", "completion", "distance"}}`, each
     `[n_evals]`, of one learner run."""
-    arrays = results.load_metrics(folder)
-    names = [str(n) for n in arrays["metric_names"]]
-    confs = results.configurations_of(arrays)
-    metrics = arrays["metrics"].astype(np.float64)
-    if name == "grid_world_rl":  # episodes per epoch x mean episode length, summed
-        epoch = np.diff(arrays["passes"], prepend=0)
-        steps = np.cumsum(metrics[:, :, names.index("steps")] * epoch, axis=1)
+    arrays, keys, metrics, names = _runs_of(folder, configuration)
+    if name == "grid_world_rl":
+        steps = _q_learning_steps(arrays, metrics, names)
     else:
         steps = metrics[:, :, names.index("env_steps")]
     return {
-        _key(confs[cid], seed): {
+        key: {
             "steps": steps[i],
             "completion": metrics[i, :, names.index("completion")],
             "distance": metrics[i, :, names.index("distance")],
         }
-        for i, (cid, seed) in enumerate(zip(arrays["config_id"], arrays["seed"]))
+        for i, key in enumerate(keys)
     }
 
 
-def control_finals(folder: Path) -> dict:
-    """`{(hidden, train_logs, horizon, seed): {"completion", "distance"}}`: predictive
-    control at the last evaluation of the grid-world run in `folder`."""
-    arrays = results.load_metrics(folder)
-    names = [str(n) for n in arrays["metric_names"]]
-    confs = results.configurations_of(arrays)
-    m = arrays["metrics"]
+def grid_references(folder: Path, configuration: tuple) -> dict:
+    """`{key: {"predictive control": {"completion", "distance"}}}` at the last evaluation
+    of the grid-world run in `folder`."""
+    _, keys, metrics, names = _runs_of(folder, configuration)
     return {
-        _key(confs[cid], seed): {
-            "completion": float(m[i, -1, names.index("control_completion")]),
-            "distance": float(m[i, -1, names.index("control_distance")]),
+        key: {
+            CONTROL: {
+                "completion": float(metrics[i, -1, names.index("control_completion")]),
+                "distance": float(metrics[i, -1, names.index("control_distance")]),
+            }
         }
-        for i, (cid, seed) in enumerate(zip(arrays["config_id"], arrays["seed"]))
+        for i, key in enumerate(keys)
     }
 
 
-def find_runs(runs: Path, quick: bool) -> dict[str, Path]:
-    """The finished learner runs under `runs`, checked to share their source run."""
+def sonar_curves(name: str, folder: Path, configuration: tuple) -> dict:
+    """`{(hidden, horizon, seed): {"steps", "first_corner", "arrived"}}`, each `[n_evals]`
+    (one evaluation, after training, for Q-learning)."""
+    arrays, keys, metrics, names = _runs_of(folder, configuration)
+    if name != "sonar_rl":
+        return {
+            key: {
+                "steps": metrics[i, :, names.index("env_steps")],
+                "first_corner": metrics[i, :, names.index("first_corner")],
+                "arrived": metrics[i, :, names.index("completion")],
+            }
+            for i, key in enumerate(keys)
+        }
+    try:
+        greedy = json.loads((folder / "greedy.json").read_text())
+        starts, per_agent = greedy["starts"], {a["seed"]: a for a in greedy["per_agent"]}
+    except (OSError, KeyError, ValueError) as err:
+        raise UsageError(f"{folder}/greedy.json is missing or unreadable ({err})") from None
+    steps = _q_learning_steps(arrays, metrics, names)
+    return {
+        key: {
+            "steps": steps[i, -1:],
+            "first_corner": np.array([1 - per_agent[key[-1]]["first_corner_missed"] / starts]),
+            "arrived": np.array([per_agent[key[-1]]["arrivals"] / starts]),
+        }
+        for i, key in enumerate(keys)
+    }
+
+
+def sonar_references(folder: Path, configuration: tuple) -> dict:
+    """`{key: {"replay" | "predictive control": {"first_corner", "arrived"}}}` from the
+    sonar run's `control.json` (its control network, every seed)."""
+    try:
+        control = json.loads((folder / "control.json").read_text())
+        starts, network = control["starts"], control["network"]
+        per_seed = control["per_seed"]
+    except (OSError, KeyError, ValueError) as err:
+        raise UsageError(f"{folder}/control.json is missing or unreadable ({err})") from None
+    conf = tuple(int(network[f]) for f in configuration)
+    return {
+        (*conf, int(s["seed"])): {
+            method: {
+                "first_corner": 1 - s[f"{prefix}_first_corner_missed"] / starts,
+                "arrived": s[f"{prefix}_arrivals"] / starts,
+            }
+            for method, prefix in ((REPLAY, "replay"), (CONTROL, "predictive"))
+        }
+        for s in per_seed
+    }
+
+
+WORLDS = {
+    "grid_world": World(
+        label="grid-world",
+        learners={"grid_world_rl": "Q-learning", "grid_world_ppo": "PPO", "grid_world_dqn": "DQN"},
+        configuration=("hidden", "train_logs", "horizon"),
+        columns=("hidden", "train_logs"),  # every learner network has horizon 10
+        metrics=(
+            ("completion", "Completion (% of greedy attempts)"),
+            ("distance", "Distance along the path (cells)"),
+        ),
+        headline="completion",
+        curves=grid_curves,
+        references=grid_references,
+    ),
+    "sonar": World(
+        label="sonar",
+        learners={"sonar_rl": "Q-learning", "sonar_ppo": "PPO", "sonar_dqn": "DQN"},
+        configuration=("hidden", "horizon"),
+        columns=("hidden", "horizon"),
+        metrics=(
+            ("first_corner", "First corner made (% of the perturbed starts)"),
+            ("arrived", "Arrived (% of the perturbed starts)"),
+        ),
+        headline="first_corner",
+        curves=sonar_curves,
+        references=sonar_references,
+    ),
+}
+PERCENT = {"completion", "first_corner", "arrived"}  # fractions, shown as %
+
+
+def find_runs(world: World, runs: Path, quick: bool) -> tuple[dict[str, Path], dict]:
+    """The finished learner runs under `runs`, checked to share their source run, and the
+    source run's record as they name it."""
     found = {}
-    for name in LEARNERS:
+    for name in world.learners:
         folder = runs / name / "quick" if quick else runs / name
         if (folder / "metrics.npz").is_file():
             found[name] = folder
     if not found:
-        wanted = ", ".join(str(runs / n / ("quick" if quick else "")) for n in LEARNERS)
+        wanted = ", ".join(str(runs / n / ("quick" if quick else "")) for n in world.learners)
         raise UsageError(f"no finished learner run in {wanted}")
     sources = {}
     for name, folder in found.items():
         source = results.read_provenance(folder).get("source")
-        if not isinstance(source, dict) or "folder" not in source:
+        if not isinstance(source, dict) or "finished" not in source:
             raise UsageError(f"{folder}/provenance.json names no source run")
-        sources[name] = (source["folder"], source.get("finished"))
-    if len(set(sources.values())) > 1:
-        listed = "; ".join(f"{n}: {s[0]} ({s[1]})" for n, s in sources.items())
-        raise UsageError(f"the runs learned from different grid-world runs: {listed}")
-    return found
+        sources[name] = source
+    # A run is known by when it finished (and its commit): its folder differs by clone.
+    identity = {n: (s["finished"], s.get("git_commit")) for n, s in sources.items()}
+    if len(set(identity.values())) > 1:
+        listed = "; ".join(f"{n}: {s.get('folder')} ({s['finished']})" for n, s in sources.items())
+        raise UsageError(f"the runs learned from different {world.label} runs: {listed}")
+    return found, next(iter(sources.values()))
 
 
-def compare(found: dict[str, Path]) -> dict:
+def check_source(folder: Path, named: dict) -> None:
+    """`folder` must be the run the learners name (same finish time and commit)."""
+    record = results.read_provenance(folder)
+    same = record.get("finished") == named["finished"] and (
+        named.get("git_commit") is None or record.get("git_commit") == named["git_commit"]
+    )
+    if not same:
+        raise UsageError(
+            f"{folder} is not the run the learners learned from (it finished at "
+            f"{record.get('finished', 'an unknown time')}, theirs at {named['finished']}); "
+            "name that run with --source"
+        )
+
+
+def compare(world: World, found: dict[str, Path], source: Path) -> dict:
     """The comparison table (JSON-ready): per configuration, each method's final values."""
-    first = next(iter(found.values()))  # find_runs checked they share their source
-    source = Path(results.read_provenance(first)["source"]["folder"])
-    control = control_finals(source)
-    per_learner = {name: curves(name, folder) for name, folder in found.items()}
+    references = world.references(source, world.configuration)
+    per_learner = {n: world.curves(n, f, world.configuration) for n, f in found.items()}
     keys = sorted(set.intersection(*(set(c) for c in per_learner.values())))
-    configurations = sorted({k[:3] for k in keys})
     rows = []
-    for hidden, logs, horizon in configurations:
-        seeds = [k for k in keys if k[:3] == (hidden, logs, horizon)]
-        row = {"hidden": hidden, "train_logs": logs, "horizon": horizon, "seeds": len(seeds)}
+    for conf in sorted({k[:-1] for k in keys}):
+        seeds = [k for k in keys if k[:-1] == conf]
+        row = {**dict(zip(world.configuration, conf)), "seeds": len(seeds)}
         methods = {}
-        if all(k in control for k in seeds):
-            methods[CONTROL] = {
-                m: _mean_std([control[k][m] for k in seeds]) for m in ("completion", "distance")
-            }
+        if all(k in references for k in seeds):
+            for method in references[seeds[0]]:
+                methods[method] = {
+                    m: _mean_std([references[k][method][m] for k in seeds])
+                    for m, _ in world.metrics
+                    if m in references[seeds[0]][method]
+                }
         for name, table in per_learner.items():
-            methods[LEARNERS[name]] = {
-                "completion": _mean_std([table[k]["completion"][-1] for k in seeds]),
-                "distance": _mean_std([table[k]["distance"][-1] for k in seeds]),
+            methods[world.learners[name]] = {
+                **{m: _mean_std([table[k][m][-1] for k in seeds]) for m, _ in world.metrics},
                 "env_steps": _mean_std([table[k]["steps"][-1] for k in seeds]),
             }
         rows.append({**row, "methods": methods})
-    walls = {LEARNERS[n]: results.read_provenance(f).get("wall_seconds") for n, f in found.items()}
+    walls = {
+        world.learners[n]: results.read_provenance(f).get("wall_seconds") for n, f in found.items()
+    }
     return {
         "source": str(source),
-        "runs": {LEARNERS[n]: str(f) for n, f in found.items()},
+        "runs": {world.learners[n]: str(f) for n, f in found.items()},
         "wall_seconds": walls,
         "configurations": rows,
     }
@@ -137,9 +276,13 @@ def _mean_std(values) -> list[float]:
     return [float(values.mean()), float(values.std())]
 
 
-def markdown(table: dict) -> str:
-    methods = [CONTROL, *table["runs"]]
-    present = [m for m in methods if any(m in r["methods"] for r in table["configurations"])]
+FIELD_TITLES = {"hidden": "hidden", "train_logs": "logs", "horizon": "horizon"}
+
+
+def markdown(world: World, table: dict) -> str:
+    methods = [m for r in table["configurations"] for m in r["methods"]]
+    present = list(dict.fromkeys(methods))
+    shown = world.columns
 
     def cell(row, method, metric, scale=1.0, digits=1):
         value = row["methods"].get(method, {}).get(metric)
@@ -147,33 +290,30 @@ def markdown(table: dict) -> str:
             return "–"
         return f"{scale * value[0]:.{digits}f} ± {scale * value[1]:.{digits}f}"
 
+    def conf_cells(r):
+        return " | ".join(str(r[f]) for f in shown)
+
+    head = " | ".join(FIELD_TITLES[f] for f in shown)
     lines = [
         "# Learners on the prediction-error reward, on the same networks\n",
         f"Networks of `{table['source']}`; runs: "
         + ", ".join(f"{m} `{f}`" for m, f in table["runs"].items())
         + ". Final greedy values, mean ± std over seeds.\n",
     ]
-    for title, metric, scale in (
-        ("Completion (% of greedy attempts)", "completion", 100.0),
-        ("Distance along the path (cells)", "distance", 1.0),
-    ):
-        lines += [f"## {title}\n", "| hidden | logs | seeds | " + " | ".join(present) + " |"]
-        lines.append("|" + "---|" * (3 + len(present)))
+    for metric, title in world.metrics:
+        scale = 100.0 if metric in PERCENT else 1.0
+        lines += [f"## {title}\n", f"| {head} | seeds | " + " | ".join(present) + " |"]
+        lines.append("|" + "---|" * (len(shown) + 1 + len(present)))
         for r in table["configurations"]:
             cells = [cell(r, m, metric, scale) for m in present]
-            lines.append(
-                f"| {r['hidden']} | {r['train_logs']} | {r['seeds']} | " + " | ".join(cells) + " |"
-            )
+            lines.append(f"| {conf_cells(r)} | {r['seeds']} | " + " | ".join(cells) + " |")
         lines.append("")
     learners = list(table["runs"])
-    lines += [
-        "## Cost\n",
-        "| hidden | logs | " + " | ".join(f"{m} env steps" for m in learners) + " |",
-    ]
-    lines.append("|" + "---|" * (2 + len(learners)))
+    lines += ["## Cost\n", f"| {head} | " + " | ".join(f"{m} env steps" for m in learners) + " |"]
+    lines.append("|" + "---|" * (len(shown) + len(learners)))
     for r in table["configurations"]:
         cells = [cell(r, m, "env_steps", 1e-6, 2) + " M" for m in learners]
-        lines.append(f"| {r['hidden']} | {r['train_logs']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {conf_cells(r)} | " + " | ".join(cells) + " |")
     walls = ", ".join(
         f"{m} {w / 60:.1f} min" if isinstance(w, int | float) else f"{m} unknown"
         for m, w in table["wall_seconds"].items()
@@ -186,33 +326,37 @@ def main(argv=None) -> int:
     parser = Parser(
         prog="python -m jaxloc.learner_comparison", description=__doc__.split("\n\n")[0]
     )
+    parser.add_argument("world", nargs="?", default="grid_world", choices=sorted(WORLDS))
     parser.add_argument("--runs", type=Path, default=Path("results"), help="default results")
+    parser.add_argument("--source", type=Path, help="the run they learned from: RUNS/WORLD")
     parser.add_argument("--quick", action="store_true", help="compare the --quick runs")
-    parser.add_argument("--out", type=Path, help="default RUNS/grid_world_learners[/quick]")
+    parser.add_argument("--out", type=Path, help="default RUNS/WORLD_learners[/quick]")
     parser.add_argument("--force", action="store_true", help="replace earlier results")
     started = time.perf_counter()
     try:
         args = parser.parse_args(argv)
-        out = args.out or args.runs / "grid_world_learners" / ("quick" if args.quick else "")
-        out = out.resolve()
+        world = WORLDS[args.world]
+        sub = "quick" if args.quick else ""
+        out = (args.out or args.runs / f"{args.world}_learners" / sub).resolve()
         check_out_folder(out)
         if (out / "comparison.json").exists() and not args.force:
             raise UsageError(f"{out} already holds results; use --force to replace them")
-        found = find_runs(args.runs, args.quick)
-        table = compare(found)
+        found, named = find_runs(world, args.runs, args.quick)
+        source = args.source or args.runs / args.world / sub
+        check_source(source, named)
+        table = compare(world, found, source)
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     results.atomic_write_json(out / "comparison.json", table)
-    results.atomic_write_bytes(out / "comparison.md", markdown(table).encode())
+    results.atomic_write_bytes(out / "comparison.md", markdown(world, table).encode())
     from jaxloc.plots.common import save_figures
-    from jaxloc.plots.learners import comparison_figure
+    from jaxloc.plots.learners import comparison_figure, sonar_comparison_figure
 
-    series = {LEARNERS[n]: curves(n, f) for n, f in found.items()}
-    save_figures(
-        {"comparison.png": comparison_figure(series, control_finals(Path(table["source"])))},
-        out / "figures",
-    )
+    series = {world.learners[n]: world.curves(n, f, world.configuration) for n, f in found.items()}
+    references = world.references(source, world.configuration)
+    draw = comparison_figure if args.world == "grid_world" else sonar_comparison_figure
+    save_figures({"comparison.png": draw(series, references)}, out / "figures")
     command = "python -m jaxloc.learner_comparison " + shlex.join(
         argv if argv is not None else sys.argv[1:]
     )

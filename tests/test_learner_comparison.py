@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from jaxloc import learner_comparison
-from jaxloc.experiments import learner_common
+from jaxloc.experiments import learner_common, sonar_learner_common
 from jaxloc.runtime import results
 
 CONFS = [
@@ -17,17 +17,21 @@ CONFS = [
 SEEDS = 2
 
 
+FINISHED = "2026-01-01T00:00:00+00:00"
+
+
 def write_run(folder, names, values, passes, confs, source=None, wall=60.0):
-    """A finished run: `values(config, seed) -> [n_evals, len(names)]`."""
+    """A finished run: `values(config, seed) -> [n_evals, len(names)]`; `source`, the
+    folder of the run it learned from."""
     folder.mkdir(parents=True)
     config_id = np.repeat(np.arange(len(confs)), SEEDS)
     seed = np.tile(np.arange(SEEDS), len(confs))
     metrics = np.stack([values(confs[c], s) for c, s in zip(config_id, seed)])
     arrays = results.metrics_arrays(metrics, names, passes, config_id, seed, confs)
     results.atomic_write_npz(folder / "metrics.npz", **arrays)
-    record = {"wall_seconds": wall}
+    record = {"wall_seconds": wall, "finished": FINISHED if source is None else "later"}
     if source is not None:
-        record["source"] = {"folder": str(source), "finished": "2026-01-01T00:00:00+00:00"}
+        record["source"] = {"folder": str(source), "finished": FINISHED}
     (folder / "provenance.json").write_text(json.dumps(record))
     return folder
 
@@ -105,3 +109,76 @@ def test_no_runs_is_one_line(tmp_path, capsys):
     assert learner_comparison.main(["--runs", str(tmp_path), "--quick"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no finished learner run" in err, err
+
+
+def test_a_source_that_is_not_theirs_is_refused(tmp_path, capsys):
+    make_runs(tmp_path)
+    other = write_run(
+        tmp_path / "other", ("control_completion",), lambda c, s: np.zeros((1, 1)), [1], CONFS
+    )
+    (other / "provenance.json").write_text(json.dumps({"finished": "2027-01-01T00:00:00+00:00"}))
+    out = tmp_path / "comparison"
+    argv = ["--runs", str(tmp_path), "--out", str(out), "--source", str(other)]
+    assert learner_comparison.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--source" in err and str(other) in err, err
+    assert not out.exists()
+
+
+SONAR_CONFS = [{"horizon": 80, "hidden": 80}]
+STARTS = 30
+
+
+def make_sonar_runs(tmp_path):
+    source = tmp_path / "sonar"
+    source.mkdir()
+    (source / "provenance.json").write_text(json.dumps({"finished": FINISHED}))
+    per_seed = [
+        {"seed": s, "replay_first_corner_missed": 23, "replay_arrivals": 2,
+         "predictive_first_corner_missed": 18 + 6 * s, "predictive_arrivals": s}
+        for s in range(SEEDS)
+    ]  # fmt: skip
+    control = {"starts": STARTS, "network": {"horizon": 80, "hidden": 80}, "per_seed": per_seed}
+    (source / "control.json").write_text(json.dumps(control))
+    # Q-learning: two epochs of 100 episodes, 10 then 20 steps long; one greedy evaluation.
+    rl = write_run(
+        tmp_path / "sonar_rl",
+        ("steps", "arrived", "collisions", "ended_by_error"),
+        lambda c, s: np.array([[10.0, 0, 0, 0], [20.0, 0, 0, 0]]),
+        [100, 200],
+        SONAR_CONFS,
+        source,
+    )
+    agents = [{"seed": s, "first_corner_missed": 27 - 3 * s, "arrivals": s} for s in range(SEEDS)]
+    (rl / "greedy.json").write_text(json.dumps({"starts": STARTS, "per_agent": agents}))
+    names = sonar_learner_common.METRICS
+
+    def ppo(c, s):  # the first corner from 12 starts, then from 15 (seed 0) or 21 (seed 1)
+        row = dict.fromkeys(names, 0.0)
+        first = dict(row, first_corner=0.4, env_steps=2048.0)
+        last = dict(row, first_corner=0.5 + 0.2 * s, completion=0.1, env_steps=4096.0)
+        return np.array([[*first.values()], [*last.values()]])
+
+    write_run(tmp_path / "sonar_ppo", names, ppo, [1, 2], SONAR_CONFS, source, wall=120.0)
+
+
+def test_the_sonar_table_sets_learners_beside_replay_and_control(tmp_path):
+    make_sonar_runs(tmp_path)  # the source is RUNS/sonar, the default
+    out = tmp_path / "comparison"
+    assert learner_comparison.main(["sonar", "--runs", str(tmp_path), "--out", str(out)]) == 0
+    table = json.loads((out / "comparison.json").read_text())
+    assert table["runs"].keys() == {"Q-learning", "PPO"}
+    (row,) = table["configurations"]
+    assert (row["hidden"], row["horizon"], row["seeds"]) == (80, 80, SEEDS)
+    m = row["methods"]
+    np.testing.assert_allclose(m["replay"]["first_corner"], [7 / 30, 0.0], atol=1e-12)
+    np.testing.assert_allclose(m["predictive control"]["first_corner"], [9 / 30, 3 / 30])
+    np.testing.assert_allclose(m["predictive control"]["arrived"], [0.5 / 30, 0.5 / 30])
+    np.testing.assert_allclose(m["Q-learning"]["first_corner"], [4.5 / 30, 1.5 / 30])
+    np.testing.assert_allclose(m["Q-learning"]["env_steps"], [3000.0, 0.0])
+    np.testing.assert_allclose(m["PPO"]["first_corner"], [0.6, 0.1], atol=1e-7)
+    np.testing.assert_allclose(m["PPO"]["arrived"], [0.1, 0.0], atol=1e-7)
+    text = (out / "comparison.md").read_text()
+    assert "| hidden | horizon | seeds | replay | predictive control | Q-learning | PPO |" in text
+    assert "| 80 | 80 | 2 | 23.3 ± 0.0 | 30.0 ± 10.0 | 15.0 ± 5.0 | 60.0 ± 10.0 |" in text
+    assert (out / "figures" / "comparison.png").stat().st_size > 0

@@ -2,8 +2,9 @@
 greedy distance and completion against the environment steps each agent has trained on,
 with the predictive control of the source run's networks; for the sonar robot
 (`sonar_ppo`, `sonar_dqn`), the first corner made from the perturbed starts, with replay
-and predictive control from the same starts; and `comparison_figure`, the
-learners side by side (`python -m jaxloc.learner_comparison`)."""
+and predictive control from the same starts; and `comparison_figure` and
+`sonar_comparison_figure`, the learners of one world side by side
+(`python -m jaxloc.learner_comparison`)."""
 
 from __future__ import annotations
 
@@ -151,13 +152,15 @@ def learner_figures(name: str):
 
 
 METHOD_COLOURS = {"Q-learning": "tab:blue", "PPO": "tab:orange", "DQN": "tab:green"}
+REFERENCE_COLOURS = {"replay": "tab:gray", "predictive control": "tab:purple"}
 
 
-def comparison_figure(series: dict, control: dict) -> Figure:
+def comparison_figure(series: dict, references: dict) -> Figure:
     """Greedy completion % against environment steps per agent, one panel per hidden size
     (columns) and training-log count (rows); a band per learner over seeds, dashed:
     predictive control of the same networks. `series`: `{learner: {(hidden, logs, horizon,
-    seed): {"steps", "completion", ...}}}`; `control`: `{key: {"completion", ...}}`."""
+    seed): {"steps", "completion", ...}}}`; `references`: `{key: {"predictive control":
+    {"completion", ...}}}`."""
     keys = sorted(set.intersection(*(set(s) for s in series.values())))
     hiddens, logs = unique(k[0] for k in keys), unique(k[1] for k in keys)
     fig = new_figure(3.6 * len(hiddens) + 1.0, 2.8 * len(logs) + 1.0)
@@ -174,9 +177,10 @@ def comparison_figure(series: dict, control: dict) -> Figure:
                 steps = np.mean([table[k]["steps"] for k in chosen], axis=0)
                 runs = 100 * np.array([table[k]["completion"] for k in chosen])
                 draw_band(ax, steps, runs, limits=(0, 100), color=METHOD_COLOURS.get(method))
-            if all(k in control for k in chosen):
-                level = 100 * np.mean([control[k]["completion"] for k in chosen])
-                ax.axhline(level, color="0.3", linestyle="--", linewidth=1)
+            if all(k in references for k in chosen):
+                for method in references[chosen[0]]:
+                    level = np.mean([references[k][method]["completion"] for k in chosen])
+                    ax.axhline(100 * level, color="0.3", linestyle="--", linewidth=1)
             ax.grid(alpha=0.3)
             ax.tick_params(labelsize=8)
         axes[row, 0].set_ylabel("greedy completion (%)", fontsize=9)
@@ -184,12 +188,49 @@ def comparison_figure(series: dict, control: dict) -> Figure:
         ax.set_xlabel("environment steps per agent", fontsize=9)
     axes[0, 0].set_ylim(-3, 103)
     handles = [Line2D([], [], color=METHOD_COLOURS.get(m), linewidth=2, label=m) for m in series]
-    handles.append(
-        Line2D([], [], color="0.3", linestyle="--", linewidth=1, label="predictive control")
-    )
+    for method in references[keys[0]] if keys and keys[0] in references else ():
+        handles.append(Line2D([], [], color="0.3", linestyle="--", linewidth=1, label=method))
     legend_below(fig, handles)
     fig.suptitle(
         "Grid world: learners on the prediction-error reward (mean ± std over seeds)",
+        fontsize=11,
+    )
+    return fig
+
+
+def sonar_comparison_figure(series: dict, references: dict) -> Figure:
+    """Greedy drives past the first corner (% of the perturbed starts) against
+    environment steps per agent: a band per learner over its agents (a point with an
+    error bar for one evaluation), dashed: replay and predictive control of the same
+    networks. `series` and `references` as for `comparison_figure`, with
+    `"first_corner"`."""
+    keys = sorted(set.intersection(*(set(s) for s in series.values())))
+    fig = new_figure(6.0, 4.2)
+    ax = fig.subplots()
+    for method, table in series.items():
+        steps = np.mean([table[k]["steps"] for k in keys], axis=0)
+        runs = 100 * np.array([table[k]["first_corner"] for k in keys])
+        colour = METHOD_COLOURS.get(method)
+        if len(steps) == 1:
+            ax.errorbar(steps, runs.mean(axis=0), yerr=runs.std(axis=0), color=colour, marker="o")
+        else:
+            draw_band(ax, steps, runs, limits=(0, 100), color=colour)
+    handles = [Line2D([], [], color=METHOD_COLOURS.get(m), linewidth=2, label=m) for m in series]
+    if keys and all(k in references for k in keys):
+        for method in references[keys[0]]:
+            colour = REFERENCE_COLOURS.get(method, "0.3")
+            level = 100 * np.mean([references[k][method]["first_corner"] for k in keys])
+            ax.axhline(level, color=colour, linestyle="--", linewidth=1)
+            handles.append(Line2D([], [], color=colour, linestyle="--", linewidth=1, label=method))
+    ax.set_xlabel("environment steps per agent", fontsize=9)
+    ax.set_ylabel("greedy drives past the first corner (%)", fontsize=9)
+    ax.set_ylim(-3, 103)
+    ax.grid(alpha=0.3)
+    ax.tick_params(labelsize=8)
+    legend_below(fig, handles)
+    fig.suptitle(
+        "Sonar robot: learners on the prediction-error reward "
+        f"(mean ± std over {plural(len(keys), 'network')})",
         fontsize=11,
     )
     return fig
