@@ -45,7 +45,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxloc.algorithms import control, metrics  # noqa: E402
+from jaxloc.algorithms import metrics  # noqa: E402
 from jaxloc.envs import grid_world as env  # noqa: E402
 from jaxloc.experiments import common as exp_common  # noqa: E402
 from jaxloc.experiments import grid_world  # noqa: E402
@@ -53,6 +53,7 @@ from jaxloc.models import elman  # noqa: E402
 from jaxloc.runtime import config as config_lib  # noqa: E402
 from jaxloc.runtime.plan import Group, Plan  # noqa: E402
 from jaxloc.runtime.program import Program, auto_strategies  # noqa: E402
+from jaxloc.tasks import grid_path  # noqa: E402
 
 SWEEP_FILE = common.REPO / "sweeps" / "grid_world.toml"
 ERROR_METRICS = ("train", "test", "overlapping", "different", "train_loss")
@@ -150,7 +151,7 @@ class PaddedGridWorld:
         # The controller's unmasked forward is exact too.
         key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
         path = env.make_paths(base.world)["original"]
-        distance, completion = control.grid_control(
+        distance, completion = grid_path.control_scores(
             jax.random.fold_in(key, 1 + eval_index),
             params,
             seed_data["world"],

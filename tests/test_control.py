@@ -1,5 +1,6 @@
 """Predictive control (protocol §1, §3, §4): the grid-world attempt against a plain
-step-by-step reference, and the lookahead rule against its formula."""
+step-by-step reference, the lookahead rule against its formula, and the rollout against
+the environment's own steps."""
 
 import jax
 import jax.numpy as jnp
@@ -10,12 +11,13 @@ from jaxloc.algorithms import control
 from jaxloc.envs import grid_world as gw
 from jaxloc.envs import sonar
 from jaxloc.models import elman
+from jaxloc.tasks import grid_path, sonar_route
 
 GP = gw.GridWorldParams()
 
 
 def searched_tables(path, size):
-    """`control.path_tables` by searching the whole path from every cell."""
+    """`grid_path.path_tables` by searching the whole path from every cell."""
     index_at = np.full((size, size), -1)
     near = np.zeros((size, size), bool)
     for r in range(size):
@@ -34,7 +36,7 @@ def test_path_tables_match_a_search_of_the_path(name):
         if name == "edges"
         else gw.make_paths(GP)[name]
     )
-    index_at, near = control.path_tables(jnp.asarray(path), GP.size)
+    index_at, near = grid_path.path_tables(jnp.asarray(path), GP.size)
     want_index, want_near = searched_tables(path, GP.size)
     np.testing.assert_array_equal(index_at, want_index)
     np.testing.assert_array_equal(near, want_near)
@@ -75,7 +77,7 @@ def test_grid_attempt_matches_the_step_by_step_reference():
             p, elman.zeros_like(p), x[None], length[None], 200, lr=0.2, momentum=0.5
         )
     )(params)
-    attempt = jax.jit(lambda k: control.grid_attempt(k, params, world, path, GP, 2, 80))
+    attempt = jax.jit(lambda k: grid_path.control_attempt(k, params, world, path, GP, 2, 80))
     distances = []
     for i in range(6):
         key = jax.random.key(10 + i)
@@ -117,14 +119,21 @@ def test_sonar_policy_picks_the_command_of_the_lookahead_formula():
     params = jax.tree.map(lambda w: 30 * w, params)
     params["b_out"] = jax.random.normal(jax.random.key(6), params["b_out"].shape)
     encoder = lambda readings: readings[:n_sensors]  # noqa: E731
-    policy, p_state = control.predictive_policy(params, encoder, sp, lookahead)
+    env, env_params, _ = sonar_route.environment(jnp.zeros((1, 4)), jnp.zeros(3), sp)
+    make_policy = sonar_route.predictive(params, encoder, lookahead, sonar.FORWARD)
+    policy, p_state = make_policy(env, env_params)
     rng = np.random.default_rng(7)
     h, P, chosen, want = jnp.zeros(9), [], [], []
     for i in range(steps):
         readings = jnp.asarray(rng.uniform(size=sonar.N_SONARS), jnp.float32)
         velocity = jnp.asarray(rng.uniform(0, 0.5, size=2), jnp.float32)
         command = jnp.int32(rng.integers(sonar.N_COMMANDS))
-        action, p_state = policy(p_state, i, readings, velocity, command)
+        obs = jnp.concatenate([readings, jnp.zeros(2)])
+        state = sonar.SonarEnvState(pose=jnp.zeros(3), velocity=velocity, time=jnp.int32(i))
+        # The policy executes the command its state carries and carries the next one.
+        executed, p_state = policy(p_state[:2] + (command,), i, obs, state)
+        assert int(executed) == int(command)
+        action = p_state[2]
         x = jnp.concatenate([encoder(readings), sonar.motor_vector(velocity, command, sp)])
         h, out = elman.forward(params, x, h)
         P.append(np.asarray(out).reshape(5, n_in))

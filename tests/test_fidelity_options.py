@@ -9,13 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxloc.algorithms import control
 from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import common, sonar
 from jaxloc.experiments import grid_world as grid_sweep
 from jaxloc.models import elman
 from jaxloc.runtime import config
 from jaxloc.runtime.config import ConfigError
+from jaxloc.tasks import grid_path
 
 BEFORE = gw.GridWorldParams()
 AFTER = gw.GridWorldParams(command_chosen="after_sensing")
@@ -71,7 +71,7 @@ def test_after_sensing_attempt_matches_the_step_by_step_reference():
             p, elman.zeros_like(p), x[None], length[None], 200, lr=0.2, momentum=0.5
         )
     )(params)
-    attempt = jax.jit(lambda k: control.grid_attempt(k, params, world, path, AFTER, 1, 60))
+    attempt = jax.jit(lambda k: grid_path.control_attempt(k, params, world, path, AFTER, 1, 60))
     distances = []
     for i in range(5):
         key = jax.random.key(20 + i)

@@ -188,6 +188,17 @@ def test_imports_point_down(module):
     assert not up, f"{module} (layer {layer(module)}) imports {sorted(up)} from above"
 
 
+# The algorithms drive any world through the gymnax protocol of `jaxloc.envs`; the
+# world-specific parts of a task (its reports along the path) live in `jaxloc.tasks`.
+WORLD_FREE = ("jaxloc.algorithms.control", "jaxloc.algorithms.rl", "jaxloc.algorithms.metrics")
+
+
+@pytest.mark.parametrize("module", WORLD_FREE)
+def test_the_rollouts_know_no_world(module):
+    worlds = {t for t in GRAPH[module] if within(t, "jaxloc.envs") or within(t, "jaxloc.tasks")}
+    assert not worlds, f"{module} imports {sorted(worlds)}"
+
+
 PLOTS = sorted(m for m in MODULES if within(m, "jaxloc.plots"))
 
 

@@ -15,6 +15,7 @@ from jaxloc.envs import grid_world as gw
 from jaxloc.experiments import grid_world, grid_world_rl
 from jaxloc.models import elman
 from jaxloc.runtime.program import Program
+from jaxloc.tasks import grid_path
 
 # A two-state MDP with a closed-form optimal Q (discount 0.9):
 # state 0: action 0 stays (reward 1), action 1 goes to state 1 (reward 0);
@@ -92,7 +93,7 @@ def test_an_episode_with_a_known_outcome():
     agent = rl.Agent(end_above=1e9)
 
     def run(max_steps):
-        _, _, stats = rl.grid_episode(
+        _, _, stats = grid_path.q_episode(
             jax.random.key(3),
             q,
             jax.tree.map(jnp.zeros_like, q),
@@ -119,7 +120,7 @@ def test_a_large_error_ends_the_episode_at_once():
     zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
     q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
     # Every prediction is sigmoid(0) = 0.5: the command part alone errs by 4 * 0.25 / 2.
-    _, _, stats = rl.grid_episode(
+    _, _, stats = grid_path.q_episode(
         jax.random.key(3),
         q,
         jax.tree.map(jnp.zeros_like, q),
@@ -141,13 +142,10 @@ def test_an_error_on_the_last_allowed_step_counts_as_ending_the_episode():
     episode allowed 2 steps ends by error, one allowed 1 step or with no limit does not."""
     zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
     q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
-    task = rl.Task(
-        observe=lambda k, env: jnp.zeros(gw.N_IN - gw.N_ACTIONS),
-        motor=lambda env, action: jax.nn.one_hot(action, gw.N_ACTIONS),
-        move=lambda k, env, action: env,
-        track=lambda stats, t, old, env: stats,
-        n_motor=gw.N_ACTIONS,
+    env, params, state = grid_path.environment(
+        jnp.zeros((4, 4, 3)), jnp.zeros(2), gw.GridWorldParams()
     )
+    task = rl.Task(env=env, params=params, sensor=lambda obs: 0 * obs, track=lambda s, *_: s)
 
     def run(agent, max_steps):
         *_, steps, ended = rl.q_episode(
@@ -157,7 +155,7 @@ def test_an_error_on_the_last_allowed_step_counts_as_ending_the_episode():
             zero_net,
             agent,
             task,
-            jnp.int32(0),
+            state,
             {},
             lambda t: 0.0,
             False,

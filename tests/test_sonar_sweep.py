@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from jaxloc import sweep
-from jaxloc.algorithms import control
 from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import sonar as sonar_sweep
 from jaxloc.models import elman
 from jaxloc.runtime import config
 from jaxloc.runtime.program import Program
+from jaxloc.tasks import sonar_route
 
 TINY_SONAR = """
 [sweep]
@@ -76,16 +76,13 @@ def test_open_loop_replay_without_noise_retraces_the_teacher():
     route = jnp.asarray(hospital.routes()["training"])
     _, motor, poses, collisions, length = sonar.teacher_log(jax.random.key(0), route, walls, sp)
     commands = jnp.argmax(motor[:, -sonar.N_COMMANDS :], axis=1)
-    policy, p_state = control.replay_policy(commands, length)
     n = int(length)
-    driven, collided, arrived_at = control.sonar_drive(
+    driven, collided, arrived_at = sonar_route.drive(
         jax.random.key(1),
         poses[0],
         walls,
         sp,
-        commands[0],
-        policy,
-        p_state,
+        sonar_route.replay(commands, length),
         route[-1],
         arrive_radius=0.5,
         max_steps=n + 50,

@@ -22,7 +22,6 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxloc.algorithms import metrics
-from jaxloc.envs import grid_world, sonar
 from jaxloc.models import elman
 
 QParams = dict[str, jax.Array]
@@ -109,44 +108,47 @@ def choose(key, q_vals, eps):
 
 
 class Task(NamedTuple):
-    """What an episode needs from a world. `env` is any pytree (the robot's state).
+    """What an episode needs from a world: a gymnax environment of `jaxloc.envs` (its
+    `observe`, `transition` and `motor`) with its params, and
 
-    * `observe(key, env) -> r`: the sensor part of `x_t`;
-    * `motor(env, action) -> c`: the motor part of `x_t` (`n_motor` values);
-    * `move(key, env, action) -> env`;
-    * `track(stats, t, old_env, env) -> stats`: what the episode reports.
+    * `sensor(obs) -> r`: the sensor part of `x_t` from an observation;
+    * `track(stats, t, old_state, state, info) -> stats`: what the episode reports.
     """
 
-    observe: Callable
-    motor: Callable
-    move: Callable
+    env: object
+    params: object
+    sensor: Callable
     track: Callable
-    n_motor: int
 
 
 def q_episode(
-    key, q, velocity, net, agent: Agent, task: Task, env, stats, eps_of, learn, max_steps: int
+    key, q, velocity, net, agent: Agent, task: Task, env_state, stats, eps_of, learn, max_steps: int
 ):
-    """One Q-learning episode driven by a trained anticipation network `net` (fixed).
+    """One Q-learning episode driven by a trained anticipation network `net` (fixed),
+    from `env_state`.
 
     `eps_of(t)` is the exploration rate at step `t`; `learn` (bool) switches Q updates.
     The episode ends when the online error exceeds `agent.end_above` or after `max_steps`
-    steps. Returns `(q, velocity, stats, steps, ended_by_error)`.
+    steps. Step `t` splits `fold_in(key, t)` into `(choice, move, sense)` keys. Returns
+    `(q, velocity, stats, steps, ended_by_error)`.
     """
+    env, params = task.env, task.params
     n_in, _, horizon = elman.shapes(net)
-    n_sensors = n_in - task.n_motor
+    n_motor = jax.eval_shape(env.motor, env_state, jnp.int32(0), params).shape[0]
+    n_sensors = n_in - n_motor
 
     def body(c):
         k_choose, k_move, k_sense = jax.random.split(jax.random.fold_in(key, c["t"]), 3)
         action = choose(k_choose, q_values(c["q"], c["state"]), eps_of(c["t"]))
-        x_t = jnp.concatenate([c["state"][:n_sensors], task.motor(c["env"], action)])
+        x_t = jnp.concatenate([c["state"][:n_sensors], env.motor(c["env"], action, params)])
         hidden, preds = elman.forward(net, x_t, c["h_prev"])
         # e_0 = 0 (protocol §1), so an episode's first step always earns `agent.good`.
         error = jnp.where(c["t"] == 0, 0.0, metrics.online_step_error(c["preds"], preds, x_t))
         reward, ends = prediction_reward(error, agent)
 
-        env = task.move(k_move, c["env"], action)
-        next_state = jnp.concatenate([task.observe(k_sense, env), x_t[n_sensors:], hidden])
+        state, info = env.transition(k_move, c["env"], action, params)
+        sensed = task.sensor(env.observe(k_sense, state, action, params))
+        next_state = jnp.concatenate([sensed, x_t[n_sensors:], hidden])
         target = td_target(reward, q_values(c["q"], next_state), agent.discount, ends)
         q_new, v_new = q_update(
             c["q"], c["velocity"], c["state"], action, target, agent.lr, agent.momentum
@@ -155,29 +157,25 @@ def q_episode(
         t = c["t"] + 1
         return {
             "t": t,
-            "env": env,
+            "env": state,
             "state": next_state,
             "h_prev": hidden,
             "preds": preds,
             "q": jax.tree.map(keep, q_new, c["q"]),
             "velocity": jax.tree.map(keep, v_new, c["velocity"]),
-            "stats": task.track(c["stats"], c["t"], c["env"], env),
+            "stats": task.track(c["stats"], c["t"], c["env"], state, info),
             "ended_by_error": ends,
             "done": ends | (t >= max_steps),
         }
 
     h0 = jnp.zeros_like(net["b_hidden"])
-    first_state = jnp.concatenate(
-        [
-            task.observe(jax.random.fold_in(key, max_steps + 1), env),
-            jnp.zeros((task.n_motor,), jnp.float32),
-            h0,
-        ]
+    sensed = task.sensor(
+        env.observe(jax.random.fold_in(key, max_steps + 1), env_state, None, params)
     )
     init = {
         "t": jnp.int32(0),
-        "env": env,
-        "state": first_state,
+        "env": env_state,
+        "state": jnp.concatenate([sensed, jnp.zeros((n_motor,), jnp.float32), h0]),
         "h_prev": h0,
         "preds": jnp.zeros((horizon, n_in), jnp.float32),
         "q": q,
@@ -188,119 +186,3 @@ def q_episode(
     }
     c = jax.lax.while_loop(lambda c: ~c["done"], body, init)
     return c["q"], c["velocity"], c["stats"], c["t"], c["ended_by_error"]
-
-
-def grid_episode(
-    key,
-    q,
-    velocity,
-    net,
-    world,
-    path,
-    gp: grid_world.GridWorldParams,
-    agent: Agent,
-    best,
-    explore,
-    learn,
-    max_steps: int,
-):
-    """One episode from the path's first cell in the grid world (protocol §3).
-
-    Exploration (`explore`) follows `epsilon(step, best)`. The episode does not end on
-    leaving or finishing the path. Returns `(q, velocity, stats)`: `stats` holds
-    `distance` (furthest path index reached while the robot never left the one-cell band
-    around the path), `completed` (the last cell reached so), `moved` (cells moved) and
-    `steps`.
-    """
-    path = jnp.asarray(path, jnp.int32)
-    last = path.shape[0] - 1
-
-    def track(stats, t, old_pos, pos):
-        on_band = jnp.any(jnp.max(jnp.abs(path - pos[None, :]), axis=-1) <= 1)
-        following = stats["following"] & on_band
-        here = jnp.max(jnp.where(jnp.all(path == pos[None, :], axis=-1), jnp.arange(last + 1), -1))
-        return {
-            "following": following,
-            "distance": jnp.where(
-                following, jnp.maximum(stats["distance"], here), stats["distance"]
-            ),
-            "moved": stats["moved"] + jnp.any(pos != old_pos).astype(jnp.int32),
-        }
-
-    task = Task(
-        observe=lambda k, pos: grid_world.sense(k, world, pos, gp),
-        motor=lambda pos, action: jax.nn.one_hot(action, grid_world.N_ACTIONS),
-        move=lambda k, pos, action: grid_world.move(k, pos, action, gp),
-        track=track,
-        n_motor=grid_world.N_ACTIONS,
-    )
-    stats = {"following": jnp.bool_(True), "distance": jnp.int32(0), "moved": jnp.int32(0)}
-    q, velocity, stats, steps, _ = q_episode(
-        key,
-        q,
-        velocity,
-        net,
-        agent,
-        task,
-        path[0],
-        stats,
-        lambda t: jnp.where(explore, epsilon(t, best, agent), 0.0),
-        learn,
-        max_steps,
-    )
-    return (
-        q,
-        velocity,
-        {
-            "distance": stats["distance"],
-            "completed": stats["distance"] == last,
-            "moved": stats["moved"],
-            "steps": steps,
-        },
-    )
-
-
-def sonar_task(
-    walls, sp: sonar.SonarParams, encoder, goal, arrive_radius: float, record_steps: int = 0
-) -> Task:
-    """The sonar robot in the hospital (protocol §4). `env` is `(SonarState, collided)`;
-    `encoder` maps readings `[16]` to the sensor part of `x_t`. Stats: `collisions`
-    (steps that hit a wall), `arrived_at` (first step within `arrive_radius` of `goal`,
-    -1 if never) and, with `record_steps`, the positions `[record_steps, 2]` and collision
-    flags `[record_steps]` after every step."""
-
-    def move(k, env, action):
-        return sonar.move(k, env[0], action, walls, sp)
-
-    def track(stats, t, old_env, env):
-        state, collided = env
-        here = jnp.linalg.norm(state.pose[:2] - goal) < arrive_radius
-        new = {
-            "collisions": stats["collisions"] + collided.astype(jnp.int32),
-            "arrived_at": jnp.where((stats["arrived_at"] < 0) & here, t + 1, stats["arrived_at"]),
-        }
-        if record_steps:
-            new["positions"] = stats["positions"].at[t].set(state.pose[:2])
-            new["collided"] = stats["collided"].at[t].set(collided)
-        return new
-
-    return Task(
-        observe=lambda k, env: encoder(sonar.sense(k, env[0].pose, walls, sp)),
-        motor=lambda env, action: sonar.motor_vector(env[0].velocity, action, sp),
-        move=move,
-        track=track,
-        n_motor=sonar.N_MOTOR,
-    )
-
-
-def sonar_start(pose, record_steps: int = 0):
-    """`(env, stats)` of a sonar episode from rest at `pose` `[3]`."""
-    env = (
-        sonar.SonarState(pose=jnp.asarray(pose, jnp.float32), velocity=jnp.zeros(2, jnp.float32)),
-        jnp.bool_(False),
-    )
-    stats = {"collisions": jnp.int32(0), "arrived_at": jnp.int32(-1)}
-    if record_steps:
-        stats["positions"] = jnp.tile(env[0].pose[None, :2], (record_steps, 1))
-        stats["collided"] = jnp.zeros((record_steps,), bool)
-    return env, stats

@@ -166,31 +166,17 @@ def make_paths(params: GridWorldParams) -> dict[str, np.ndarray]:
 
 
 def sense(key: jax.Array, world: jax.Array, pos: jax.Array, params: GridWorldParams):
-    """Noisy colour `[3]` of the cell at `pos`, clipped to [0, 1]."""
-    return sense_given(sense_draw(key), world, pos, params)
-
-
-def sense_draw(key: jax.Array) -> jax.Array:
-    """The standard normal draws `[3]` that `sense(key, ...)` uses."""
-    return jax.random.normal(key, (N_SENSORS,))
-
-
-def sense_given(draw: jax.Array, world: jax.Array, pos: jax.Array, params: GridWorldParams):
-    """`sense` with its random draws given (drawn ahead, in bulk). [ours] Noisy readings
+    """Noisy colour `[3]` of the cell at `pos`, clipped to [0, 1]. [ours] Noisy readings
     are clipped to [0, 1], where protocol §1 keeps every value."""
+    draw = jax.random.normal(key, (N_SENSORS,))
     return jnp.clip(world[pos[0], pos[1]] + params.sensor_noise * draw, 0.0, 1.0)
 
 
 def move(key: jax.Array, pos: jax.Array, action: jax.Array, params: GridWorldParams):
     """Attempt `action`; succeeds with `move_prob`, refused if it would leave the grid."""
-    return move_given(jax.random.uniform(key), pos, action, params)
-
-
-def move_given(draw: jax.Array, pos: jax.Array, action: jax.Array, params: GridWorldParams):
-    """`move` with its uniform draw given (`move(key, ...)` draws `uniform(key)`)."""
     target = pos + jnp.asarray(MOVES)[action]
     inside = jnp.all((target >= 0) & (target < params.size))
-    return jnp.where(inside & (draw < params.move_prob), target, pos)
+    return jnp.where(inside & (jax.random.uniform(key) < params.move_prob), target, pos)
 
 
 def reset(key: jax.Array, world: jax.Array, params: GridWorldParams, start=START):
@@ -300,9 +286,11 @@ class GridWorld(environment.Environment[GridEnvState, GridEnvParams]):
     - Termination: never. Truncation: after `params.max_steps_in_episode` steps, when
       gymnax's `step` puts the robot back on `params.start`.
 
-    `reset_env` and `step_env` call the module's `reset` and `step`, so the dynamics are
-    the same code: `Environment.step` splits its key into `(key_step, key_reset)`, and
-    `step(key_step, ...)` splits `key_step` into `(key_move, key_sense)`.
+    `step_env` is `transition` (the move) then `observe` (the sensing), the module's
+    `move` and `sense`: `Environment.step` splits its key into `(key_step, key_reset)`, and
+    `step_env` splits `key_step` into `(key_move, key_sense)`, as the module's `step`
+    does. `motor` gives the motor part of an anticipation network's input, so the
+    algorithms of `jaxloc.algorithms` drive any of these environments alike.
 
     `default_params` holds the world `make_world(jax.random.key(world_seed),
     world_params)`, the robot parameters of `world_params` and the start cell START;
@@ -354,13 +342,21 @@ class GridWorld(environment.Environment[GridEnvState, GridEnvParams]):
         self, key: jax.Array, state: GridEnvState, action: int | jax.Array, params: GridEnvParams
     ):
         """One move and the sensing after it (the module's `step`), without reset."""
-        world_state = GridWorldState(world=params.world, pos=state.pos)
-        obs, world_state, reward, terminated, info = step(
-            key, world_state, action, self.grid_params(params)
-        )
-        state = GridEnvState(pos=world_state.pos, time=state.time + 1)
+        key_move, key_sense = jax.random.split(key)
+        state, info = self.transition(key_move, state, action, params)
+        obs = self.observe(key_sense, state, action, params)
         obs, state = self._apply_transition_gradient_policy(obs, state)
-        return obs, state, reward, terminated, info
+        return obs, state, jnp.float32(0.0), jnp.bool_(False), info
+
+    def transition(self, key: jax.Array, state: GridEnvState, action, params: GridEnvParams):
+        """The move of `step_env` without the sensing after it: `(state, info)`."""
+        pos = move(key, state.pos, action, self.grid_params(params))
+        return GridEnvState(pos=pos, time=state.time + 1), {}
+
+    def motor(self, state: GridEnvState, action, params: GridEnvParams) -> jax.Array:
+        """The motor part `[4]` of the network's input for `action`: its one-hot code."""
+        del state, params
+        return jax.nn.one_hot(action, N_ACTIONS)
 
     def reset_env(self, key: jax.Array, params: GridEnvParams):
         """Robot on `params.start` (the module's `reset`): `(obs, state)`."""

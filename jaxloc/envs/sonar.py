@@ -440,9 +440,10 @@ class SonarRobot(environment.Environment[SonarEnvState, SonarEnvParams]):
     - Termination: never. Truncation: after `params.max_steps_in_episode` steps, when
       gymnax's `step` puts the robot back on `params.start`, at rest.
 
-    `reset_env` and `step_env` call the module's `reset` and `step`, so the dynamics are
-    the same code: `Environment.step` splits its key into `(key_step, key_reset)`, and
-    `step(key_step, ...)` splits `key_step` into `(key_move, key_sense)`.
+    `step_env` is `transition` (the module's `move`) then `observe` (its `sense`):
+    `Environment.step` splits its key into `(key_step, key_reset)`, and `step_env` splits
+    `key_step` into `(key_move, key_sense)`, as the module's `step` does. `motor` gives
+    the motor part of an anticipation network's input.
 
     `default_params` holds the hospital floor (`hospital.walls()`), the start of its
     training route (`hospital.start_pose`) and `robot_params`; `params_for(walls, start,
@@ -491,12 +492,23 @@ class SonarRobot(environment.Environment[SonarEnvState, SonarEnvParams]):
     ):
         """One control period and the sensing after it (the module's `step`), without
         reset; `info["collided"]` tells whether the motion was refused."""
-        robot = SonarState(pose=state.pose, velocity=state.velocity)
-        readings, robot, collided, info = step(key, robot, action, params.walls, params.robot)
-        obs = self._observation(readings, robot.velocity, params)
-        state = SonarEnvState(pose=robot.pose, velocity=robot.velocity, time=state.time + 1)
+        key_move, key_sense = jax.random.split(key)
+        state, info = self.transition(key_move, state, action, params)
+        obs = self.observe(key_sense, state, action, params)
         obs, state = self._apply_transition_gradient_policy(obs, state)
-        return obs, state, jnp.float32(0.0), jnp.bool_(False), {**info, "collided": collided}
+        return obs, state, jnp.float32(0.0), jnp.bool_(False), info
+
+    def transition(self, key: jax.Array, state: SonarEnvState, action, params: SonarEnvParams):
+        """The control period of `step_env` without the sensing after it: `(state,
+        {"collided": bool})`."""
+        robot = SonarState(pose=state.pose, velocity=state.velocity)
+        robot, collided = move(key, robot, action, params.walls, params.robot)
+        state = SonarEnvState(pose=robot.pose, velocity=robot.velocity, time=state.time + 1)
+        return state, {"collided": collided}
+
+    def motor(self, state: SonarEnvState, action, params: SonarEnvParams) -> jax.Array:
+        """The motor part `[8]` of the network's input for `action` (`motor_vector`)."""
+        return motor_vector(state.velocity, action, params.robot)
 
     def reset_env(self, key: jax.Array, params: SonarEnvParams):
         """Robot at rest at `params.start` (the module's `reset`): `(obs, state)`."""

@@ -18,13 +18,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc.algorithms import control, metrics
+from jaxloc.algorithms import metrics
 from jaxloc.envs import grid_world
 from jaxloc.experiments import common
 from jaxloc.models import elman
 from jaxloc.runtime import runs
 from jaxloc.runtime.config import ConfigError, require
 from jaxloc.runtime.plan import Group, Plan, table
+from jaxloc.tasks import grid_path
 
 METRICS = (
     "train",
@@ -409,7 +410,7 @@ def control_scores(spec: GroupSpec, params, row, seed_data, eval_index):
     noise of its own for every evaluation."""
     key = common.experiment_key(spec.root_seed, row["config_id"], row["seed"])
     path = grid_world.make_paths(spec.world)["original"]
-    return control.grid_control(
+    return grid_path.control_scores(
         jax.random.fold_in(key, 1 + eval_index),
         params,
         seed_data["world"],

@@ -27,6 +27,7 @@ from jaxloc.experiments.rl_common import (
 )
 from jaxloc.runtime.config import require
 from jaxloc.runtime.plan import Plan
+from jaxloc.tasks import grid_path
 
 METRICS = ("distance", "completion", "moved", "steps")
 EXTRA_FILES: tuple[str, ...] = ()
@@ -144,7 +145,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
         q, velocity, best = carry
         episode = eval_index * s.epoch + i
         training = episode < s.training_episodes
-        q, velocity, stats = rl.grid_episode(
+        q, velocity, stats = grid_path.q_episode(
             jax.random.fold_in(key, episode),
             q,
             velocity,

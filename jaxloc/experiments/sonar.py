@@ -23,13 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxloc.algorithms import control, metrics
+from jaxloc.algorithms import metrics
 from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import common
 from jaxloc.models import autoencoder, elman
 from jaxloc.runtime import results, runs
 from jaxloc.runtime.config import ConfigError, require
 from jaxloc.runtime.plan import Plan
+from jaxloc.tasks import sonar_route
 
 METRICS = ("train", "overlapping", "different", "train_loss")
 ROUTES = ("training", "overlapping", "different")
@@ -350,22 +351,21 @@ def control_outcomes(
     def encoder(readings):
         return autoencoder.encode(data["autoencoder"], readings)
 
-    def drive(policy, p_state, start, k):
-        return control.sonar_drive(
-            k, start, walls, sp, first, policy, p_state, goal, c.arrive_radius, c.max_steps
-        )
-
     keys = jax.random.split(key, c.starts)
     out = {}
     for name in methods:
-        policy, p_init = (
-            control.replay_policy(commands, data["training_len"])
+        make_policy = (
+            sonar_route.replay(commands, data["training_len"])
             if name == "replay"
-            else control.predictive_policy(params, encoder, sp, c.lookahead)
+            else sonar_route.predictive(params, encoder, c.lookahead, first)
         )
-        poses, collided, arrived_at = jax.jit(
-            jax.vmap(lambda s, k, policy=policy, p_init=p_init: drive(policy, p_init, s, k))
-        )(starts, keys)
+
+        def drive(start, k, make_policy=make_policy):
+            return sonar_route.drive(
+                k, start, walls, sp, make_policy, goal, c.arrive_radius, c.max_steps
+            )
+
+        poses, collided, arrived_at = jax.jit(jax.vmap(drive))(starts, keys)
         near_leg = jnp.linalg.norm(poses[..., :2] - second_leg[None, None, :], axis=-1)
         out[f"{name}_poses"] = np.asarray(poses)
         out[f"{name}_collided"] = np.asarray(collided)

@@ -25,6 +25,7 @@ from jaxloc.models import autoencoder
 from jaxloc.runtime import results
 from jaxloc.runtime.config import require
 from jaxloc.runtime.plan import Group, Plan
+from jaxloc.tasks import sonar_route
 
 METRICS = ("steps", "arrived", "collisions", "ended_by_error")
 configurations = None  # its configurations are those of the source run
@@ -144,27 +145,22 @@ def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, rec
     def encoder(readings):
         return autoencoder.encode(data["autoencoder"], readings)
 
-    task = rl.sonar_task(
-        data["walls"],
-        data["sonar"],
-        encoder,
-        data["goal"],
-        spec.control.arrive_radius,
-        record_steps=record,
-    )
-    env, stats = rl.sonar_start(start, record_steps=record)
-    return rl.q_episode(
+    return sonar_route.q_episode(
         key,
         q,
         velocity,
         row["net"],
         data["agent"],
-        task,
-        env,
-        stats,
-        lambda t: eps,
+        data["walls"],
+        data["sonar"],
+        encoder,
+        start,
+        data["goal"],
+        spec.control.arrive_radius,
+        eps,
         learn,
         spec.schedule.max_steps,
+        record_steps=record,
     )
 
 

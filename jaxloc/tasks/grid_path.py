@@ -1,0 +1,172 @@
+"""Following the taught path in the grid world (protocol §3): predictive-control
+attempts and Q-learning episodes, with what the reports measure along the path.
+
+The path is used only to report: `distance`, the furthest path index reached while the
+robot never left the one-cell (Chebyshev) band around the path, and whether that is the
+last cell. No policy sees it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxloc.algorithms import control, rl
+from jaxloc.envs import grid_world
+
+
+def path_tables(path: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
+    """Per cell of a `size x size` grid: the largest index of `path [N, 2]` at that cell
+    (-1 off the path), and whether it is within one cell (Chebyshev) of the path. One
+    lookup per step instead of a search of the path."""
+    index_at = (
+        jnp.full((size, size), -1, jnp.int32)
+        .at[path[:, 0], path[:, 1]]
+        .max(jnp.arange(path.shape[0], dtype=jnp.int32))
+    )
+    near_path = jnp.zeros((size + 2, size + 2), bool)  # one cell of margin all round
+    for dr in range(3):
+        for dc in range(3):
+            near_path = near_path.at[path[:, 0] + dr, path[:, 1] + dc].set(True)
+    near_path = near_path[1:-1, 1:-1]
+    return index_at, near_path
+
+
+def band_tracker(path: jax.Array, size: int):
+    """`track(following, distance, pos) -> (following, distance)`: the reports' progress
+    after the robot reaches `pos`."""
+    index_at, near_path = path_tables(path, size)
+
+    def track(following, distance, pos):
+        following = following & near_path[pos[0], pos[1]]
+        return following, jnp.where(
+            following, jnp.maximum(distance, index_at[pos[0], pos[1]]), distance
+        )
+
+    return track
+
+
+def environment(world, start, gp: grid_world.GridWorldParams):
+    """The gymnax environment, its params and its state on `start`."""
+    env = grid_world.GridWorld(gp)
+    params = env.params_for(world, start, move_prob=gp.move_prob, sensor_noise=gp.sensor_noise)
+    return env, params, grid_world.GridEnvState(pos=params.start, time=jnp.int32(0))
+
+
+def sensor(obs: jax.Array) -> jax.Array:
+    """The sensor part of the network's input: the sensed colour itself."""
+    return obs
+
+
+def control_attempt(
+    key, net, world, path, gp: grid_world.GridWorldParams, lookahead: int, max_steps: int
+):
+    """One predictive-control attempt along `path [N, 2]` from its first cell.
+
+    The attempt runs while the robot is within one cell (Chebyshev) of the path; it ends
+    when it leaves, reaches the last cell, or after `max_steps` moves. `gp.command_chosen`
+    says when the command is chosen (`control.predictive_policy`'s `after_sensing`).
+    Step `i` splits the key of step `i - 1` into `(key, sense key, move key)`.
+    Returns `(distance, completed)`.
+    """
+    path = jnp.asarray(path, jnp.int32)
+    last = path.shape[0] - 1
+    env, params, state = environment(world, path[0], gp)
+    policy, p_state = control.predictive_policy(
+        net,
+        env,
+        params,
+        sensor,
+        lookahead,
+        grid_world.direction(path[0], path[1]),
+        after_sensing=gp.command_chosen == "after_sensing",
+    )
+    band = band_tracker(path, gp.size)
+
+    def track(stats, t, state, info):
+        following, distance = band(*stats, state.pos)
+        return (following, distance), following & (distance < last)
+
+    start = band(jnp.bool_(True), jnp.int32(0), path[0])
+    (_, distance), _, _ = control.rollout(
+        env,
+        params,
+        state,
+        policy,
+        p_state,
+        control.chained_keys(key, max_steps),
+        track,
+        start,
+        start[0] & (start[1] < last),
+        max_steps,
+    )
+    return distance, distance == last
+
+
+def control_scores(
+    key, net, world, path, gp, attempts: int, lookahead: int = 1, max_steps: int = 180
+):
+    """`attempts` independent attempts (vmapped): `(mean distance, completion fraction)`."""
+    keys = jax.random.split(key, attempts)
+    distance, completed = jax.vmap(
+        lambda k: control_attempt(k, net, world, path, gp, lookahead, max_steps)
+    )(keys)
+    return distance.mean(), completed.mean()
+
+
+def q_episode(
+    key,
+    q,
+    velocity,
+    net,
+    world,
+    path,
+    gp: grid_world.GridWorldParams,
+    agent: rl.Agent,
+    best,
+    explore,
+    learn,
+    max_steps: int,
+):
+    """One Q-learning episode from the path's first cell (`rl.q_episode`).
+
+    Exploration (`explore`) follows `rl.epsilon(step, best)`. The episode does not end on
+    leaving or finishing the path. Returns `(q, velocity, stats)`: `stats` holds
+    `distance`, `completed` (the last cell reached while following), `moved` (cells
+    moved) and `steps`.
+    """
+    path = jnp.asarray(path, jnp.int32)
+    last = path.shape[0] - 1
+    env, params, state = environment(world, path[0], gp)
+    band = band_tracker(path, gp.size)
+
+    def track(stats, t, old_state, state, info):
+        following, distance = band(stats["following"], stats["distance"], state.pos)
+        moved = stats["moved"] + jnp.any(state.pos != old_state.pos).astype(jnp.int32)
+        return {"following": following, "distance": distance, "moved": moved}
+
+    task = rl.Task(env=env, params=params, sensor=sensor, track=track)
+    stats = {"following": jnp.bool_(True), "distance": jnp.int32(0), "moved": jnp.int32(0)}
+    q, velocity, stats, steps, _ = rl.q_episode(
+        key,
+        q,
+        velocity,
+        net,
+        agent,
+        task,
+        state,
+        stats,
+        lambda t: jnp.where(explore, rl.epsilon(t, best, agent), 0.0),
+        learn,
+        max_steps,
+    )
+    return (
+        q,
+        velocity,
+        {
+            "distance": stats["distance"],
+            "completed": stats["distance"] == last,
+            "moved": stats["moved"],
+            "steps": steps,
+        },
+    )

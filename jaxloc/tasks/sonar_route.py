@@ -1,0 +1,137 @@
+"""Following the taught route with the sonar robot (protocol §4): drives by predictive
+control or open-loop replay from a start, and Q-learning episodes, with what the reports
+measure along the route.
+
+The route is used only to report: the first step within `arrive_radius` of its goal,
+collisions and, where asked, the positions driven. No policy sees it. The network reads
+`x_t = (encoder(readings), motor_vector(velocity, command))`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax.numpy as jnp
+
+from jaxloc.algorithms import control, rl
+from jaxloc.envs import sonar
+
+
+def environment(walls, start, sp: sonar.SonarParams):
+    """The gymnax environment, its params and its state at rest at `start` `[3]`."""
+    env = sonar.SonarRobot(sp)
+    params = env.params_for(walls, start, robot=sp)
+    state = sonar.SonarEnvState(
+        pose=params.start, velocity=jnp.zeros(2, jnp.float32), time=jnp.int32(0)
+    )
+    return env, params, state
+
+
+def sensor_of(encoder: Callable) -> Callable:
+    """The sensor part of the network's input: `encoder` of the observation's readings."""
+    return lambda obs: encoder(obs[: sonar.N_SONARS])
+
+
+def predictive(net, encoder: Callable, lookahead: int, first_command) -> Callable:
+    """`make_policy` for `drive`: predictive control with `net` (the teacher's
+    `first_command` first)."""
+
+    def make_policy(env, params):
+        return control.predictive_policy(
+            net, env, params, sensor_of(encoder), lookahead, first_command
+        )
+
+    return make_policy
+
+
+def replay(commands, length) -> Callable:
+    """`make_policy` for `drive`: open-loop replay of logged `commands [T]`, STOP after the
+    first `length`."""
+    return lambda env, params: control.replay_policy(commands, length, sonar.STOP)
+
+
+def drive(
+    key,
+    start,
+    walls,
+    sp: sonar.SonarParams,
+    make_policy: Callable,
+    goal,
+    arrive_radius: float,
+    max_steps: int,
+):
+    """Drive from `start` `[3]` for `max_steps` periods, or until the robot is within
+    `arrive_radius` of `goal` `[2]` (then it stays). `make_policy(env, params)` gives the
+    `(policy, policy_state)` of `control.rollout`; step `t` senses and moves with the keys
+    `split(fold_in(key, t))`.
+
+    Returns `(poses [max_steps, 3], collided [max_steps] bool, arrived_at)`, `arrived_at`
+    the first step within the radius (`max_steps` if never); rows after arrival repeat
+    the final pose and record no collision.
+    """
+    env, params, state = environment(walls, start, sp)
+    policy, p_state = make_policy(env, params)
+
+    def track(stats, t, state, info):
+        here = jnp.linalg.norm(state.pose[:2] - goal) < arrive_radius
+        return {
+            "poses": stats["poses"].at[t].set(state.pose),
+            "collided": stats["collided"].at[t].set(info["collided"]),
+            "arrived_at": jnp.where(here, t + 1, stats["arrived_at"]),
+        }, ~here
+
+    stats = {
+        "poses": jnp.zeros((max_steps, 3), jnp.float32),
+        "collided": jnp.zeros((max_steps,), bool),
+        "arrived_at": jnp.int32(max_steps),
+    }
+    stats, steps, final = control.rollout(
+        env, params, state, policy, p_state, control.folded_keys(key), track, stats, True, max_steps
+    )
+    driven = jnp.arange(max_steps)[:, None] < steps
+    return jnp.where(driven, stats["poses"], final.pose), stats["collided"], stats["arrived_at"]
+
+
+def q_episode(
+    key,
+    q,
+    velocity,
+    net,
+    agent: rl.Agent,
+    walls,
+    sp: sonar.SonarParams,
+    encoder: Callable,
+    start,
+    goal,
+    arrive_radius: float,
+    eps,
+    learn,
+    max_steps: int,
+    record_steps: int = 0,
+):
+    """One Q-learning episode from rest at `start` `[3]` (`rl.q_episode`, exploration rate
+    `eps`). Returns `(q, velocity, stats, steps, ended_by_error)`; `stats` holds
+    `collisions` (steps that hit a wall), `arrived_at` (first step within `arrive_radius`
+    of `goal`, -1 if never) and, with `record_steps`, the positions `[record_steps, 2]`
+    and collision flags `[record_steps]` after every step."""
+    env, params, state = environment(walls, start, sp)
+
+    def track(stats, t, old_state, state, info):
+        here = jnp.linalg.norm(state.pose[:2] - goal) < arrive_radius
+        new = {
+            "collisions": stats["collisions"] + info["collided"].astype(jnp.int32),
+            "arrived_at": jnp.where((stats["arrived_at"] < 0) & here, t + 1, stats["arrived_at"]),
+        }
+        if record_steps:
+            new["positions"] = stats["positions"].at[t].set(state.pose[:2])
+            new["collided"] = stats["collided"].at[t].set(info["collided"])
+        return new
+
+    stats = {"collisions": jnp.int32(0), "arrived_at": jnp.int32(-1)}
+    if record_steps:
+        stats["positions"] = jnp.tile(state.pose[None, :2], (record_steps, 1))
+        stats["collided"] = jnp.zeros((record_steps,), bool)
+    task = rl.Task(env=env, params=params, sensor=sensor_of(encoder), track=track)
+    return rl.q_episode(
+        key, q, velocity, net, agent, task, state, stats, lambda t: eps, learn, max_steps
+    )
