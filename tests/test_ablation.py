@@ -5,6 +5,7 @@ import json
 import tomllib
 
 import numpy as np
+import pytest
 
 from jaxloc import ablation
 from jaxloc.experiments import grid_world
@@ -157,3 +158,29 @@ def test_the_learner_ablation_varies_only_the_task_the_reward_or_ppo():
         assert task.reward_error in REWARD_ERRORS
         Thresholds(**variant.get("reward", {}))
         PPOConfig(**variant.get("ppo", {}))
+
+
+@pytest.mark.parametrize(
+    "name, sweep, sections",
+    [
+        ("sonar_learner_ablation", "sonar_ppo", {"ppo"}),
+        ("fidelity_sonar_rl", "sonar_rl", {"agent"}),
+    ],
+)
+def test_the_sonar_ablations_vary_one_section_of_their_sweep(name, sweep, sections):
+    """The sonar ablation files (their source run is not in the repository, so they are
+    read as TOML): the reference is the sweep's own file, each other variant changes
+    fields of one section, all of the sweep's fields."""
+    from jaxloc.experiments import sonar_ppo, sonar_rl
+
+    table = tomllib.loads((ablation.SWEEPS / f"{name}.toml").read_text())
+    assert table["sweep"] == sweep and table["base"] == f"{sweep}.toml"
+    assert table["variants"]["paper"] == {} and "common" not in table
+    base = tomllib.loads((ablation.SWEEPS / table["base"]).read_text())
+    experiment = {"sonar_ppo": sonar_ppo, "sonar_rl": sonar_rl}[sweep]
+    for variant, overrides in table["variants"].items():
+        assert set(overrides) <= sections, variant
+        assert bool(overrides) == (variant != "paper"), variant
+        merged = config.merge(base, overrides)
+        merged.pop("quick")
+        config.from_dict(experiment.Config, merged)  # an unknown field or a bad type raises
