@@ -205,7 +205,7 @@ def sonar_comparison_figure(series: dict, references: dict) -> Figure:
     networks. `series` and `references` as for `comparison_figure`, with
     `"first_corner"`."""
     keys = sorted(set.intersection(*(set(s) for s in series.values())))
-    fig = new_figure(6.0, 4.2)
+    fig = new_figure(6.4, 4.6)
     ax = fig.subplots()
     for method, table in series.items():
         steps = np.mean([table[k]["steps"] for k in keys], axis=0)
@@ -222,6 +222,7 @@ def sonar_comparison_figure(series: dict, references: dict) -> Figure:
             level = 100 * np.mean([references[k][method]["first_corner"] for k in keys])
             ax.axhline(level, color=colour, linestyle="--", linewidth=1)
             handles.append(Line2D([], [], color=colour, linestyle="--", linewidth=1, label=method))
+    ax.set_xscale("log")  # the learners' budgets differ tenfold
     ax.set_xlabel("environment steps per agent", fontsize=9)
     ax.set_ylabel("greedy drives past the first corner (%)", fontsize=9)
     ax.set_ylim(-3, 103)
@@ -229,8 +230,8 @@ def sonar_comparison_figure(series: dict, references: dict) -> Figure:
     ax.tick_params(labelsize=8)
     legend_below(fig, handles)
     fig.suptitle(
-        "Sonar robot: learners on the prediction-error reward "
+        "Sonar robot: learners on the prediction-error reward\n"
         f"(mean ± std over {plural(len(keys), 'network')})",
-        fontsize=11,
+        fontsize=10,
     )
     return fig
