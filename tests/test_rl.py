@@ -316,3 +316,43 @@ def test_a_horizon_the_source_lacks_is_refused(source_run, tmp_path, capsys):
         sweep.main(["grid_world_rl", "--config", str(cfg_path), "--out", str(tmp_path / "rl")]) == 2
     )
     assert "source.horizons [10] are not in the grid-world run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("collision_ends", [False, True])
+def test_a_collision_ends_the_sonar_episode_only_when_asked(collision_ends):
+    """A Q function that always drives FORWARD at a wall 1 m ahead, and an error limit that
+    never ends the episode: the robot reaches the wall and stays against it to the step
+    limit, or the episode ends at its first collision."""
+    from jaxloc.envs import sonar
+    from jaxloc.tasks import sonar_route
+
+    sp = sonar.SonarParams()
+    walls = jnp.array([[1.0, -5.0, 1.0, 5.0]])
+    net = elman.init_params(jax.random.key(1), 4 + sonar.N_MOTOR, 5, 2)
+    q = rl.init_q(jax.random.key(2), 4 + sonar.N_MOTOR + 5, 4, sonar.N_COMMANDS)
+    bias = jnp.zeros(sonar.N_COMMANDS).at[sonar.FORWARD].set(1.0)
+    q = {**jax.tree.map(jnp.zeros_like, q), "b2": bias}
+    _, _, stats, steps, ended = sonar_route.q_episode(
+        jax.random.key(3),
+        q,
+        jax.tree.map(jnp.zeros_like, q),
+        net,
+        rl.Agent(end_above=1e9),
+        walls,
+        sp,
+        lambda readings: readings[:4],
+        jnp.zeros(3),
+        jnp.array([-5.0, 0.0]),
+        0.5,
+        0.0,
+        False,
+        100,
+        record_steps=100,
+        collision_ends=collision_ends,
+    )
+    hits = np.flatnonzero(np.asarray(stats["collided"]))
+    assert hits.size and not bool(ended)
+    if collision_ends:
+        assert int(steps) == hits[0] + 1 and int(stats["collisions"]) == 1
+    else:
+        assert int(steps) == 100 and int(stats["collisions"]) == hits.size > 1

@@ -112,13 +112,16 @@ class Task(NamedTuple):
     `observe`, `transition` and `motor`) with its params, and
 
     * `sensor(obs) -> r`: the sensor part of `x_t` from an observation;
-    * `track(stats, t, old_state, state, info) -> stats`: what the episode reports.
+    * `track(stats, t, old_state, state, info) -> stats`: what the episode reports;
+    * `ends(info) -> bool` (optional): a world event of the step that ends the episode as a
+      large error does, with reward `agent.end_reward`.
     """
 
     env: object
     params: object
     sensor: Callable
     track: Callable
+    ends: Callable | None = None
 
 
 def q_episode(
@@ -128,9 +131,9 @@ def q_episode(
     from `env_state`.
 
     `eps_of(t)` is the exploration rate at step `t`; `learn` (bool) switches Q updates.
-    The episode ends when the online error exceeds `agent.end_above` or after `max_steps`
-    steps. Step `t` splits `fold_in(key, t)` into `(choice, move, sense)` keys. Returns
-    `(q, velocity, stats, steps, ended_by_error)`.
+    The episode ends when the online error exceeds `agent.end_above`, on `task.ends`, or
+    after `max_steps` steps. Step `t` splits `fold_in(key, t)` into `(choice, move,
+    sense)` keys. Returns `(q, velocity, stats, steps, ended_by_error)`.
     """
     env, params = task.env, task.params
     n_in, _, horizon = elman.shapes(net)
@@ -147,6 +150,11 @@ def q_episode(
         reward, ends = prediction_reward(error, agent)
 
         state, info = env.transition(k_move, c["env"], action, params)
+        ended_by_error = ends
+        if task.ends is not None:
+            event = task.ends(info)
+            reward = jnp.where(event, agent.end_reward, reward)
+            ends = ends | event
         sensed = task.sensor(env.observe(k_sense, state, action, params))
         next_state = jnp.concatenate([sensed, x_t[n_sensors:], hidden])
         target = td_target(reward, q_values(c["q"], next_state), agent.discount, ends)
@@ -164,7 +172,7 @@ def q_episode(
             "q": jax.tree.map(keep, q_new, c["q"]),
             "velocity": jax.tree.map(keep, v_new, c["velocity"]),
             "stats": task.track(c["stats"], c["t"], c["env"], state, info),
-            "ended_by_error": ends,
+            "ended_by_error": ended_by_error,
             "done": ends | (t >= max_steps),
         }
 

@@ -43,6 +43,7 @@ class ScheduleSection:
     epoch: int = 100
     chunk_episodes: int = 1_000
     max_steps: int = 700
+    collision_ends: bool = False  # [ours] a collision stops the robot; True: ends the episode
     root_seed: int = 0
 
 
@@ -161,6 +162,7 @@ def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, rec
         learn,
         spec.schedule.max_steps,
         record_steps=record,
+        collision_ends=spec.schedule.collision_ends,
     )
 
 

@@ -108,12 +108,14 @@ def q_episode(
     learn,
     max_steps: int,
     record_steps: int = 0,
+    collision_ends: bool = False,
 ):
     """One Q-learning episode from rest at `start` `[3]` (`rl.q_episode`, exploration rate
-    `eps`). Returns `(q, velocity, stats, steps, ended_by_error)`; `stats` holds
-    `collisions` (steps that hit a wall), `arrived_at` (first step within `arrive_radius`
-    of `goal`, -1 if never) and, with `record_steps`, the positions `[record_steps, 2]`
-    and collision flags `[record_steps]` after every step."""
+    `eps`). A collision stops the robot; with `collision_ends` it also ends the episode,
+    with reward `agent.end_reward`. Returns `(q, velocity, stats, steps, ended_by_error)`;
+    `stats` holds `collisions` (steps that hit a wall), `arrived_at` (first step within
+    `arrive_radius` of `goal`, -1 if never) and, with `record_steps`, the positions
+    `[record_steps, 2]` and collision flags `[record_steps]` after every step."""
     env, params, state = environment(walls, start, sp)
 
     def track(stats, t, old_state, state, info):
@@ -131,7 +133,8 @@ def q_episode(
     if record_steps:
         stats["positions"] = jnp.tile(state.pose[None, :2], (record_steps, 1))
         stats["collided"] = jnp.zeros((record_steps,), bool)
-    task = rl.Task(env=env, params=params, sensor=sensor_of(encoder), track=track)
+    collided = (lambda info: info["collided"]) if collision_ends else None
+    task = rl.Task(env=env, params=params, sensor=sensor_of(encoder), track=track, ends=collided)
     return rl.q_episode(
         key, q, velocity, net, agent, task, state, stats, lambda t: eps, learn, max_steps
     )
