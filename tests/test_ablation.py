@@ -164,7 +164,7 @@ def test_the_learner_ablation_varies_only_the_task_the_reward_or_ppo():
     "name, sweep, sections",
     [
         ("sonar_learner_ablation", "sonar_ppo", {"ppo"}),
-        ("fidelity_sonar_rl", "sonar_rl", {"agent"}),
+        ("fidelity_sonar_rl", "sonar_rl", {"agent", "schedule"}),
     ],
 )
 def test_the_sonar_ablations_vary_one_section_of_their_sweep(name, sweep, sections):
