@@ -12,10 +12,17 @@ TITLES = {
     "control_completion": "predictive control: completion",
     "control_distance": "predictive control: distance (cells)",
     "completion": "completion",
-    "distance": "distance along the path (cells)",
+    "distance": "distance along the path",  # grid cells, or the sonar route's marks
+    "first_corner": "first corner made (of the starts)",
+    "arrived": "episodes that arrive",
+    "ended_by_error": "episodes ended by the error limit",
+    "steps": "steps per episode",
+    "collisions": "steps against a wall per episode",
     "test": "offline error, test logs",
     "train": "offline error, training logs",
 }
+FRACTIONS = {"completion", "control_completion", "first_corner", "arrived", "ended_by_error"}
+COUNTS = {"distance", "control_distance", "steps", "collisions", "moved", "test", "train"}
 BANDS_UP_TO = 3  # variants: more std bands than this hide the curves
 
 
@@ -34,7 +41,7 @@ def plot_ablation(out: Path, folders: dict[str, Path], metrics) -> list[Path]:
         fig = new_figure(4 * len(panels), 3.6)
         axes = fig.subplots(1, len(panels), squeeze=False)[0]
         for ax, metric in zip(axes, panels):
-            limits = (0.0, 1.0) if metric.endswith("completion") else None
+            limits = (0, 1) if metric in FRACTIONS else (0, None) if metric in COUNTS else None
             for name, a in arrays.items():
                 names = [str(n) for n in a["metric_names"]]
                 runs = a["metrics"][a["config_id"] == cid][:, :, names.index(metric)]
