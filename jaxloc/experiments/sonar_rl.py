@@ -4,7 +4,8 @@ networks of a finished sonar run (read from its checkpoints).
 One agent per longest-horizon, largest network of the run (10 runs at the paper scale)
 [ours: the runs differ in the network as well as in their own keys]. Every episode starts
 from a fresh draw of the perturbed-start distribution; the reward is 1 for online error
-below `good_below`, `middle` below `end_above`, and the episode ends above it. At the end
+below `good_below`, `middle` below `end_above`, and the episode ends above it. A collision
+stops the robot; with `[schedule] collision_ends` it also ends the episode. At the end
 (`finish`) every agent drives greedily from the sonar run's own perturbed starts.
 """
 
