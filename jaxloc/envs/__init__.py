@@ -1,1 +1,2 @@
-"""Simulators: pure, jittable worlds with no learning code."""
+"""Simulators: pure, jittable worlds with no learning code. Each is also a gymnax
+environment of the protocol they share (`robot.RobotEnvironment`)."""

@@ -21,6 +21,8 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from jaxloc.envs.robot import RobotEnvironment
+
 N_SENSORS = 3
 N_ACTIONS = 4
 N_IN = N_SENSORS + N_ACTIONS
@@ -277,7 +279,7 @@ class GridEnvParams(environment.EnvParams):
     max_steps_in_episode: int = 180
 
 
-class GridWorld(environment.Environment[GridEnvState, GridEnvParams]):
+class GridWorld(RobotEnvironment):
     """The grid world of protocol §3 as a gymnax environment.
 
     - Observation: `Box(0, 1, (3,))`, the noisy colour of the robot's cell (`sense`).
@@ -337,16 +339,6 @@ class GridWorld(environment.Environment[GridEnvState, GridEnvParams]):
             move_prob=params.move_prob,
             sensor_noise=params.sensor_noise,
         )
-
-    def step_env(
-        self, key: jax.Array, state: GridEnvState, action: int | jax.Array, params: GridEnvParams
-    ):
-        """One move and the sensing after it (the module's `step`), without reset."""
-        key_move, key_sense = jax.random.split(key)
-        state, info = self.transition(key_move, state, action, params)
-        obs = self.observe(key_sense, state, action, params)
-        obs, state = self._apply_transition_gradient_policy(obs, state)
-        return obs, state, jnp.float32(0.0), jnp.bool_(False), info
 
     def transition(self, key: jax.Array, state: GridEnvState, action, params: GridEnvParams):
         """The move of `step_env` without the sensing after it: `(state, info)`."""

@@ -24,6 +24,7 @@ from flax import struct
 from gymnax.environments import environment, spaces
 
 from jaxloc.envs import hospital
+from jaxloc.envs.robot import RobotEnvironment
 
 STOP, FORWARD, TURN_LEFT, TURN_RIGHT, FORWARD_LEFT, FORWARD_RIGHT = range(6)
 N_COMMANDS = 6
@@ -426,7 +427,7 @@ class SonarEnvParams(environment.EnvParams):
     max_steps_in_episode: int = 600
 
 
-class SonarRobot(environment.Environment[SonarEnvState, SonarEnvParams]):
+class SonarRobot(RobotEnvironment):
     """The sonar robot of protocol §4 as a gymnax environment.
 
     - Observation: `Box(0, 1, (18,))`: the 16 sonar readings divided by the range
@@ -482,21 +483,6 @@ class SonarRobot(environment.Environment[SonarEnvState, SonarEnvParams]):
         """Readings `[16]` and the scaled measured velocity: `[18]`."""
         scaled = motor_vector(velocity, jnp.int32(STOP), params.robot)[:2]
         return jnp.concatenate([readings, scaled])
-
-    def step_env(
-        self,
-        key: jax.Array,
-        state: SonarEnvState,
-        action: int | jax.Array,
-        params: SonarEnvParams,
-    ):
-        """One control period and the sensing after it (the module's `step`), without
-        reset; `info["collided"]` tells whether the motion was refused."""
-        key_move, key_sense = jax.random.split(key)
-        state, info = self.transition(key_move, state, action, params)
-        obs = self.observe(key_sense, state, action, params)
-        obs, state = self._apply_transition_gradient_policy(obs, state)
-        return obs, state, jnp.float32(0.0), jnp.bool_(False), info
 
     def transition(self, key: jax.Array, state: SonarEnvState, action, params: SonarEnvParams):
         """The control period of `step_env` without the sensing after it: `(state,
