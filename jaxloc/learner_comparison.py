@@ -237,11 +237,15 @@ def check_source(folder: Path, named: dict) -> None:
         )
 
 
-def compare(world: World, found: dict[str, Path], source: Path) -> dict:
+def read_runs(world: World, found: dict[str, Path], source: Path) -> tuple[dict, dict]:
+    """Each learner's curves, by method, and the references of the source run."""
+    series = {world.learners[n]: world.curves(n, f, world.configuration) for n, f in found.items()}
+    return series, world.references(source, world.configuration)
+
+
+def compare(world: World, found: dict[str, Path], source: Path, series, references) -> dict:
     """The comparison table (JSON-ready): per configuration, each method's final values."""
-    references = world.references(source, world.configuration)
-    per_learner = {n: world.curves(n, f, world.configuration) for n, f in found.items()}
-    keys = sorted(set.intersection(*(set(c) for c in per_learner.values())))
+    keys = sorted(set.intersection(*(set(c) for c in series.values())))
     rows = []
     for conf in sorted({k[:-1] for k in keys}):
         seeds = [k for k in keys if k[:-1] == conf]
@@ -254,8 +258,8 @@ def compare(world: World, found: dict[str, Path], source: Path) -> dict:
                     for m, _ in world.metrics
                     if m in references[seeds[0]][method]
                 }
-        for name, table in per_learner.items():
-            methods[world.learners[name]] = {
+        for method, table in series.items():
+            methods[method] = {
                 **{m: _mean_std([table[k][m][-1] for k in seeds]) for m, _ in world.metrics},
                 "env_steps": _mean_std([table[k]["steps"][-1] for k in seeds]),
             }
@@ -344,7 +348,8 @@ def main(argv=None) -> int:
         found, named = find_runs(world, args.runs, args.quick)
         source = args.source or args.runs / args.world / sub
         check_source(source, named)
-        table = compare(world, found, source)
+        series, references = read_runs(world, found, source)
+        table = compare(world, found, source, series, references)
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -353,8 +358,6 @@ def main(argv=None) -> int:
     from jaxloc.plots.common import save_figures
     from jaxloc.plots.learners import comparison_figure, sonar_comparison_figure
 
-    series = {world.learners[n]: world.curves(n, f, world.configuration) for n, f in found.items()}
-    references = world.references(source, world.configuration)
     draw = comparison_figure if args.world == "grid_world" else sonar_comparison_figure
     save_figures({"comparison.png": draw(series, references)}, out / "figures")
     command = "python -m jaxloc.learner_comparison " + shlex.join(
