@@ -95,12 +95,13 @@ def sonar_source_control(folder: Path) -> dict | None:
     except (OSError, KeyError, ValueError):
         return None
     return {
-        method: 1 - np.mean([s[f"{method}_first_corner_missed"] for s in per_seed]) / starts
-        for method in ("replay", "predictive")
+        method: 1 - np.mean([s[f"{prefix}_first_corner_missed"] for s in per_seed]) / starts
+        for method, prefix in (("replay", "replay"), ("predictive control", "predictive"))
     }
 
 
-SONAR_REFERENCES = {"replay": "tab:gray", "predictive": "tab:purple"}
+# The sonar run's own methods, in every sonar figure.
+REFERENCE_COLOURS = {"replay": "tab:gray", "predictive control": "tab:purple"}
 
 
 def sonar_learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
@@ -119,7 +120,7 @@ def sonar_learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=8)
     if control is not None:
-        for method, colour in SONAR_REFERENCES.items():
+        for method, colour in REFERENCE_COLOURS.items():
             top.axhline(100 * control[method], color=colour, linestyle="--", linewidth=1)
     top.set_ylabel("greedy drives past the first corner (%)", fontsize=9)
     bottom.set_ylabel("route marks passed", fontsize=9)
@@ -132,7 +133,7 @@ def sonar_learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
     if control is not None:
         handles += [
             Line2D([], [], color=c, linestyle="--", linewidth=1, label=f"{m} (sonar run)")
-            for m, c in SONAR_REFERENCES.items()
+            for m, c in REFERENCE_COLOURS.items()
         ]
     legend_below(fig, handles)
     fig.suptitle(f"Sonar robot: {title} from prediction error ({seed_note(arrays)})", fontsize=11)
@@ -152,7 +153,6 @@ def learner_figures(name: str):
 
 
 METHOD_COLOURS = {"Q-learning": "tab:blue", "PPO": "tab:orange", "DQN": "tab:green"}
-REFERENCE_COLOURS = {"replay": "tab:gray", "predictive control": "tab:purple"}
 
 
 def comparison_figure(series: dict, references: dict) -> Figure:
