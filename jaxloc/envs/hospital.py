@@ -7,6 +7,14 @@ ten 4 m x 4.4 m rooms north of A, eight 5 m x 4.6 m rooms south of B and eight r
 4-4.9 m x 4.6 m between the corridors. Doorways are 1.1 m wide. The room west of the
 first cross corridor has a door to each corridor (a pass-through ward).
 
+Two floor plans share these rooms and routes. In the `"regular"` one (the protocol's) both
+corridors are 2.2 m wide all along, so corridor A past the first cross corridor, with a
+door every 4 m to the north, looks to the sonar much like its western part. In the
+`"distinct"` one the middle block between the cross corridors is 1.2 m shallower on its
+corridor-A side (rooms 3.4 m deep), so corridor A is 3.4 m wide from the first cross
+corridor to the second: driving straight on at the training route's first corner senses
+something the training drive never did.
+
 Walls are zero-thickness line segments; the sonar (`sonar.cast`) and the collision test
 treat them exactly, so thin walls are never missed.
 """
@@ -24,6 +32,8 @@ DOOR = 1.1
 # Between the corridors: the x range of each middle block (split by the cross corridors),
 # its room partitions, and per room the doors as (x centre, "A" and/or "B").
 _MIDDLE_BLOCKS = ((0.0, 12.0), (14.2, 28.0), (30.2, WIDTH))
+FLOOR_PLANS = ("regular", "distinct")
+_WIDENED_A = 10.2  # "distinct": y of the middle block's corridor-A wall between the crossings
 _MIDDLE_PARTITIONS = (4.0, 8.0, 18.8, 23.4, 35.1)
 _MIDDLE_DOORS = (
     (2.0, "AB"),
@@ -68,8 +78,17 @@ def _line_with_doors(fixed: float, start: float, end: float, doors, horizontal: 
     return segments
 
 
-def walls() -> np.ndarray:
-    """All wall segments `[S, 4]` float32 as (x0, y0, x1, y1) in metres."""
+def _corridor_a_side(x0: float, x1: float, floor_plan: str) -> float:
+    """y of the corridor-A wall of the middle block from `x0` to `x1`."""
+    between_crossings = (x0, x1) == (CROSS[0][1], CROSS[1][0])
+    return _WIDENED_A if floor_plan == "distinct" and between_crossings else CORRIDOR_A[0]
+
+
+def walls(floor_plan: str = "regular") -> np.ndarray:
+    """All wall segments `[S, 4]` float32 as (x0, y0, x1, y1) in metres, of one of
+    `FLOOR_PLANS`."""
+    if floor_plan not in FLOOR_PLANS:
+        raise ValueError(f"unknown floor plan {floor_plan!r} (known: {', '.join(FLOOR_PLANS)})")
     segs = [
         (0.0, 0.0, WIDTH, 0.0),
         (WIDTH, 0.0, WIDTH, HEIGHT),
@@ -93,13 +112,15 @@ def walls() -> np.ndarray:
         for i in range(1, n_south)
     ]
     # Middle blocks: walls along both corridors (with their doors), cross-corridor walls
-    # and partitions.
+    # and partitions, each up to its block's corridor-A wall.
     for x0, x1 in _MIDDLE_BLOCKS:
-        for y, side in ((CORRIDOR_A[0], "A"), (CORRIDOR_B[1], "B")):
+        top = _corridor_a_side(x0, x1, floor_plan)
+        for y, side in ((top, "A"), (CORRIDOR_B[1], "B")):
             doors = [x for x, sides in _MIDDLE_DOORS if side in sides and x0 < x < x1]
             segs += _line_with_doors(y, x0, x1, doors, horizontal=True)
     for x in sorted({x for pair in CROSS for x in pair} | set(_MIDDLE_PARTITIONS)):
-        segs.append((x, CORRIDOR_B[1], x, CORRIDOR_A[0]))
+        block = next(b for b in _MIDDLE_BLOCKS if b[0] <= x <= b[1])
+        segs.append((x, CORRIDOR_B[1], x, _corridor_a_side(*block, floor_plan)))
     return np.asarray(segs, dtype=np.float32)
 
 

@@ -53,6 +53,11 @@ class AbstractionSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class WorldSection:
+    floor_plan: str = "regular"  # [ours] one of `hospital.FLOOR_PLANS`
+
+
+@dataclasses.dataclass(frozen=True)
 class RobotSection:
     max_log_len: int = 600
     velocity_noise: float = 0.01
@@ -79,6 +84,7 @@ class Config:
     grid: GridSection = GridSection()
     training: common.TrainingSection = common.TrainingSection()
     abstraction: AbstractionSection = AbstractionSection()
+    world: WorldSection = WorldSection()
     robot: RobotSection = RobotSection()
     control: ControlSection = ControlSection()
 
@@ -101,6 +107,18 @@ def sonar_params(r: RobotSection) -> sonar.SonarParams:
     )
 
 
+def check_world(w: WorldSection) -> None:
+    require(
+        w.floor_plan in hospital.FLOOR_PLANS,
+        f"world.floor_plan must be one of {', '.join(hospital.FLOOR_PLANS)}, got {w.floor_plan!r}",
+    )
+
+
+def walls(cfg) -> np.ndarray:
+    """The wall segments of the floor plan `cfg` (a sonar run's config) names."""
+    return hospital.walls(cfg.world.floor_plan)
+
+
 def validate(cfg: Config) -> None:
     common.check_sweep(cfg.sweep)
     common.check_training(cfg.training)
@@ -117,6 +135,7 @@ def validate(cfg: Config) -> None:
     )
     require(a.lr > 0, f"abstraction.lr must be > 0, got {a.lr}")
     require(0 <= a.momentum < 1, f"abstraction.momentum must be in [0, 1), got {a.momentum}")
+    check_world(cfg.world)
     require(r.max_log_len >= 100, f"robot.max_log_len must be >= 100, got {r.max_log_len}")
     for name in ("velocity_noise", "angular_velocity_noise", "range_noise"):
         require(getattr(r, name) >= 0, f"robot.{name} must be >= 0, got {getattr(r, name)}")
@@ -142,14 +161,14 @@ def drive_routes(cfg: Config):
     collisions, len}`). The training route is driven forward only (protocol §4); the thesis
     says nothing of how the other two were driven, and they need turns in place [ours]."""
     sp = sonar_params(cfg.robot)
-    walls = jnp.asarray(hospital.walls())
+    floor = jnp.asarray(walls(cfg))
     key = common.data_key(cfg.sweep.root_seed, 0)
     out = {}
     for i, name in enumerate(ROUTES):
         route = jnp.asarray(hospital.routes()[name])
         drive = jax.jit(sonar.teacher_log, static_argnums=(3, 5))
         readings, motor, poses, collisions, length = drive(
-            jax.random.fold_in(key, i), route, walls, sp, None, name == "training"
+            jax.random.fold_in(key, i), route, floor, sp, None, name == "training"
         )
         # A drive that fills the whole log did not reach its end: the log would be cut.
         require(
@@ -339,7 +358,7 @@ def control_outcomes(
     does not use the network: `params` may then be None)."""
     c = cfg.control
     sp = sonar_params(cfg.robot)
-    walls = jnp.asarray(hospital.walls())
+    floor = jnp.asarray(walls(cfg))
     route = hospital.routes()["training"]
     goal = jnp.asarray(route[-1])
     second_leg = jnp.asarray(0.5 * (route[1] + route[2]))
@@ -362,7 +381,7 @@ def control_outcomes(
 
         def drive(start, k, make_policy=make_policy):
             return sonar_route.drive(
-                k, start, walls, sp, make_policy, goal, c.arrive_radius, c.max_steps
+                k, start, floor, sp, make_policy, goal, c.arrive_radius, c.max_steps
             )
 
         poses, collided, arrived_at = jax.jit(jax.vmap(drive))(starts, keys)
@@ -432,7 +451,7 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
         stacked[f"{r}_poses"] = np.asarray(data[f"{r}_poses"])
     stacked["abstraction_curve"] = np.asarray(data["abstraction_curve"])
     stacked["abstraction_eval_every"] = np.asarray(cfg.abstraction.eval_every)
-    stacked["walls"] = hospital.walls()
+    stacked["walls"] = walls(cfg)
     stacked["starts"] = stacked["starts"][0]  # the same for every network
     for name, waypoints in hospital.routes().items():
         stacked[f"route_{name}"] = waypoints

@@ -62,7 +62,7 @@ def make_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
     route = hospital.routes()["training"]
     data = {
         "coder": source_sweep.make_data(source_cfg)["autoencoder"],
-        "walls": jnp.asarray(hospital.walls()),
+        "walls": jnp.asarray(source_sweep.walls(source_cfg)),
         "training_starts": source_sweep.perturbed_starts(
             source_cfg.control, key, s.training_starts
         ),

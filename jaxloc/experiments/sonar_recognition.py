@@ -63,6 +63,7 @@ class Config:
     grid: GridSection = GridSection()
     training: common.TrainingSection = common.TrainingSection()
     abstraction: sonar_experiment.AbstractionSection = sonar_experiment.AbstractionSection()
+    world: sonar_experiment.WorldSection = sonar_experiment.WorldSection()
     robot: sonar_experiment.RobotSection = sonar_experiment.RobotSection()
     drives: DriveSection = DriveSection()
     recognition: RecognitionSection = RecognitionSection()
@@ -88,6 +89,7 @@ def sonar_config(cfg: Config) -> sonar_experiment.Config:
         grid=sonar_experiment.GridSection(horizons=(cfg.grid.horizon,), hidden=cfg.grid.hidden),
         training=cfg.training,
         abstraction=cfg.abstraction,
+        world=cfg.world,
         robot=cfg.robot,
         # No control runs here; a lookahead the horizon allows passes the sonar checks.
         control=sonar_experiment.ControlSection(lookahead=cfg.grid.horizon),
@@ -124,7 +126,7 @@ def drive_from_starts(cfg: Config, ae, route_name: str, number: int):
     n_in], length [n], poses [n, T, 3], starts [n, 3])`. The training route is driven
     forward only, as for the training drive."""
     sp = sonar_experiment.sonar_params(cfg.robot)
-    walls = jnp.asarray(hospital.walls())
+    walls = jnp.asarray(sonar_experiment.walls(cfg))
     route = jnp.asarray(hospital.routes()[route_name])
     key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), 500 + number)
     key_starts, key_drives = jax.random.split(key)

@@ -108,7 +108,7 @@ def make_plan(cfg: Config) -> Plan:
     source_data = source_sweep.make_data(source_cfg)
     data = {
         "autoencoder": source_data["autoencoder"],
-        "walls": jnp.asarray(hospital.walls()),
+        "walls": jnp.asarray(source_sweep.walls(source_cfg)),
         "goal": jnp.asarray(hospital.routes()["training"][-1]),
         "sonar": source_sweep.sonar_params(source_cfg.robot),
         "agent": rl_common.agent_params(cfg.agent),
@@ -256,7 +256,9 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
         ):
             arrays.setdefault(k, []).append(v)
     stacked = {k: np.stack(v) for k, v in arrays.items()}
-    stacked.update(starts=np.asarray(data["starts"]), walls=hospital.walls(), route_training=route)
+    stacked.update(
+        starts=np.asarray(data["starts"]), walls=np.asarray(data["walls"]), route_training=route
+    )
     totals = {
         k: sum(a[k] for a in per_agent) for k in per_agent[0] if k not in ("seed", "mean_steps")
     }
