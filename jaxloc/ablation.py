@@ -11,7 +11,12 @@ OUT/VARIANT/sweep.toml --out OUT/VARIANT` makes the same run, and an interrupted
 resumes like any sweep. All variants run the same configurations on the same seeds, so
 their worlds, logs, initial weights and evaluation noise are the same wherever a variant
 does not change them, and the summary compares each variant seed by seed with the
-reference: `OUT/summary.json`, `OUT/summary.md` and `OUT/figures/`.
+reference: `OUT/summary.json`, `OUT/summary.md` and `OUT/figures/`; where the sweep
+measures more after training (its `outcomes`), those too.
+
+A sweep over another run's networks (`[source]`) pairs its variants through that run: they
+may read different runs when these share their seeds and configurations, such as two
+variants of one ablation. `[quick.variants.VARIANT]` then gives each its `--quick` source.
 """
 
 from __future__ import annotations
@@ -49,18 +54,34 @@ class Ablation:
     variants: dict  # name -> (full sweep-file table, config)
     compare: tuple[str, ...]  # the metrics the summary compares (default: all of the sweep's)
     final_points: int = 1  # the summary averages each run's last `final_points` evaluations
+    outcomes: object = None  # the sweep's `outcomes(folder)`, where it has one
+
+
+def source_pairing(source) -> tuple | None:
+    """What a source run shares with the runs its networks are paired with: its seeds,
+    root seed and configurations, and the rest of `[source]` (the networks chosen)."""
+    if source is None:
+        return None
+    saved = json.loads((results.source_folder(source.results) / "config.json").read_text())
+    sweep = saved.get("sweep", {})
+    return (
+        dataclasses.replace(source, results=""),
+        sweep.get("seeds"),
+        sweep.get("root_seed"),
+        json.dumps(saved.get("grid"), sort_keys=True),
+    )
 
 
 def pairing(experiment, cfg) -> tuple:
     """What every variant must share to be compared seed by seed: the seeds and
-    configurations, or for a sweep that reads another run's networks, that run."""
+    configurations, or for a sweep that reads another run's networks, those of that run."""
     sweep = getattr(cfg, "sweep", None)
     schedule = getattr(cfg, "schedule", None)
     return (
         getattr(sweep, "seeds", None),
         getattr(sweep, "root_seed", None),
         getattr(schedule, "root_seed", None),
-        getattr(cfg, "source", None),
+        source_pairing(getattr(cfg, "source", None)),
         experiment.configurations(cfg) if experiment.configurations is not None else None,
     )
 
@@ -93,6 +114,10 @@ def load(path: Path, quick: bool = False) -> Ablation:
     )
     for name in ("common", "quick"):
         require(isinstance(table.get(name, {}), dict), f"{path}: [{name}] must be a table")
+    quick_all = dict(table.get("quick", {}))
+    quick_each = quick_all.pop("variants", {})
+    unknown = sorted(set(quick_each) - set(variants))
+    require(not unknown, f"{path}: [quick.variants] names no variant: {unknown[:1]}")
     experiment = EXPERIMENTS[sweep]
     loaded = {}
     for name, overrides in variants.items():
@@ -101,7 +126,7 @@ def load(path: Path, quick: bool = False) -> Ablation:
         )
         merged = config_lib.merge(config_lib.merge(base, table.get("common", {})), overrides)
         if quick:
-            merged = config_lib.merge(merged, table.get("quick", {}))
+            merged = config_lib.merge(config_lib.merge(merged, quick_all), quick_each.get(name, {}))
         try:
             cfg = config_lib.from_dict(experiment.Config, merged)
             experiment.validate(cfg)
@@ -123,7 +148,13 @@ def load(path: Path, quick: bool = False) -> Ablation:
         type(final_points) is int and final_points > 0,
         f"{path}: final_points must be an integer > 0",
     )
-    return Ablation(sweep=sweep, variants=loaded, compare=compare, final_points=final_points)
+    return Ablation(
+        sweep=sweep,
+        variants=loaded,
+        compare=compare,
+        final_points=final_points,
+        outcomes=getattr(experiment, "outcomes", None),
+    )
 
 
 def variant_state(folder: Path, cfg) -> str:
@@ -144,11 +175,28 @@ def variant_state(folder: Path, cfg) -> str:
     return "unfinished" if checkpoints.is_dir() and any(checkpoints.iterdir()) else "started"
 
 
-def paired_summary(folders: dict[str, Path], compare, final_points: int = 1) -> dict:
+def paired_stats(values: np.ndarray, reference: np.ndarray) -> dict:
+    """Mean and sd over seeds of `values [seeds]`, and its difference from `reference`
+    seed by seed: mean, sem and on how many seeds it is higher / lower."""
+    values = np.asarray(values, np.float64)
+    diff = values - np.asarray(reference, np.float64)
+    return {
+        "mean": float(values.mean()),
+        "std": float(values.std()),
+        "diff_mean": float(diff.mean()),
+        "diff_sem": float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else 0.0,
+        "higher": int((diff > 0).sum()),
+        "lower": int((diff < 0).sum()),
+    }
+
+
+def paired_summary(folders: dict[str, Path], compare, final_points: int = 1, outcomes=None):
     """Per configuration and variant, each metric of `compare` at the end of the run (the
     mean of its last `final_points` evaluations) over seeds, and its difference from the
-    reference variant (the first), seed by seed."""
+    reference variant (the first), seed by seed; with the sweep's `outcomes`, those of the
+    configuration they measure under `"outcomes"` alike."""
     arrays = {name: results.load_metrics(folder) for name, folder in folders.items()}
+    measured = {name: outcomes(folder) for name, folder in folders.items()} if outcomes else {}
     reference = next(iter(arrays.values()))
     confs = results.configurations_of(reference)
     summary = []
@@ -162,26 +210,31 @@ def paired_summary(folders: dict[str, Path], compare, final_points: int = 1) -> 
             values = {m: final[:, names.index(m)] for m in compare}
             base_final = values if base_final is None else base_final
             stats = {"passes": int(a["passes"][-1]), "seeds": len(order)}
-            for m, v in values.items():
-                diff = v - base_final[m]
-                stats[m] = {
-                    "mean": float(v.mean()),
-                    "std": float(v.std()),
-                    "diff_mean": float(diff.mean()),
-                    "diff_sem": float(diff.std(ddof=1) / np.sqrt(len(diff)))
-                    if len(diff) > 1
-                    else 0.0,
-                    "higher": int((diff > 0).sum()),
-                    "lower": int((diff < 0).sum()),
-                }
+            stats.update({m: paired_stats(v, base_final[m]) for m, v in values.items()})
             rows[name] = stats
-        summary.append({"configuration": labels, "variants": rows})
+        entry = {"configuration": labels, "variants": rows}
+        if measured and all(conf == labels for conf, _ in measured.values()):
+            base = next(iter(measured.values()))[1]
+            entry["outcomes"] = {
+                name: {k: paired_stats(v, base[k]) for k, v in values.items()}
+                for name, (_, values) in measured.items()
+            }
+        summary.append(entry)
     return {
         "reference": next(iter(arrays)),
         "final_points": final_points,
         "unit": str(reference["unit"]),
+        "compare": list(compare),
         "configurations": summary,
     }
+
+
+def _cells(stats: dict, names) -> str:
+    return " | ".join(
+        f"{stats[m]['mean']:.4g} ± {stats[m]['std']:.2g} | {stats[m]['diff_mean']:+.3g} ± "
+        f"{stats[m]['diff_sem']:.2g} | {stats[m]['higher']}/{stats[m]['lower']}"
+        for m in names
+    )
 
 
 def summary_markdown(summary: dict) -> str:
@@ -195,11 +248,7 @@ def summary_markdown(summary: dict) -> str:
     ]
     for entry in summary["configurations"]:
         labels = ", ".join(f"{k} {v}" for k, v in entry["configuration"].items())
-        metrics = [
-            k
-            for k in next(iter(entry["variants"].values()))
-            if isinstance(next(iter(entry["variants"].values()))[k], dict)
-        ]
+        metrics = summary["compare"]
         header = " | ".join(f"{m} | Δ {m} | higher/lower" for m in metrics)
         lines += [
             f"## {labels}",
@@ -208,13 +257,22 @@ def summary_markdown(summary: dict) -> str:
             "|---|---|" + "---|---|---|" * len(metrics),
         ]
         for name, s in entry["variants"].items():
-            cells = " | ".join(
-                f"{s[m]['mean']:.4g} ± {s[m]['std']:.2g} | {s[m]['diff_mean']:+.3g} ± "
-                f"{s[m]['diff_sem']:.2g} | {s[m]['higher']}/{s[m]['lower']}"
-                for m in metrics
-            )
-            lines.append(f"| {name} | {s['passes']} | {cells} |")
+            lines.append(f"| {name} | {s['passes']} | {_cells(s, metrics)} |")
         lines.append("")
+        # What was measured after training: one row per quantity, one column group per variant.
+        if "outcomes" in entry:
+            variants = list(entry["outcomes"])
+            header = " | ".join(f"{v} | Δ | higher/lower" for v in variants)
+            lines += [
+                "After training:",
+                "",
+                f"| quantity | {header} |",
+                "|---|" + "---|---|---|" * len(variants),
+            ]
+            for k in entry["outcomes"][variants[0]]:
+                cells = " | ".join(_cells({v: entry["outcomes"][v][k]}, [v]) for v in variants)
+                lines.append(f"| {k} | {cells} |")
+            lines.append("")
     return "\n".join(lines)
 
 
@@ -307,7 +365,7 @@ def run(args, argv: list[str]) -> Path:
         if (out / name / "metrics.npz").is_file()
         and variant_state(out / name, ablation.variants[name][1]) == "finished"
     }
-    summary = paired_summary(finished, ablation.compare, ablation.final_points)
+    summary = paired_summary(finished, ablation.compare, ablation.final_points, ablation.outcomes)
     summary["provenance"] = {
         "command": "python -m jaxloc.ablation " + shlex.join(argv),
         "git_commit": results.git_commit(),

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 from pathlib import Path
 
 import jax
@@ -392,6 +393,26 @@ def control_outcomes(
         out[f"{name}_corner_missed"] = np.asarray(near_leg.min(axis=1) > c.corner_radius)
     out["starts"] = np.asarray(starts)
     return out
+
+
+# What `outcomes` reads of every seed's entry in `control.json`.
+OUTCOMES = (
+    "predictive_first_corner_missed",
+    "predictive_arrivals",
+    "predictive_runs_with_collisions",
+    "replay_first_corner_missed",
+    "online_total_training",
+    "online_total_overlapping",
+    "online_total_different",
+)
+
+
+def outcomes(folder: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The control and online error of a finished run's longest-horizon, largest
+    networks, seed by seed: `(configuration, {name: values [seeds]})` of `OUTCOMES`."""
+    summary = json.loads((Path(folder) / "control.json").read_text())
+    per_seed = sorted(summary["per_seed"], key=lambda s: s["seed"])
+    return summary["network"], {k: np.array([s[k] for s in per_seed]) for k in OUTCOMES}
 
 
 def online_errors(data, params) -> dict[str, np.ndarray]:

@@ -12,6 +12,7 @@ stops the robot; with `[schedule] collision_ends` it also ends the episode. At t
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import jax
@@ -192,6 +193,26 @@ def block(spec: GroupSpec, state, row, data, eval_index):
 
     (q, velocity), values = jax.lax.scan(one, (state["q"], state["velocity"]), jnp.arange(s.epoch))
     return {"q": q, "velocity": velocity}, values.mean(axis=0)
+
+
+# What `outcomes` reads of every agent's entry in `greedy.json`.
+OUTCOMES = (
+    "first_corner_missed",
+    "arrivals",
+    "not_ended_by_error",
+    "runs_with_collisions",
+    "mean_steps",
+)
+
+
+def outcomes(folder: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The greedy drives of a finished run's agents, agent by agent: `(configuration,
+    {name: values [agents]})` of `OUTCOMES`."""
+    folder = Path(folder)
+    greedy = json.loads((folder / "greedy.json").read_text())
+    per_agent = sorted(greedy["per_agent"], key=lambda a: a["seed"])
+    (network,) = results.configurations_of(results.load_metrics(folder))
+    return network, {k: np.array([a[k] for a in per_agent]) for k in OUTCOMES}
 
 
 def finish(cfg: Config, plan: Plan, states, out: Path) -> None:

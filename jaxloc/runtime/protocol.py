@@ -5,6 +5,11 @@ An experiment is a module (`jaxloc.experiments.grid_world`, ...) that the progra
 through these members only. Modules satisfy a protocol structurally (PEP 544), so a type
 checker checks each module of `EXPERIMENTS` against it, and `isinstance(module,
 Experiment)` checks at run time that every member is there.
+
+One member is optional: `outcomes(folder) -> (configuration, {name: values [seeds]})`,
+what `finish` measured of one configuration's experiments, seed by seed, which the
+ablation summary compares beside the metrics (the sonar sweeps' control and greedy
+drives).
 """
 
 from __future__ import annotations
