@@ -1,6 +1,7 @@
 """`python -m jaxloc.ablation`: variants of a sweep run on the same seeds, each a sweep run
 of its own, and a summary that compares them seed by seed."""
 
+import dataclasses
 import json
 import tomllib
 
@@ -184,3 +185,21 @@ def test_the_sonar_ablations_vary_one_section_of_their_sweep(name, sweep, sectio
         merged = config.merge(base, overrides)
         merged.pop("quick")
         config.from_dict(experiment.Config, merged)  # an unknown field or a bad type raises
+
+
+def test_the_sonar_fidelity_ablation_loads_and_changes_only_the_floor_plan():
+    from jaxloc.experiments import sonar
+
+    for quick in (False, True):
+        loaded = ablation.load(ablation.SWEEPS / "fidelity_sonar.toml", quick=quick)
+        paper, distinct = (loaded.variants[v][1] for v in ("paper", "distinct_corridors"))
+        assert paper.grid == sonar.GridSection(horizons=(80,), hidden=(80,))
+        assert paper.world == sonar.Config().world and paper.training == sonar.Config().training
+        assert distinct == dataclasses.replace(paper, world=sonar.WorldSection("distinct"))
+    # Its Q-learning ablation reads each variant's networks, the quick ones with --quick.
+    table = tomllib.loads((ablation.SWEEPS / "fidelity_sonar_floor_rl.toml").read_text())
+    assert table["sweep"] == "sonar_rl" and set(table["variants"]) == set(loaded.variants)
+    for name, variant in table["variants"].items():
+        assert variant == {"source": {"results": f"results/fidelity_sonar/{name}"}}
+        quick_source = table["quick"]["variants"][name]["source"]["results"]
+        assert quick_source == f"results/fidelity_sonar/quick/{name}"

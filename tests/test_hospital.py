@@ -195,6 +195,23 @@ def test_map_extent_and_segments():
     assert ray((18.6, 12.5), np.pi / 2, WALLS) == pytest.approx(1.1, abs=1e-4)
 
 
+def test_the_distinct_floor_plan_widens_corridor_a_between_the_crossings():
+    distinct = hospital.walls("distinct")
+    # Corridor A is 3.4 m wide from the first cross corridor to the second, 2.2 m elsewhere.
+    for x, down in ((20.7, 2.3), (6.7, 1.1), (31.0, 1.1)):
+        assert ray((x, 12.5), -np.pi / 2, distinct) == pytest.approx(down, abs=1e-4), x
+        assert ray((x, 12.5), np.pi / 2, distinct) == pytest.approx(1.1, abs=1e-4), x
+    # Only the middle block between the crossings changes; the routes stay clear.
+    changed = (distinct != WALLS).any(axis=1)
+    xs = distinct[changed][:, [0, 2]]
+    assert changed.sum() == 7 and np.all((xs >= 14.2) & (xs <= 28.0))
+    for name, route in ROUTES.items():
+        assert np_wall_distance(route_points(route), distinct).min() >= 0.5, name
+    np.testing.assert_array_equal(hospital.walls("regular"), WALLS)
+    with pytest.raises(ValueError, match="unknown floor plan 'round'"):
+        hospital.walls("round")
+
+
 def test_routes_are_clear_and_shaped_as_specified():
     assert set(ROUTES) == {"training", "overlapping", "different"}
     for name, route in ROUTES.items():

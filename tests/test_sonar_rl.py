@@ -3,14 +3,16 @@ per evaluation, drive greedily from the perturbed starts, and refuse a missing s
 bad settings."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 from sweep_helpers import run_tiny
 from test_sonar_sweep import TINY_SONAR
 
-from jaxloc import sweep
-from jaxloc.experiments import sonar_learner_common
+from jaxloc import ablation, sweep
+from jaxloc.experiments import sonar_learner_common, sonar_rl
+from jaxloc.runtime.config import ConfigError
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +52,10 @@ def test_sonar_q_learning_runs_and_drives_greedily(source_run, tmp_path):
         np.testing.assert_allclose(f["starts"][:, :2], f["positions"][0, :, 0], atol=0.1)
     for name in ("q_learning", "greedy"):
         assert (out / "figures" / f"{name}.png").is_file()
+    network, outcomes = sonar_rl.outcomes(out)
+    assert network == {"horizon": 4, "hidden": 5}
+    for k, values in outcomes.items():
+        assert list(values) == [a[k] for a in greedy["per_agent"]], k
 
 
 def test_missing_sonar_run_names_the_command(tmp_path, capsys):
@@ -126,3 +132,48 @@ def test_sonar_learners_refuse_bad_settings(source_run, tmp_path, capsys):
     assert sweep.main(["sonar_ppo", "--config", str(path), "--out", str(out)]) == 2
     assert "schedule.training_starts must be > 0, got 0" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_an_ablation_pairs_agents_through_paired_source_runs(source_run, tmp_path):
+    """Variants of a sweep over networks may read different runs that share their seeds
+    and configurations; `[quick.variants]` gives each its own `--quick` source, and the
+    summary compares the greedy drives seed by seed."""
+    twin = tmp_path / "twin"
+    shutil.copytree(source_run, twin)  # the same networks, another run
+    rl_file(tmp_path, source_run)
+    path = tmp_path / "ablation.toml"
+    text = f"""
+sweep = "sonar_rl"
+base = "rl.toml"
+[variants.paper.source]
+results = "{source_run}"
+[variants.twin.source]
+results = "{twin}"
+[quick.variants.twin.source]
+results = "{source_run}"
+"""
+    path.write_text(text)
+    assert ablation.load(path).variants["twin"][1].source.results == str(twin)
+    assert ablation.load(path, quick=True).variants["twin"][1].source.results == str(source_run)
+    out = tmp_path / "out"
+    assert ablation.main(["x", "--config", str(path), "--out", str(out), "--no-figures"]) == 0
+    (entry,) = json.loads((out / "summary.json").read_text())["configurations"]
+    greedy = json.loads((out / "paper" / "greedy.json").read_text())["per_agent"]
+    paper, same = entry["outcomes"]["paper"], entry["outcomes"]["twin"]
+    assert paper["first_corner_missed"]["mean"] == np.mean(
+        [a["first_corner_missed"] for a in greedy]
+    )
+    for k in sonar_rl.OUTCOMES:  # the same networks and agent seeds: the same drives
+        assert same[k]["mean"] == paper[k]["mean"] and same[k]["diff_mean"] == 0, k
+        assert same[k]["higher"] == same[k]["lower"] == 0, k
+    assert "After training:" in (out / "summary.md").read_text()
+
+    # A source with other seeds breaks the pairing; a quick table must name a variant.
+    saved = json.loads((twin / "config.json").read_text())
+    saved["sweep"]["seeds"] = 3
+    (twin / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="variant twin changes the seeds"):
+        ablation.load(path)
+    path.write_text(text + f'[quick.variants.nope.source]\nresults = "{source_run}"\n')
+    with pytest.raises(ConfigError, match=r"\[quick.variants\] names no variant: \['nope'\]"):
+        ablation.load(path, quick=True)

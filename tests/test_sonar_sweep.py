@@ -156,6 +156,11 @@ def test_cli_writes_control_outcomes_and_figures(tiny, tmp_path):
         assert float(clearance.min()) >= 0.3 - 1e-4
     for name in ("training_curves", "map", "abstraction", "per_step", "control"):
         assert (out / "figures" / f"{name}.png").is_file()
+    # What the ablation summary compares, seed by seed, is control.json's.
+    network, outcomes = sonar_sweep.outcomes(out)
+    assert network == summary["network"] and set(outcomes) == set(sonar_sweep.OUTCOMES)
+    for k, values in outcomes.items():
+        assert list(values) == [s[k] for s in summary["per_seed"]], k
     # Without --force a second run refuses to touch these results.
     assert sweep.main(["sonar", "--config", str(path), "--out", str(out)]) == 2
 
@@ -183,6 +188,25 @@ def test_lookahead_longer_than_every_horizon_is_refused(tmp_path, capsys):
     path.write_text(TINY_SONAR.replace("lookahead = 4", "lookahead = 9"))
     assert sweep.main(["sonar", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
     assert "control.lookahead (9) exceeds the longest horizon (4)" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_floor_plan_is_the_one_the_drives_and_the_control_see(tiny, tmp_path, capsys):
+    _, cfg, plan = tiny
+    distinct = dataclasses.replace(cfg, world=sonar_sweep.WorldSection(floor_plan="distinct"))
+    np.testing.assert_array_equal(sonar_sweep.walls(distinct), hospital.walls("distinct"))
+    drives, regular = sonar_sweep.drive_routes(distinct), sonar_sweep.drive_routes(cfg)
+    # The same teacher commands at first; the readings differ once the wider corridor
+    # comes into range near the first corner.
+    readings = (drives["training_readings"], regular["training_readings"])
+    assert np.array_equal(readings[0][:50], readings[1][:50])
+    assert not np.array_equal(readings[0], readings[1])
+    path = tmp_path / "bad.toml"
+    path.write_text(TINY_SONAR + "[world]\nfloor_plan = 'round'\n")
+    assert sweep.main(["sonar", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "world.floor_plan must be one of regular, distinct, got 'round'" in (
+        capsys.readouterr().err
+    )
     assert not (tmp_path / "o").exists()
 
 
