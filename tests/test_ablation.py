@@ -187,18 +187,28 @@ def test_the_sonar_ablations_vary_one_section_of_their_sweep(name, sweep, sectio
         config.from_dict(experiment.Config, merged)  # an unknown field or a bad type raises
 
 
-def test_the_sonar_fidelity_ablation_loads_and_changes_only_the_floor_plan():
+def test_the_sonar_fidelity_ablation_loads_and_each_variant_changes_one_value():
     from jaxloc.experiments import sonar
 
     for quick in (False, True):
         loaded = ablation.load(ablation.SWEEPS / "fidelity_sonar.toml", quick=quick)
-        paper, distinct = (loaded.variants[v][1] for v in ("paper", "distinct_corridors"))
+        paper = loaded.variants["paper"][1]
         assert paper.grid == sonar.GridSection(horizons=(80,), hidden=(80,))
         assert paper.world == sonar.Config().world and paper.training == sonar.Config().training
-        assert distinct == dataclasses.replace(paper, world=sonar.WorldSection("distinct"))
+        changed = {
+            "distinct_corridors": dataclasses.replace(paper, world=sonar.WorldSection("distinct")),
+            "abstraction_lr_0001": dataclasses.replace(
+                paper, abstraction=dataclasses.replace(paper.abstraction, lr=0.001)
+            ),
+            "lookahead_1": dataclasses.replace(
+                paper, control=dataclasses.replace(paper.control, lookahead=1)
+            ),
+        }
+        assert {name: loaded.variants[name][1] for name in changed} == changed
     # Its Q-learning ablation reads each variant's networks, the quick ones with --quick.
     table = tomllib.loads((ablation.SWEEPS / "fidelity_sonar_floor_rl.toml").read_text())
-    assert table["sweep"] == "sonar_rl" and set(table["variants"]) == set(loaded.variants)
+    assert table["sweep"] == "sonar_rl"
+    assert list(table["variants"]) == ["paper", "distinct_corridors"]
     for name, variant in table["variants"].items():
         assert variant == {"source": {"results": f"results/fidelity_sonar/{name}"}}
         quick_source = table["quick"]["variants"][name]["source"]["results"]
