@@ -8,8 +8,8 @@ ten 4 m x 4.4 m rooms north of A, eight 5 m x 4.6 m rooms south of B and eight r
 first cross corridor has a door to each corridor (a pass-through ward).
 
 Two floor plans share these rooms and routes. In the `"regular"` one (the protocol's) both
-corridors are 2.2 m wide all along, so corridor A past the first cross corridor, with a
-door every 4 m to the north, looks to the sonar much like its western part. In the
+corridors are 2.2 m wide all along, so corridor A past the first cross corridor has the
+width and the door every 4 m to the north of its western part. In the
 `"distinct"` one the middle block between the cross corridors is 1.2 m shallower on its
 corridor-A side (rooms 3.4 m deep), so corridor A is 3.4 m wide from the first cross
 corridor to the second: driving straight on at the training route's first corner senses
