@@ -40,3 +40,13 @@ def tiny_grid_run(tmp_path_factory):
     from sweep_helpers import TINY_GRID_WORLD, run_tiny
 
     return run_tiny("grid_world", TINY_GRID_WORLD, tmp_path_factory.mktemp("grid"))
+
+
+@pytest.fixture(scope="session")
+def tiny_sonar_run(tmp_path_factory):
+    """A finished tiny sonar run (results and checkpoints), shared by the tests that read
+    its trained networks (tests must not change it)."""
+    from sweep_helpers import run_tiny
+    from test_sonar_sweep import TINY_SONAR
+
+    return run_tiny("sonar", TINY_SONAR, tmp_path_factory.mktemp("sonar"))

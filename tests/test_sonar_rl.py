@@ -7,8 +7,6 @@ import shutil
 
 import numpy as np
 import pytest
-from sweep_helpers import run_tiny
-from test_sonar_sweep import TINY_SONAR
 
 from jaxloc import ablation, sweep
 from jaxloc.experiments import sonar_learner_common, sonar_rl
@@ -16,8 +14,8 @@ from jaxloc.runtime.config import ConfigError
 
 
 @pytest.fixture(scope="module")
-def source_run(tmp_path_factory):
-    return run_tiny("sonar", TINY_SONAR, tmp_path_factory.mktemp("sonar"))
+def source_run(tiny_sonar_run):
+    return tiny_sonar_run
 
 
 def rl_file(tmp_path, source):

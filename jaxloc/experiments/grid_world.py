@@ -305,7 +305,7 @@ def trained_networks(folder: Path) -> tuple[Config, list[dict]]:
     "seed" [n], "params": {name: [n, ...]}}` in plan order.
     """
     cfg = check_finished_run(folder)
-    states = runs.final_states(folder, cfg.sweep)
+    states = runs.final_states(folder, cfg.sweep.passes, cfg.sweep.chunk_passes)
     groups = []
     for ((n, h), records), state in zip(group_records(cfg), states):
         params = {k: np.asarray(v) for k, v in state["params"].items()}

@@ -281,7 +281,7 @@ def trained_networks(folder: Path, horizon: int, hidden: int) -> tuple[Config, d
         raise ConfigError(
             f"the sonar run in {folder} has no {horizon}-step {hidden}-hidden networks"
         )
-    state = runs.final_states(folder, cfg.sweep)[confs.index(wanted)]
+    state = runs.final_states(folder, cfg.sweep.passes, cfg.sweep.chunk_passes)[confs.index(wanted)]
     return cfg, {k: np.asarray(v) for k, v in state["params"].items()}
 
 

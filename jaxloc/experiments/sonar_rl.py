@@ -24,7 +24,7 @@ from jaxloc.envs import hospital, sonar
 from jaxloc.experiments import common, rl_common
 from jaxloc.experiments import sonar as source_sweep
 from jaxloc.models import autoencoder
-from jaxloc.runtime import results
+from jaxloc.runtime import results, runs
 from jaxloc.runtime.config import require
 from jaxloc.runtime.plan import Group, Plan
 from jaxloc.tasks import sonar_route
@@ -98,6 +98,19 @@ def validate(cfg: Config) -> None:
         0 <= cfg.agent.epsilon <= 1, f"agent.epsilon must be in [0, 1], got {cfg.agent.epsilon}"
     )
     source_sweep.check_finished_run(results.source_folder(cfg.source.results))
+
+
+def check_finished_run(folder: Path) -> Config:
+    return runs.finished_run_config(folder, "sonar_rl", Config)
+
+
+def trained_agents(folder: Path) -> tuple[Config, rl.QParams]:
+    """`(config, q)` of a finished run: its agents' final Q networks (numpy), stacked over
+    agents; agent `i` learned on the source run's network of seed `i`."""
+    cfg = check_finished_run(folder)
+    s = cfg.schedule
+    (state,) = runs.final_states(folder, s.episodes, s.chunk_episodes)
+    return cfg, {k: np.asarray(v) for k, v in state["q"].items()}
 
 
 def make_plan(cfg: Config) -> Plan:

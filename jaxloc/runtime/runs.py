@@ -84,9 +84,9 @@ def shown(path: Path) -> str:
     return str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
 
 
-def final_states(folder: Path, sweep) -> list:
-    """Per group, the training states (numpy) of a finished run's last checkpoint; `sweep`
-    is the run's sweep section (`passes`, `chunk_passes`)."""
+def final_states(folder: Path, passes: int, chunk_passes: int) -> list:
+    """Per group, the training states (numpy) of the last checkpoint of a finished run of
+    `passes` in chunks of `chunk_passes`."""
     store = Checkpoints(Path(folder).resolve() / "checkpoints", create=False)
     try:
         saved = store.restore_latest()
@@ -94,7 +94,7 @@ def final_states(folder: Path, sweep) -> list:
         raise ConfigError(str(err)) from None
     finally:
         store.close()
-    n_chunks = sweep.passes // sweep.chunk_passes
+    n_chunks = passes // chunk_passes
     if int(saved["next_chunk"]) != n_chunks:
         raise ConfigError(
             f"the newest checkpoint in {folder} is from chunk "
