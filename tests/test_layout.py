@@ -31,7 +31,13 @@ LAYERS = (
     ("jaxloc.runtime",),
     ("jaxloc.experiments",),
     ("jaxloc.plots",),
-    ("jaxloc.sweep", "jaxloc.ablation", "jaxloc.localization", "jaxloc.learner_comparison"),
+    (
+        "jaxloc.sweep",
+        "jaxloc.ablation",
+        "jaxloc.localization",
+        "jaxloc.learner_comparison",
+        "jaxloc.corner_payoff",
+    ),
 )
 # Edges that break a rule, each with the reason it stays: (importer, imported) -> reason.
 KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
