@@ -21,7 +21,9 @@ is compared with the network's. Writes to `DIR` (default `AGENTS/corner_payoff`)
   switch: corners made, each drive's discounted return from the switch and mean reward
   over the `WINDOW` steps after it, drives the error ends there, and the agent's
   Q-values at the switch and greedy commands along the turn;
-* `steps.npz`: per drive, the rewards, errors, positions and commands, and the switch;
+* `steps.npz`: per drive, the rewards, errors, positions, commands and route marks
+  passed, and the switch; the agent's greedy command along the turn drive and the value
+  of its own greedy commands (`saved_steps`);
 * `provenance.json`, and `figures/` drawn by `jaxloc.plots.corner_payoff`.
 """
 
@@ -206,6 +208,19 @@ def analyse(agents: Path, radius: float = RADIUS, progress=None):
         arrays[name] = np.stack([p[name] for p in per_net])
     arrays["starts"] = np.asarray(starts)
     return cfg, arrays, [network_row(arrays, i, a.discount) for i in range(n_agents)]
+
+
+def saved_steps(arrays: dict) -> dict:
+    """What `steps.npz` keeps of the drives: every per-step array but the Q-values, of
+    which the agent's greedy command along the turn drive and the value of its own
+    greedy commands stay (the figures and `payoff.json` need no more)."""
+    out = {k: v for k, v in arrays.items() if not k.startswith("q_")}
+    for k in out:
+        if k.endswith(("_command", "_distance")):
+            out[k] = out[k].astype(np.int8)
+    out["turn_agent_command"] = arrays["q_turn"].argmax(axis=-1).astype(np.int8)
+    out["agent_value"] = arrays["q_agent"].max(axis=-1)
+    return out
 
 
 def agent_calibration(arrays: dict, i: int, discount: float) -> dict:
@@ -423,7 +438,7 @@ def main(argv=None) -> int:
     results.atomic_write_bytes(
         out / "payoff.md", markdown(summary, rows, discount, args.radius).encode()
     )
-    results.atomic_write_npz(out / "steps.npz", **arrays)
+    results.atomic_write_npz(out / "steps.npz", **saved_steps(arrays))
     results.atomic_write_json(
         out / "provenance.json",
         results.provenance(

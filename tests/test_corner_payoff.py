@@ -154,7 +154,8 @@ def test_the_command_reads_a_q_learning_run_and_refuses_bad_input(agents_run, tm
     assert all(0 <= r["reached_switch"] <= 3 for r in rows)
     with np.load(out / "steps.npz") as f:
         assert f["turn_reward"].shape == (2, 3, 60)  # networks, starts, the run's max_steps
-        assert f["q_agent"].shape == (2, 3, 60, sonar.N_COMMANDS)
+        assert f["agent_value"].shape == f["turn_agent_command"].shape == (2, 3, 60)
+        assert not any(k.startswith("q_") for k in f.files)
     assert (out / "payoff.md").is_file() and (out / "figures" / "payoff.png").is_file()
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["command"].startswith("python -m jaxloc.corner_payoff --agents")
