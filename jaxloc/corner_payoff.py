@@ -215,11 +215,13 @@ def saved_steps(arrays: dict) -> dict:
     which the agent's greedy command along the turn drive and the value of its own
     greedy commands stay (the figures and `payoff.json` need no more)."""
     out = {k: v for k, v in arrays.items() if not k.startswith("q_")}
-    for k in out:
+    out["turn_agent_command"] = arrays["q_turn"].argmax(axis=-1)
+    out["agent_value"] = arrays["q_agent"].max(axis=-1)
+    for k in out:  # small types: 10 agents' drives stay a few MB
         if k.endswith(("_command", "_distance")):
             out[k] = out[k].astype(np.int8)
-    out["turn_agent_command"] = arrays["q_turn"].argmax(axis=-1).astype(np.int8)
-    out["agent_value"] = arrays["q_agent"].max(axis=-1)
+        elif k.endswith(("_error", "_position", "_value")):
+            out[k] = out[k].astype(np.float16)
     return out
 
 
