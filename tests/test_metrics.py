@@ -77,3 +77,23 @@ def test_padded_horizon_ignores_extra_predictions():
     padded = np.concatenate([P, rng.uniform(size=(8, 3, 2)).astype(np.float32)], axis=1)
     for fn in (metrics.offline_prediction_error, metrics.online_prediction_error):
         np.testing.assert_allclose(fn(padded, x, 6, horizon=2), fn(P, x, 6), rtol=1e-6)
+
+
+@pytest.mark.parametrize("horizon", [1, 3, 5])
+def test_online_error_terms_split_the_literal_definition(horizon):
+    # Predictions padded to 5, as above; the sensors are the first 2 of 3 values.
+    rng = np.random.default_rng(3)
+    x = rng.uniform(size=(9, 3)).astype(np.float32)
+    P = rng.uniform(size=(9, 5, 3)).astype(np.float32)
+    length = 7
+    terms = np.asarray(metrics.online_error_terms(P, x, length, 2, horizon=horizon))
+    assert terms.shape == (9, 3)
+    np.testing.assert_allclose(
+        terms.sum(axis=1), literal_online(P[:, :horizon], x, length), rtol=1e-5, atol=1e-7
+    )
+    for i in range(1, length):
+        miss = (x[i] - P[i - 1, 0]) ** 2
+        changed = sum(np.sum((P[i, j - 1] - P[i - 1, j]) ** 2) for j in range(1, horizon))
+        want = np.array([miss[:2].sum(), miss[2:].sum(), changed]) / horizon
+        np.testing.assert_allclose(terms[i], want, rtol=1e-5, atol=1e-7)
+    assert np.all(terms[0] == 0) and np.all(terms[length:] == 0)

@@ -59,6 +59,25 @@ def online_prediction_error(preds, x, length, horizon=None):
     return jnp.where(first, 0.0, errors) * _step_mask(x, length)
 
 
+def online_error_terms(preds, x, length, n_sensors: int, horizon=None):
+    """The three parts of `online_prediction_error`, `[T, 3]`: how far the newest
+    prediction `P[i-1, 0]` misses the sensor part `x_i[:n_sensors]` and the motor part,
+    and how much the older predictions changed, `sum_{j=1..n-1} |P[i,j-1] - P[i-1,j]|^2`;
+    each divided by `n`, zero at step 0 and past `length`. They sum to
+    `online_prediction_error(preds, x, length, horizon)`."""
+    n_pred = preds.shape[1]
+    n = n_pred if horizon is None else horizon
+    prev = jnp.concatenate([jnp.zeros_like(preds[:1]), preds[:-1]])  # P[i-1]
+    miss = (x - prev[:, 0]) ** 2
+    changed = jnp.sum((preds[:, :-1] - prev[:, 1:]) ** 2, axis=-1)  # [T, n_pred - 1]
+    changed = jnp.where(jnp.arange(1, n_pred)[None, :] <= n - 1, changed, 0.0).sum(axis=1)
+    terms = jnp.stack(
+        [miss[:, :n_sensors].sum(axis=1), miss[:, n_sensors:].sum(axis=1), changed], axis=1
+    )
+    first = (jnp.arange(x.shape[0]) == 0)[:, None]
+    return jnp.where(first, 0.0, terms / n) * _step_mask(x, length)[:, None]
+
+
 def masked_mean(values, length):
     """Mean of `values [T]` over the first `length` steps."""
     total = jnp.sum(values * _step_mask(values, length))
