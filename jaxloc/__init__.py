@@ -4,7 +4,7 @@ The layers, each importing only those before it: `envs` (the worlds), `models` (
 networks), `algorithms`, `learners` and `tasks` (what runs networks on worlds),
 `runtime` (what runs a sweep), `experiments` (one module per sweep), `plots` (figures
 from saved results), and the commands at the top: `sweep`, `ablation`, `localization`,
-`learner_comparison`, `corner_payoff`.
+`learner_comparison`, `corner_payoff`, `route_errors`.
 """
 
 import importlib

@@ -37,6 +37,7 @@ LAYERS = (
         "jaxloc.localization",
         "jaxloc.learner_comparison",
         "jaxloc.corner_payoff",
+        "jaxloc.route_errors",
     ),
 )
 # Edges that break a rule, each with the reason it stays: (importer, imported) -> reason.
