@@ -139,8 +139,9 @@ def window_mean(values: np.ndarray, start: np.ndarray, window: int) -> np.ndarra
 
 
 def analyse(agents: Path, radius: float = RADIUS, progress=None):
-    """Both drives of every network from every perturbed start, and the agents'
-    Q-values along the turn drives: `(config, per-drive arrays, per-network rows)`."""
+    """The three drives (`MODES`) of every agent's network from every perturbed start,
+    and the agent's Q-values along its own and the turn drives: `(config, per-drive
+    arrays, per-network rows)`."""
     cfg, q = sonar_rl.trained_agents(agents)
     source = results.source_folder(cfg.source.results)
     source_cfg, _, rows = sonar_sweep.largest_networks(source)
@@ -195,6 +196,7 @@ def analyse(agents: Path, radius: float = RADIUS, progress=None):
     for i in range(n_agents):
         net = jax.tree.map(lambda v, i=i: jnp.asarray(v[i]), rows["net"])
         q_net = {k: jnp.asarray(v[i]) for k, v in q.items()}
+        # The drives' keys: a stream of their own, one per agent [ours].
         key = jax.random.fold_in(jax.random.key(cfg.schedule.root_seed), 7000 + i)
         per_net.append(jax.device_get(network_drives(net, q_net, key)))
         if progress:
