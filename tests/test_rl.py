@@ -168,6 +168,63 @@ def test_an_error_on_the_last_allowed_step_counts_as_ending_the_episode():
     assert run(rl.Agent(end_above=1e9), 2) == (2, False)
 
 
+def test_an_episode_with_replay_stores_the_steps_it_learns_from():
+    """The zero network's episode of 2 steps (above): learning, it stores both steps'
+    transitions and moves Q away from the episode without replay; not learning, it
+    changes neither the buffer nor Q."""
+    zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
+    q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
+    env, params, state = grid_path.environment(
+        jnp.zeros((4, 4, 3)), jnp.zeros(2), gw.GridWorldParams()
+    )
+    task = rl.Task(env=env, params=params, sensor=lambda obs: 0 * obs, track=lambda s, *_: s)
+    empty = rl.Replay.empty(8, gw.N_IN + 5)
+
+    def run(learn, replay):
+        return rl.q_episode(
+            jax.random.key(3),
+            q,
+            jax.tree.map(jnp.zeros_like, q),
+            zero_net,
+            rl.Agent(),
+            task,
+            state,
+            {},
+            lambda t: 0.0,
+            learn,
+            50,
+            replay=replay,
+            replay_batch=4 if replay is not None else 0,
+        )
+
+    q_plain, *_ = run(True, None)
+    q_replayed, _, _, steps, ended, stored = run(True, empty)
+    assert (int(steps), bool(ended)) == (2, True)
+    assert int(stored.added) == 2
+    assert list(np.asarray(stored.terminals[:3])) == [False, True, False]
+    np.testing.assert_array_equal(stored.next_states[0], stored.states[1])
+    assert any(not np.allclose(q_plain[k], q_replayed[k]) for k in q)
+    q_still, _, _, _, _, untouched = run(False, empty)
+    assert int(untouched.added) == 0
+    for k in q:
+        np.testing.assert_array_equal(q_still[k], q[k])
+    with pytest.raises(ValueError, match="replay_batch must be >= 1"):
+        rl.q_episode(
+            jax.random.key(3),
+            q,
+            q,
+            zero_net,
+            rl.Agent(),
+            task,
+            state,
+            {},
+            lambda t: 0.0,
+            True,
+            50,
+            replay=empty,
+        )
+
+
 # --- the grid_world_rl sweep on the networks of a tiny grid-world run ---------------------
 
 
@@ -356,3 +413,44 @@ def test_a_collision_ends_the_sonar_episode_only_when_asked(collision_ends):
         assert int(steps) == hits[0] + 1 and int(stats["collisions"]) == 1
     else:
         assert int(steps) == 100 and int(stats["collisions"]) == hits.size > 1
+
+
+def test_the_replay_buffer_keeps_the_newest_transitions():
+    replay = rl.Replay.empty(3, 2)
+    for i in range(5):
+        replay = replay.add(jnp.full(2, i), i, 0.5 * i, jnp.full(2, -i), i % 2 == 0)
+    assert int(replay.added) == 5
+    # Slots 0..2 hold transitions 3, 4, 2 (the newest overwrite the oldest).
+    assert list(np.asarray(replay.actions)) == [3, 4, 2]
+    np.testing.assert_array_equal(replay.states[:, 0], [3, 4, 2])
+    np.testing.assert_array_equal(replay.next_states[:, 1], [-3, -4, -2])
+    assert list(np.asarray(replay.terminals)) == [False, True, True]
+
+
+def test_a_replay_update_is_one_momentum_step_on_the_drawn_transitions():
+    q = rl.init_q(jax.random.key(0), 3, 4, 2)
+    velocity = jax.tree.map(lambda a: 0.1 * jnp.ones_like(a), q)
+    replay = rl.Replay.empty(8, 3)
+    rng = np.random.default_rng(0)
+    for i in range(5):  # 5 of 8 slots filled: draws come from those only
+        replay = replay.add(rng.uniform(size=3), i % 2, rng.uniform(), rng.uniform(size=3), i == 4)
+    agent = rl.Agent(lr=0.05, momentum=0.5, discount=0.9)
+    key = jax.random.key(7)
+    got_q, got_v = rl.replay_update(q, velocity, replay, key, 6, agent)
+
+    pick = np.asarray(jax.random.randint(key, (6,), 0, 5))
+    assert pick.max() < 5
+
+    def loss(params):
+        total = 0.0
+        for i in pick:
+            next_best = jnp.max(rl.q_values(q, replay.next_states[i]))
+            target = replay.rewards[i] + jnp.where(replay.terminals[i], 0.0, 0.9 * next_best)
+            total += 0.5 * (rl.q_values(params, replay.states[i])[replay.actions[i]] - target) ** 2
+        return total / len(pick)
+
+    grads = jax.grad(loss)(q)
+    for k in q:
+        want_v = 0.5 * velocity[k] - 0.05 * grads[k]
+        np.testing.assert_allclose(got_v[k], want_v, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(got_q[k], q[k] + want_v, rtol=1e-5, atol=1e-7)

@@ -72,6 +72,63 @@ def q_update(q: QParams, velocity: QParams, state, action, target, lr, momentum)
     return jax.tree.map(jnp.add, q, velocity), velocity
 
 
+@struct.dataclass
+class Replay:
+    """The last `size` transitions an agent made, for replayed updates (beyond the
+    protocol's online Q-learning; an ablation option): `states [size, n_in]`, `actions`,
+    `rewards`, `next_states`, `terminals`, and `added`, how many were ever stored (the
+    newest overwrites the oldest)."""
+
+    states: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    next_states: jax.Array
+    terminals: jax.Array
+    added: jax.Array
+
+    @classmethod
+    def empty(cls, size: int, n_in: int) -> Replay:
+        return cls(
+            states=jnp.zeros((size, n_in), jnp.float32),
+            actions=jnp.zeros((size,), jnp.int32),
+            rewards=jnp.zeros((size,), jnp.float32),
+            next_states=jnp.zeros((size, n_in), jnp.float32),
+            terminals=jnp.zeros((size,), bool),
+            added=jnp.int32(0),
+        )
+
+    def add(self, state, action, reward, next_state, terminal) -> Replay:
+        i = self.added % self.actions.shape[0]
+        return Replay(
+            states=self.states.at[i].set(state),
+            actions=self.actions.at[i].set(action),
+            rewards=self.rewards.at[i].set(reward),
+            next_states=self.next_states.at[i].set(next_state),
+            terminals=self.terminals.at[i].set(terminal),
+            added=self.added + 1,
+        )
+
+
+def replay_update(q: QParams, velocity: QParams, replay: Replay, key, batch: int, agent):
+    """One SGD-with-momentum step on the mean of `0.5 * (Q(s)[a] - target)^2` over
+    `batch` transitions drawn uniformly (with replacement) from those stored, each target
+    `td_target` of the current `q`. Returns `(q, velocity)`."""
+    stored = jnp.minimum(replay.added, replay.actions.shape[0])
+    pick = jax.random.randint(key, (batch,), 0, jnp.maximum(stored, 1))
+    next_q = jax.vmap(lambda s: q_values(q, s))(replay.next_states[pick])
+    targets = jax.vmap(lambda r, nq, end: td_target(r, nq, agent.discount, end))(
+        replay.rewards[pick], next_q, replay.terminals[pick]
+    )
+
+    def loss(q):
+        chosen = jax.vmap(lambda s, a: q_values(q, s)[a])(replay.states[pick], replay.actions[pick])
+        return jnp.mean(0.5 * (chosen - targets) ** 2)
+
+    grads = jax.grad(loss)(q)
+    velocity = jax.tree.map(lambda v, g: agent.momentum * v - agent.lr * g, velocity, grads)
+    return jax.tree.map(jnp.add, q, velocity), velocity
+
+
 def td_target(reward, next_q_values, discount, terminal):
     """`reward + discount * max_a Q(s', a)`, no bootstrap from a terminal state."""
     return reward + jnp.where(terminal, 0.0, discount * jnp.max(next_q_values))
@@ -125,7 +182,19 @@ class Task(NamedTuple):
 
 
 def q_episode(
-    key, q, velocity, net, agent: Agent, task: Task, env_state, stats, eps_of, learn, max_steps: int
+    key,
+    q,
+    velocity,
+    net,
+    agent: Agent,
+    task: Task,
+    env_state,
+    stats,
+    eps_of,
+    learn,
+    max_steps: int,
+    replay: Replay | None = None,
+    replay_batch: int = 0,
 ):
     """One Q-learning episode driven by a trained anticipation network `net` (fixed),
     from `env_state`.
@@ -134,7 +203,13 @@ def q_episode(
     The episode ends when the online error exceeds `agent.end_above`, on `task.ends`, or
     after `max_steps` steps. Step `t` splits `fold_in(key, t)` into `(choice, move,
     sense)` keys. Returns `(q, velocity, stats, steps, ended_by_error)`.
+
+    With a `replay` buffer, each step that learns also stores its transition and then
+    makes one `replay_update` of `replay_batch` stored transitions (drawn with
+    `fold_in(fold_in(key, t), 3)`), and the buffer is returned last.
     """
+    if replay is not None and replay_batch < 1:
+        raise ValueError(f"replay_batch must be >= 1 with a replay buffer, got {replay_batch}")
     env, params = task.env, task.params
     n_in, _, horizon = elman.shapes(net)
     n_motor = jax.eval_shape(env.motor, env_state, jnp.int32(0), params).shape[0]
@@ -162,8 +237,14 @@ def q_episode(
             c["q"], c["velocity"], c["state"], action, target, agent.lr, agent.momentum
         )
         keep = lambda new, old: jnp.where(learn, new, old)  # noqa: E731
+        out = {}
+        if replay is not None:
+            stored = c["replay"].add(c["state"], action, reward, next_state, ends)
+            k_replay = jax.random.fold_in(jax.random.fold_in(key, c["t"]), 3)
+            q_new, v_new = replay_update(q_new, v_new, stored, k_replay, replay_batch, agent)
+            out["replay"] = jax.tree.map(keep, stored, c["replay"])
         t = c["t"] + 1
-        return {
+        return out | {
             "t": t,
             "env": state,
             "state": next_state,
@@ -192,5 +273,8 @@ def q_episode(
         "ended_by_error": jnp.bool_(False),
         "done": jnp.bool_(False),
     }
+    if replay is not None:
+        init["replay"] = replay
     c = jax.lax.while_loop(lambda c: ~c["done"], body, init)
-    return c["q"], c["velocity"], c["stats"], c["t"], c["ended_by_error"]
+    out = (c["q"], c["velocity"], c["stats"], c["t"], c["ended_by_error"])
+    return out if replay is None else (*out, c["replay"])

@@ -109,13 +109,17 @@ def q_episode(
     max_steps: int,
     record_steps: int = 0,
     collision_ends: bool = False,
+    replay: rl.Replay | None = None,
+    replay_batch: int = 0,
 ):
     """One Q-learning episode from rest at `start` `[3]` (`rl.q_episode`, exploration rate
     `eps`). A collision stops the robot; with `collision_ends` it also ends the episode,
     with reward `agent.end_reward`. Returns `(q, velocity, stats, steps, ended_by_error)`;
     `stats` holds `collisions` (steps that hit a wall), `arrived_at` (first step within
     `arrive_radius` of `goal`, -1 if never) and, with `record_steps`, the positions
-    `[record_steps, 2]` and collision flags `[record_steps]` after every step."""
+    `[record_steps, 2]` and collision flags `[record_steps]` after every step. With a
+    `replay` buffer, each step also replays `replay_batch` stored transitions and the
+    buffer is returned last (`rl.q_episode`)."""
     env, params, state = environment(walls, start, sp)
 
     def track(stats, t, old_state, state, info):
@@ -136,5 +140,17 @@ def q_episode(
     collided = (lambda info: info["collided"]) if collision_ends else None
     task = rl.Task(env=env, params=params, sensor=sensor_of(encoder), track=track, ends=collided)
     return rl.q_episode(
-        key, q, velocity, net, agent, task, state, stats, lambda t: eps, learn, max_steps
+        key,
+        q,
+        velocity,
+        net,
+        agent,
+        task,
+        state,
+        stats,
+        lambda t: eps,
+        learn,
+        max_steps,
+        replay=replay,
+        replay_batch=replay_batch,
     )
