@@ -10,6 +10,7 @@ import pytest
 
 from jaxloc import ablation, sweep
 from jaxloc.experiments import sonar_learner_common, sonar_rl
+from jaxloc.runtime import runs
 from jaxloc.runtime.config import ConfigError
 
 
@@ -54,6 +55,25 @@ def test_sonar_q_learning_runs_and_drives_greedily(source_run, tmp_path):
     assert network == {"horizon": 4, "hidden": 5}
     for k, values in outcomes.items():
         assert list(values) == [a[k] for a in greedy["per_agent"]], k
+
+
+def test_sonar_q_learning_with_replay_stores_every_step_it_learns_from(
+    source_run, tmp_path, capsys
+):
+    path = rl_file(tmp_path, source_run)
+    path.write_text(path.read_text() + "[agent]\nreplay_batch = 4\nreplay_size = 5000\n")
+    out = tmp_path / "rl"
+    assert sweep.main(["sonar_rl", "--config", str(path), "--out", str(out)]) == 0
+    cfg = sonar_rl.check_finished_run(out)
+    (state,) = runs.final_states(out, cfg.schedule.episodes, cfg.schedule.chunk_episodes)
+    steps = np.load(out / "metrics.npz")["metrics"][:, :, 0]  # mean steps per epoch
+    # 40 episodes of at most 50 steps: every step is stored, none overwritten.
+    np.testing.assert_allclose(state["replay"]["added"], steps.sum(axis=1) * 20, rtol=1e-5)
+    assert (out / "greedy.json").is_file()
+
+    path.write_text(path.read_text().replace("replay_batch = 4", "replay_batch = -1"))
+    assert sweep.main(["sonar_rl", "--config", str(path), "--out", str(tmp_path / "bad")]) == 2
+    assert "agent.replay_batch must be >= 0, got -1" in capsys.readouterr().err
 
 
 def test_missing_sonar_run_names_the_command(tmp_path, capsys):

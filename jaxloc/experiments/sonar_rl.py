@@ -5,8 +5,10 @@ One agent per longest-horizon, largest network of the run (10 runs at the paper 
 [ours: the runs differ in the network as well as in their own keys]. Every episode starts
 from a fresh draw of the perturbed-start distribution; the reward is 1 for online error
 below `good_below`, `middle` below `end_above`, and the episode ends above it. A collision
-stops the robot; with `[schedule] collision_ends` it also ends the episode. At the end
-(`finish`) every agent drives greedily from the sonar run's own perturbed starts.
+stops the robot; with `[schedule] collision_ends` it also ends the episode. With
+`[agent] replay_batch` (an ablation option, beyond the protocol) every step that learns
+also replays stored transitions (`rl.Replay`). At the end (`finish`) every agent drives
+greedily from the sonar run's own perturbed starts.
 """
 
 from __future__ import annotations
@@ -60,6 +62,10 @@ class AgentSection(rl_common.QAgentSection):
     end_above: float = 0.1875
     middle: float = 0.1
     end_reward: float = 0.0
+    # Beyond the protocol's online updates (an ablation option): after each online
+    # update, one update on `replay_batch` of the agent's last `replay_size` transitions.
+    replay_batch: int = 0  # 0: none (protocol §4)
+    replay_size: int = 10_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +79,8 @@ class Config:
 class GroupSpec:
     hidden: int
     q_hidden: int
+    replay_batch: int
+    replay_size: int
     schedule: ScheduleSection
     control: source_sweep.ControlSection
     robot: source_sweep.RobotSection
@@ -97,6 +105,9 @@ def validate(cfg: Config) -> None:
     require(
         0 <= cfg.agent.epsilon <= 1, f"agent.epsilon must be in [0, 1], got {cfg.agent.epsilon}"
     )
+    a = cfg.agent
+    require(a.replay_batch >= 0, f"agent.replay_batch must be >= 0, got {a.replay_batch}")
+    require(a.replay_size > 0, f"agent.replay_size must be > 0, got {a.replay_size}")
     source_sweep.check_finished_run(results.source_folder(cfg.source.results))
 
 
@@ -132,6 +143,8 @@ def make_plan(cfg: Config) -> Plan:
     spec = GroupSpec(
         hidden=h,
         q_hidden=cfg.agent.q_hidden,
+        replay_batch=cfg.agent.replay_batch,
+        replay_size=cfg.agent.replay_size,
         schedule=cfg.schedule,
         control=source_cfg.control,
         robot=source_cfg.robot,
@@ -154,10 +167,17 @@ def init(spec: GroupSpec, row, data):
     key = common.experiment_key(spec.schedule.root_seed, row["config_id"], row["seed"])
     n_in = data["autoencoder"]["w_enc"].shape[1] + sonar.N_MOTOR + spec.hidden
     q = rl.init_q(jax.random.fold_in(key, 0), n_in, spec.q_hidden, sonar.N_COMMANDS)
-    return {"q": q, "velocity": jax.tree.map(jnp.zeros_like, q)}
+    state = {"q": q, "velocity": jax.tree.map(jnp.zeros_like, q)}
+    if spec.replay_batch:
+        state["replay"] = rl.Replay.empty(spec.replay_size, n_in)
+    return state
 
 
-def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, record: int = 0):
+def episode(
+    spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, record: int = 0, replay=None
+):
+    """`sonar_route.q_episode` of the agent; with `replay`, its buffer is returned last."""
+
     def encoder(readings):
         return autoencoder.encode(data["autoencoder"], readings)
 
@@ -178,6 +198,8 @@ def episode(spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, rec
         spec.schedule.max_steps,
         record_steps=record,
         collision_ends=spec.schedule.collision_ends,
+        replay=replay,
+        replay_batch=spec.replay_batch,
     )
 
 
@@ -187,13 +209,14 @@ def block(spec: GroupSpec, state, row, data, eval_index):
     key = jax.random.fold_in(common.experiment_key(s.root_seed, row["config_id"], row["seed"]), 1)
 
     def one(carry, i):
-        q, velocity = carry
+        q, velocity, replay = carry
         k = jax.random.fold_in(key, eval_index * s.epoch + i)
         k_start, k_run = jax.random.split(k)
         start = source_sweep.perturbed_starts(spec.control, k_start, 1)[0]
-        q, velocity, stats, steps, ended = episode(
-            spec, q, velocity, row, data, k_run, start, data["epsilon"], True
+        q, velocity, stats, steps, ended, *rest = episode(
+            spec, q, velocity, row, data, k_run, start, data["epsilon"], True, replay=replay
         )
+        replay = rest[0] if rest else None
         values = jnp.stack(
             [
                 steps.astype(jnp.float32),
@@ -202,10 +225,14 @@ def block(spec: GroupSpec, state, row, data, eval_index):
                 ended.astype(jnp.float32),
             ]
         )
-        return (q, velocity), values
+        return (q, velocity, replay), values
 
-    (q, velocity), values = jax.lax.scan(one, (state["q"], state["velocity"]), jnp.arange(s.epoch))
-    return {"q": q, "velocity": velocity}, values.mean(axis=0)
+    carry = (state["q"], state["velocity"], state.get("replay"))
+    (q, velocity, replay), values = jax.lax.scan(one, carry, jnp.arange(s.epoch))
+    new_state = {"q": q, "velocity": velocity}
+    if replay is not None:
+        new_state["replay"] = replay
+    return new_state, values.mean(axis=0)
 
 
 # What `outcomes` reads of every agent's entry in `greedy.json`.
