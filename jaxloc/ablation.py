@@ -326,6 +326,7 @@ def resolve(args):
 
 def run(args, argv: list[str]) -> Path:
     ablation, out, chosen, states = resolve(args)
+    results.imported_commit()  # read now: the variants may run for hours
     from jaxloc import sweep
 
     started = time.perf_counter()
@@ -368,7 +369,7 @@ def run(args, argv: list[str]) -> Path:
     summary = paired_summary(finished, ablation.compare, ablation.final_points, ablation.outcomes)
     summary["provenance"] = {
         "command": "python -m jaxloc.ablation " + shlex.join(argv),
-        "git_commit": results.git_commit(),
+        "git_commit": results.imported_commit(),
         "machine": {"cpu": results.cpu_model(), "node": platform.node()},
         "wall_seconds": round(time.perf_counter() - started, 1),
         "variants": {name: str(folder.relative_to(out)) for name, folder in finished.items()},

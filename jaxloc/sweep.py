@@ -254,7 +254,7 @@ def run(args, argv: list[str]) -> Path:
     n_chunks = plan.passes // plan.chunk_passes
     primary = distributed.is_primary()  # process 0: the one that writes `out`
     earlier = earlier_runs(out) if args.resume and primary else []
-    commit = results.git_commit()  # the code this run imported, whatever is committed later
+    commit = results.imported_commit()  # the code this process imported
     source = source_folder(cfg)
     read = {} if source is None or not primary else {"source": results.source_run(source)}
     cluster = {"processes": distributed.processes()} if distributed.count() > 1 else {}

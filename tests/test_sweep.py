@@ -67,14 +67,17 @@ def test_training_reduces_the_error(reference):
     assert np.all((completion >= 0) & (completion <= 1))
 
 
-def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch, capsys):
+def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch, capsys, request):
     cfg_path = tmp_path / "tiny.toml"
     cfg_path.write_text(TINY_GRID_WORLD)
     out = tmp_path / "out"
     args = ["grid_world", "--config", str(cfg_path), "--out", str(out), "--no-figures"]
-    # The commit recorded is the one of the code the run started with.
+    # The commit recorded is the one of the code the process started with, for every run
+    # it makes (as an ablation's variants are).
     commits = itertools.chain(["as started"], itertools.repeat("committed later"))
     monkeypatch.setattr(results, "git_commit", lambda: next(commits))
+    results.imported_commit.cache_clear()  # as if this process started now
+    request.addfinalizer(results.imported_commit.cache_clear)
     assert sweep.main(args) == 0
     for name in ("metrics.npz", "summary.json", "summary.md", "provenance.json", "config.json"):
         assert (out / name).is_file(), name
@@ -108,6 +111,7 @@ def test_cli_writes_results_and_resumes_identically(tmp_path, monkeypatch, capsy
     # Each resume keeps the records of the runs before it, oldest first.
     earlier = json.loads((out / "provenance.json").read_text())["earlier"]
     assert [run["resumed_from_chunk"] for run in earlier] == [None, 1]
+    assert all(run["git_commit"] == "as started" for run in earlier)
     assert earlier[0]["experiments"] == 16 and earlier[0]["run_seconds"] > 0
     assert all("earlier" not in run for run in earlier)
     # --force replaces the run and names what it keeps, such as an analysis of the old one.

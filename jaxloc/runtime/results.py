@@ -19,6 +19,7 @@ Layout of `results/NAME/` (written by `jaxloc.sweep`):
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -102,6 +103,14 @@ def git_commit(repo: Path = REPO) -> str:
         return "unknown"
 
 
+@functools.cache
+def imported_commit() -> str:
+    """`git_commit()` as it was when this process first asked, early in a run: the code
+    it imported, however the checkout changes while it runs (an ablation runs its
+    variants one after the other in one process)."""
+    return git_commit()
+
+
 def cpu_model() -> str:
     """The CPU model from /proc/cpuinfo, else what `platform` knows."""
     try:
@@ -114,8 +123,8 @@ def cpu_model() -> str:
 
 
 def provenance(command: str, wall_seconds: float, commit: str | None = None, **fields) -> dict:
-    """What produced a results folder: command, commit (default: `git_commit()` now; pass
-    the one read as the run started), machine, JAX and its devices, time; `fields` are
+    """What produced a results folder: command, commit (default: `imported_commit()`,
+    the code this process imported), machine, JAX and its devices, time; `fields` are
     added, and may replace `finished` (a run still going has none)."""
     import datetime
 
@@ -123,7 +132,7 @@ def provenance(command: str, wall_seconds: float, commit: str | None = None, **f
 
     return {
         "command": command,
-        "git_commit": commit or git_commit(),
+        "git_commit": commit or imported_commit(),
         "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "machine": {
             "node": platform.node(),
