@@ -44,7 +44,7 @@ from jaxloc.experiments import sonar as sonar_sweep
 from jaxloc.experiments import sonar_rl
 from jaxloc.models import elman
 from jaxloc.runtime import results
-from jaxloc.runtime.cli import Parser, UsageError, check_out_folder
+from jaxloc.runtime.cli import Parser, UsageError, check_analysis_folder
 from jaxloc.runtime.config import ConfigError
 from jaxloc.tasks.anticipation import Thresholds
 from jaxloc.tasks.sonar_follow import SonarFollow, route_marks
@@ -414,14 +414,7 @@ def main(argv=None) -> int:
         cfg = sonar_rl.check_finished_run(args.agents)
         sonar_sweep.check_finished_run(results.source_folder(cfg.source.results))
         out = (args.out or args.agents / "corner_payoff").resolve()
-        check_out_folder(out)
-        if any((out / f).exists() for f in ("metrics.npz", "config.json")):
-            raise UsageError(
-                f"--out {out} holds a sweep's run, whose provenance.json this "
-                "would replace; write elsewhere"
-            )
-        if (out / "payoff.json").exists() and not args.force:
-            raise UsageError(f"{out} already holds results; use --force to replace them")
+        check_analysis_folder(out, "payoff.json", args.force)
     except (ConfigError, UsageError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

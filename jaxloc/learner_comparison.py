@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxloc.runtime import results
-from jaxloc.runtime.cli import Parser, UsageError, check_out_folder
+from jaxloc.runtime.cli import Parser, UsageError, check_analysis_folder
 
 CONTROL = "predictive control"
 REPLAY = "replay"
@@ -342,9 +342,7 @@ def main(argv=None) -> int:
         world = WORLDS[args.world]
         sub = "quick" if args.quick else ""
         out = (args.out or args.runs / f"{args.world}_learners" / sub).resolve()
-        check_out_folder(out)
-        if (out / "comparison.json").exists() and not args.force:
-            raise UsageError(f"{out} already holds results; use --force to replace them")
+        check_analysis_folder(out, "comparison.json", args.force)
         found, named = find_runs(world, args.runs, args.quick)
         source = args.source or args.runs / args.world / sub
         check_source(source, named)

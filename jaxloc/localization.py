@@ -33,7 +33,7 @@ from jaxloc.experiments import common
 from jaxloc.experiments import grid_world as sweep_module
 from jaxloc.models import elman
 from jaxloc.runtime import results
-from jaxloc.runtime.cli import Parser, UsageError, check_out_folder
+from jaxloc.runtime.cli import Parser, UsageError, check_analysis_folder
 from jaxloc.runtime.config import ConfigError
 
 RIDGE = 1e-3  # [ours]: per sample, on standardised features; keeps the 1-log fits stable
@@ -333,15 +333,8 @@ def main(argv=None) -> int:
     try:  # every check before the analysis, which takes seconds per network
         args = parser.parse_args(argv)
         out = (args.out or args.source / "localization").resolve()
-        check_out_folder(out)
-        if any((out / f).exists() for f in ("metrics.npz", "config.json")):
-            raise UsageError(
-                f"--out {out} holds a sweep's run, whose provenance.json this "
-                "would replace; write elsewhere"
-            )
+        check_analysis_folder(out, "probe.json", args.force)
         cfg = sweep_module.check_finished_run(args.source)
-        if (out / "probe.json").exists() and not args.force:
-            raise UsageError(f"{out} already holds results; use --force to replace them")
         picture = {"hidden": args.hidden, "train_logs": args.train_logs, "seed": args.seed}
         check_picture(cfg, picture)
     except (ConfigError, UsageError) as err:

@@ -33,7 +33,7 @@ from jaxloc.algorithms import metrics
 from jaxloc.experiments import sonar as sonar_sweep
 from jaxloc.models import elman
 from jaxloc.runtime import results
-from jaxloc.runtime.cli import Parser, UsageError, check_out_folder
+from jaxloc.runtime.cli import Parser, UsageError, check_analysis_folder
 from jaxloc.runtime.config import ConfigError
 
 APART = 0.5  # [ours] m from the training drive where another drive has left it
@@ -149,14 +149,7 @@ def main(argv=None) -> int:
             raise UsageError(f"--apart must be > 0, got {args.apart}")
         sonar_sweep.check_finished_run(args.source)
         out = (args.out or args.source / "route_errors").resolve()
-        check_out_folder(out)
-        if any((out / f).exists() for f in ("metrics.npz", "config.json")):
-            raise UsageError(
-                f"--out {out} holds a sweep's run, whose provenance.json this "
-                "would replace; write elsewhere"
-            )
-        if (out / "errors.json").exists() and not args.force:
-            raise UsageError(f"{out} already holds results; use --force to replace them")
+        check_analysis_folder(out, "errors.json", args.force)
     except (ConfigError, UsageError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

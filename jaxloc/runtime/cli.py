@@ -36,6 +36,20 @@ def check_out_folder(out: Path) -> None:
         raise UsageError(f"--out {out}: {blocking} is a file, not a folder")
 
 
+def check_analysis_folder(out: Path, written: str, force: bool) -> None:
+    """`--out` of an analysis of finished runs: a folder (`check_out_folder`) that holds
+    no sweep's run, whose `provenance.json` the analysis would replace, and, unless
+    `force`, not the analysis' own file `written` of an earlier run."""
+    check_out_folder(out)
+    if any((out / f).exists() for f in ("metrics.npz", "config.json")):
+        raise UsageError(
+            f"--out {out} holds a sweep's run, whose provenance.json this would replace; "
+            "write elsewhere"
+        )
+    if (out / written).exists() and not force:
+        raise UsageError(f"{out} already holds results; use --force to replace them")
+
+
 def use_every_core() -> None:
     """One CPU device per core, so that a sweep's experiments shard over all cores: adds
     `--xla_force_host_platform_device_count=<cores>` to `XLA_FLAGS`, unless a count is
