@@ -206,6 +206,7 @@ def test_an_episode_with_replay_stores_the_steps_it_learns_from():
     assert any(not np.allclose(q_plain[k], q_replayed[k]) for k in q)
     q_still, _, _, _, _, untouched = run(False, empty)
     assert int(untouched.added) == 0
+    np.testing.assert_array_equal(untouched.states, empty.states)
     for k in q:
         np.testing.assert_array_equal(q_still[k], q[k])
     with pytest.raises(ValueError, match="replay_batch must be >= 1"):

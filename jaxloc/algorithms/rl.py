@@ -97,15 +97,21 @@ class Replay:
             added=jnp.int32(0),
         )
 
-    def add(self, state, action, reward, next_state, terminal) -> Replay:
+    def add(self, state, action, reward, next_state, terminal, keep=True) -> Replay:
+        """The buffer with the transition stored, where `keep` (traced bool) holds; one
+        row is written either way, so that a step costs nothing like the buffer's size."""
         i = self.added % self.actions.shape[0]
+
+        def put(rows, value):
+            return rows.at[i].set(jnp.where(keep, value, rows[i]))
+
         return Replay(
-            states=self.states.at[i].set(state),
-            actions=self.actions.at[i].set(action),
-            rewards=self.rewards.at[i].set(reward),
-            next_states=self.next_states.at[i].set(next_state),
-            terminals=self.terminals.at[i].set(terminal),
-            added=self.added + 1,
+            states=put(self.states, state),
+            actions=put(self.actions, action),
+            rewards=put(self.rewards, reward),
+            next_states=put(self.next_states, next_state),
+            terminals=put(self.terminals, terminal),
+            added=self.added + jnp.asarray(keep, jnp.int32),
         )
 
 
@@ -239,10 +245,9 @@ def q_episode(
         keep = lambda new, old: jnp.where(learn, new, old)  # noqa: E731
         out = {}
         if replay is not None:
-            stored = c["replay"].add(c["state"], action, reward, next_state, ends)
+            out["replay"] = c["replay"].add(c["state"], action, reward, next_state, ends, learn)
             k_replay = jax.random.fold_in(jax.random.fold_in(key, c["t"]), 3)
-            q_new, v_new = replay_update(q_new, v_new, stored, k_replay, replay_batch, agent)
-            out["replay"] = jax.tree.map(keep, stored, c["replay"])
+            q_new, v_new = replay_update(q_new, v_new, out["replay"], k_replay, replay_batch, agent)
         t = c["t"] + 1
         return out | {
             "t": t,
