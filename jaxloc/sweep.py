@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import json
 import shlex
 import shutil
@@ -79,6 +80,30 @@ def parse_args(argv):
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
     distributed.add_arguments(parser)
     return parser.parse_args(argv)
+
+
+def resolve_together(args):
+    """`resolve` in every process of the run, which all stop with the first one's error
+    (process 0's alone checks `--out`), or when their sweeps, options or process counts
+    disagree (`distributed.agree`)."""
+    try:
+        resolved, error = resolve(args), None
+    except (ConfigError, UsageError) as err:
+        resolved, error = None, str(err)
+    distributed.agree(error, run_digest(args), args.num_processes)
+    return resolved
+
+
+def run_digest(args) -> bytes:
+    """What every process of a run must share: the sweep, its file and the options that
+    change the work (32 bytes)."""
+    path = args.config or SWEEPS / f"{args.name}.toml"
+    try:
+        text = path.read_bytes()
+    except OSError:
+        text = b""
+    options = [args.name, args.quick, args.resume, args.force, args.strategy]
+    return hashlib.sha256(json.dumps(options).encode() + b"\0" + text).digest()
 
 
 def resolve(args):
@@ -233,7 +258,7 @@ def interrupted_message(argv: list[str], saved_chunks: int | None, n_chunks: int
 
 
 def run(args, argv: list[str]) -> Path:
-    experiment, cfg, out = resolve(args)
+    experiment, cfg, out = resolve_together(args)
     import jax
     from tqdm import tqdm
 
@@ -290,8 +315,8 @@ def run(args, argv: list[str]) -> Path:
     try:
         states, metrics, first_chunk, checkpoints = start(args, cfg, out, program)
         saved = first_chunk
-        # Until the run finishes, the record says how far it got (a killed run's says
-        # where it started): a run resumed from it keeps it in `earlier`.
+        # Until the run finishes, the record says how far it got (rewritten after every
+        # checkpoint): a run resumed from it keeps it in `earlier`.
         record(finished=None, checkpointed_chunks=saved)
         compile_seconds = program.compile(states)
         faults_seen: set = set()
@@ -324,6 +349,7 @@ def run(args, argv: list[str]) -> Path:
                             },
                         )
                     saved = chunk + 1
+                    record(finished=None, checkpointed_chunks=saved)
                 bar.update(plan.chunk_passes)
         # `finish` works on the final networks (e.g. control rollouts), in process 0.
         final = program.to_host(states) if experiment.finish is not None else None
@@ -390,10 +416,11 @@ def start(args, cfg, out: Path, program):
 
 
 def resumed(program, restored, checkpoints):
-    """`start`'s result from a restored checkpoint tree."""
+    """`start`'s result from a restored checkpoint tree (its metrics copied: the run
+    writes into them)."""
     return (
         program.to_device(restored["states"]),
-        [np.asarray(m) for m in restored["metrics"]],
+        [np.array(m) for m in restored["metrics"]],
         int(restored["next_chunk"]),
         checkpoints,
     )

@@ -1,6 +1,8 @@
 """One sweep over two processes (one CPU device each, JAX's distributed runtime on this
 machine): the metrics of a one-process run with two devices; a process killed mid-run
-stops the other with one line, and the run resumes in one process to the same bits."""
+stops the other with one line, and the run resumes in one or two processes to the same
+bits; bad starts (a refused folder, disagreeing processes, a taken port) stop every
+process with exit code 2 and one line before any work."""
 
 import json
 import os
@@ -51,13 +53,15 @@ def command(cfg, out, *extra):
     ]
 
 
-def start_two(cfg, out):
-    """The two processes of a run, started together."""
-    cluster = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2"]
+def start_two(cfg, out, *extra, second=()):
+    """The two processes of a run, started together; `second` adds options to process 1."""
+    port = free_port()
     timeouts = ["--connect-timeout", "120", "--heartbeat-timeout", "30"]
     return [
         subprocess.Popen(
-            command(cfg, out, *cluster, "--process-id", str(i), *timeouts),
+            command(cfg, out, "--coordinator", f"127.0.0.1:{port}", *extra)
+            + ["--num-processes", "2", "--process-id", str(i), *timeouts]
+            + (list(second) if i else []),
             env=cpu_devices(1),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -65,6 +69,18 @@ def start_two(cfg, out):
         )
         for i in range(2)
     ]
+
+
+def kill_after_first_checkpoint(processes, out, victim):
+    """SIGKILL `victim` once `out` holds a checkpoint; the others' `finish`."""
+    deadline = time.monotonic() + 300
+    while not (out / "checkpoints" / "1").is_dir():
+        assert all(p.poll() is None for p in processes), processes[0].stderr.read()
+        assert time.monotonic() < deadline, "the run wrote no checkpoint in time"
+        time.sleep(0.05)
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.wait()
+    return [finish(p) for p in processes if p is not victim]
 
 
 def finish(process, timeout=300):
@@ -106,14 +122,7 @@ def test_a_killed_process_stops_the_other_and_one_process_resumes(runs):
     folder, cfg, reference = runs
     out = folder / "killed"
     first, second = start_two(cfg, out)
-    deadline = time.monotonic() + 300
-    while not (out / "checkpoints" / "1").is_dir():
-        assert first.poll() is None and second.poll() is None, first.stderr.read()
-        assert time.monotonic() < deadline, "the run wrote no checkpoint in time"
-        time.sleep(0.05)
-    os.kill(second.pid, signal.SIGKILL)
-    second.wait()
-    code, _, stderr = finish(first)
+    ((code, _, stderr),) = kill_after_first_checkpoint([first, second], out, second)
     assert code == 1, stderr
     message = stderr.strip().splitlines()[-1]
     assert message.startswith("error: process 0 of 2: another process stopped"), message
@@ -129,6 +138,89 @@ def test_a_killed_process_stops_the_other_and_one_process_resumes(runs):
     assert provenance["resumed_from_chunk"] >= 1 and "processes" not in provenance
     (killed,) = provenance["earlier"]
     assert len(killed["processes"]) == 2 and killed["finished"] is None
+    # The killed run's record counts the checkpoints it wrote (at most one behind, where
+    # the kill fell between a checkpoint and the record).
+    assert 1 <= killed["checkpointed_chunks"] <= provenance["resumed_from_chunk"]
+    assert killed["checkpointed_chunks"] >= provenance["resumed_from_chunk"] - 1
+
+
+def test_two_processes_resume_a_killed_two_process_run(runs):
+    folder, cfg, reference = runs
+    out = folder / "killed_twice"
+    first, second = start_two(cfg, out)
+    kill_after_first_checkpoint([first, second], out, first)
+    done = [finish(p) for p in start_two(cfg, out, "--resume")]
+    for code, _, stderr in done:
+        assert code == 0, stderr
+    np.testing.assert_array_equal(metrics(out), metrics(reference))
+    provenance = json.loads((out / "provenance.json").read_text())
+    assert provenance["resumed_from_chunk"] >= 1 and len(provenance["processes"]) == 2
+
+
+def test_two_processes_resume_a_killed_one_process_run(runs):
+    folder, cfg, reference = runs
+    out = folder / "one_then_two"
+    alone = subprocess.Popen(
+        command(cfg, out), env=cpu_devices(2), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    kill_after_first_checkpoint([alone], out, alone)
+    done = [finish(p) for p in start_two(cfg, out, "--resume")]
+    for code, _, stderr in done:
+        assert code == 0, stderr
+    np.testing.assert_array_equal(metrics(out), metrics(reference))
+    (killed,) = json.loads((out / "provenance.json").read_text())["earlier"]
+    assert "processes" not in killed and killed["checkpointed_chunks"] >= 1
+
+
+def one_line_errors(done):
+    """The exit codes of `finish`ed processes, and each one's only line on stderr."""
+    lines = [stderr.strip().splitlines() for _, _, stderr in done]
+    assert all(len(lines_) == 1 for lines_ in lines), [stderr for _, _, stderr in done]
+    return [code for code, _, _ in done], [lines_[0] for lines_ in lines]
+
+
+def test_a_refused_folder_stops_every_process_before_any_work(runs):
+    folder, cfg, reference = runs
+    before = sorted(p.name for p in reference.iterdir())
+    codes, lines = one_line_errors([finish(p, 120) for p in start_two(cfg, reference)])
+    assert codes == [2, 2]
+    assert lines[0].startswith(f"error: {reference} already holds results"), lines[0]
+    assert lines[1] == lines[0].replace("error: ", "error: process 0: ", 1)
+    assert sorted(p.name for p in reference.iterdir()) == before
+
+
+def test_processes_given_other_counts_or_sweeps_stop_together(runs, tmp_path):
+    folder, cfg, _ = runs
+    other = tmp_path / "other.toml"
+    other.write_text(TWENTY_CHUNKS.replace("root_seed = 3", "root_seed = 4"))
+    assert other.read_text() != cfg.read_text()
+    for second, message in [
+        (["--num-processes", "3"], "process 1 was started with --num-processes 3, but the run"),
+        (["--config", str(other)], "process 1 was given another sweep, sweep file or options"),
+    ]:
+        out = tmp_path / "out"
+        codes, lines = one_line_errors([finish(p, 120) for p in start_two(cfg, out, second=second)])
+        assert codes == [2, 2] and all(message in line for line in lines), lines
+        assert not out.exists()
+
+
+def test_a_taken_coordinator_port_exits_2_with_one_line(tmp_path):
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        done = subprocess.run(
+            command(tmp_path / "sweep.toml", tmp_path / "out")
+            + ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", "0"],
+            env=cpu_devices(1),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(f"error: --coordinator 127.0.0.1:{port}: port {port} is taken")
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_an_unreachable_coordinator_exits_2_with_one_line(tmp_path):

@@ -13,7 +13,10 @@ metrics and the states that process 0 checkpoints) and `share_from_primary` (onc
 single-process run.
 
 A process that cannot reach the coordinator exits with code 2 and one line after
-`--connect-timeout` seconds. When a process dies, the others' next exchange fails (or the
+`--connect-timeout` seconds; process 0 does so at once where the coordinator's port is
+taken. Before any work every process learns, through `agree`, whether any of them cannot
+start (a refused results folder, a bad sweep file, other options or another process
+count than process 0's), and all exit with code 2 and one line. When a process dies, the others' next exchange fails (or the
 runtime misses its heartbeats for `--heartbeat-timeout` seconds and stops them), and they
 stop with one line; `exit_now` skips the shutdown barrier, which would wait for it.
 """
@@ -155,8 +158,11 @@ def start(args) -> None:
             "a run of several processes must initialise JAX first: "
             "start it with python -m jaxloc.sweep"
         )
-    if kwargs["coordinator_address"] is not None and kwargs["process_id"] != 0:
-        wait_for_coordinator(kwargs["coordinator_address"], args.connect_timeout)
+    if kwargs["coordinator_address"] is not None:
+        if kwargs["process_id"] == 0:
+            check_port_free(kwargs["coordinator_address"])
+        else:
+            wait_for_coordinator(kwargs["coordinator_address"], args.connect_timeout)
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     try:
         jax.distributed.initialize(**kwargs)
@@ -170,6 +176,21 @@ def start(args) -> None:
         raise UsageError(
             f"cannot start the processes: {str(err).splitlines()[0].rstrip('.')}{where}"
         ) from None
+
+
+def check_port_free(address: str) -> None:
+    """Raise `UsageError` where `address`'s port is taken on this machine: the runtime's
+    coordinator, which process 0 starts there, would crash."""
+    _, port = split_address(address)
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is no owner
+        try:
+            probe.bind(("", port))
+        except OSError as err:
+            raise UsageError(
+                f"--coordinator {address}: port {port} is taken on this machine "
+                f"({err.strerror or err}); choose another port for every process"
+            ) from None
 
 
 def wait_for_coordinator(address: str, timeout: float) -> None:
@@ -247,7 +268,49 @@ def share_from_primary(tree):
         stacked = multihost_utils.process_allgather(tree)
     except Exception as err:
         raise lost(err) from None
-    return jax.tree.map(lambda a: a[0], stacked)
+    # Copies: the gathered arrays are read-only, and a resumed run writes into its metrics.
+    return jax.tree.map(lambda a: np.array(a[0]), stacked)
+
+
+# What each process tells the others before any work (`agree`), as one row of bytes: its
+# error (if any), its `--num-processes`, a digest of its sweep and options, the error text.
+DIGEST = slice(2, 34)
+MESSAGE = slice(34, 34 + 1024)
+
+
+def agree(error: str | None, digest: bytes, claimed: int | None) -> None:
+    """Check, in every process at once, that the run can start: raise `UsageError` in all
+    of them when one process has an `error` (the first by process order), when a process
+    was told another `--num-processes` (`claimed`) than the run has, or when their sweeps
+    or options (`digest`, 32 bytes) differ. A single-process run raises its own error."""
+    if count() == 1:
+        if error is not None:
+            raise UsageError(error)
+        return
+    row = np.zeros(MESSAGE.stop, np.uint8)
+    row[0] = error is not None
+    row[1] = min(claimed or 0, 255)
+    row[DIGEST] = np.frombuffer(digest, np.uint8)
+    text = (error or "").encode()[: MESSAGE.stop - MESSAGE.start]
+    row[MESSAGE.start : MESSAGE.start + len(text)] = np.frombuffer(text, np.uint8)
+    rows = gather_rows(row)
+    failed = np.flatnonzero(rows[:, 0])
+    if failed.size:
+        i = int(failed[0])
+        text = bytes(rows[i, MESSAGE]).rstrip(b"\0").decode(errors="replace")
+        raise UsageError(text if i == index() else f"process {i}: {text}")
+    wrong = [i for i in range(count()) if rows[i, 1] not in (0, count())]
+    if wrong:
+        raise UsageError(
+            f"process {wrong[0]} was started with --num-processes {rows[wrong[0], 1]}, but "
+            f"the run has {count()} processes: give every process the same --num-processes"
+        )
+    differ = [i for i in range(count()) if not np.array_equal(rows[i, DIGEST], rows[0, DIGEST])]
+    if differ:
+        raise UsageError(
+            f"process {differ[0]} was given another sweep, sweep file or options than "
+            "process 0: start every process with the same command but its --process-id"
+        )
 
 
 def lost(err: Exception) -> LostProcess:
