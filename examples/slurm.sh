@@ -5,10 +5,12 @@
 #
 #   sbatch examples/slurm.sh                    # the paper grid-world sweep
 #   sbatch examples/slurm.sh --resume           # continue it after a failure or a timeout
-#   SWEEP=sonar OUT=$PWD/results/sonar sbatch examples/slurm.sh
+#   SWEEP=sonar OUT=$PWD/runs/sonar sbatch examples/slurm.sh
 #
-# Process 0 (on the first node) writes the results and checkpoints to $OUT; the other
-# nodes need the code and the sweep file only. Run it from the repository's folder.
+# Process 0 (on the first node) writes the results and checkpoints to $OUT (by default
+# runs/SWEEP, beside the committed results/, which a new run would not replace without
+# --force); the other nodes need the code and the sweep file only. Run it from the
+# repository's folder.
 #SBATCH --job-name=jaxloc
 #SBATCH --nodes=4
 #SBATCH --ntasks-per-node=1
@@ -24,5 +26,5 @@ source "${JAXLOC_VENV:-$PWD/.venv}/bin/activate"
 # One CPU device per core of the task (os.cpu_count() would count the node's cores).
 export XLA_FLAGS="--xla_force_host_platform_device_count=${SLURM_CPUS_PER_TASK}"
 
-srun python -m jaxloc.sweep "${SWEEP:-grid_world}" --out "${OUT:-$PWD/results/grid_world}" \
+srun python -m jaxloc.sweep "${SWEEP:-grid_world}" --out "${OUT:-$PWD/runs/${SWEEP:-grid_world}}" \
     --detect-cluster --connect-timeout 300 "$@"
