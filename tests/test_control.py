@@ -16,30 +16,77 @@ from jaxloc.tasks import grid_path, sonar_route
 GP = gw.GridWorldParams()
 
 
-def searched_tables(path, size):
+def reached_index(path, pos, progress="band"):
+    """The path index a robot at `pos` has reached, by searching the whole path: the
+    largest within one cell (Chebyshev) of it, or with "on_path" at its cell; -1 if none."""
+    if progress == "band":
+        hits = np.flatnonzero(np.max(np.abs(path - np.asarray(pos)), axis=1) <= 1)
+    else:
+        hits = np.flatnonzero(np.all(path == np.asarray(pos), axis=1))
+    return int(hits.max()) if hits.size else -1
+
+
+def searched_tables(path, size, progress):
     """`grid_path.path_tables` by searching the whole path from every cell."""
     index_at = np.full((size, size), -1)
     near = np.zeros((size, size), bool)
     for r in range(size):
         for c in range(size):
-            on = np.flatnonzero(np.all(path == (r, c), axis=1))
-            index_at[r, c] = on.max() if on.size else -1
+            index_at[r, c] = reached_index(path, (r, c), progress)
             near[r, c] = np.any(np.max(np.abs(path - (r, c)), axis=1) <= 1)
     return index_at, near
 
 
+@pytest.mark.parametrize("progress", ["band", "on_path"])
 @pytest.mark.parametrize("name", ["original", "overlapping", "edges"])
-def test_path_tables_match_a_search_of_the_path(name):
+def test_path_tables_match_a_search_of_the_path(name, progress):
     # "edges" runs along the border and comes back on itself (a cell visited twice).
     path = (
         gw.path_from_runs(((gw.UP, 1), (gw.RIGHT, 31), (gw.DOWN, 31), (gw.UP, 2)))
         if name == "edges"
         else gw.make_paths(GP)[name]
     )
-    index_at, near = grid_path.path_tables(jnp.asarray(path), GP.size)
-    want_index, want_near = searched_tables(path, GP.size)
+    index_at, near = grid_path.path_tables(jnp.asarray(path), GP.size, progress)
+    want_index, want_near = searched_tables(path, GP.size, progress)
     np.testing.assert_array_equal(index_at, want_index)
     np.testing.assert_array_equal(near, want_near)
+
+
+def tracked(path, positions, progress):
+    """`grid_path.band_tracker` along `positions`, from the path's first cell."""
+    track = grid_path.band_tracker(jnp.asarray(path), 8, progress)
+    following, distance = track(jnp.bool_(True), jnp.int32(0), jnp.asarray(path[0]))
+    for pos in positions:
+        following, distance = track(following, distance, jnp.asarray(pos))
+    return bool(following), int(distance)
+
+
+def band_loop(path, positions, progress):
+    """The thesis' rule, one step at a time: progress counts while the robot has never
+    been more than one cell from the path."""
+    following, distance = True, 0
+    for pos in [path[0], *positions]:
+        following = following and reached_index(path, pos, "band") >= 0
+        if following:
+            distance = max(distance, reached_index(path, pos, progress))
+    return following, distance
+
+
+def test_a_robot_beside_the_last_cell_completes_and_one_that_leaves_the_band_does_not():
+    # A toy path: right along row 1, then down column 5 to (5, 5), the last cell (index 8).
+    path = np.array([(1, c) for c in range(1, 6)] + [(r, 5) for r in range(2, 6)])
+    last = len(path) - 1
+    beside = [(2, 2), (2, 3), (2, 4), (3, 4), (4, 4), (5, 4)]  # one cell inside the turn
+    strays = [(2, 2), (3, 2), (3, 3), (4, 4), (5, 4)]  # (3, 2) is two cells off the path
+    on_path = [tuple(p) for p in path[1:]]
+    for progress in ("band", "on_path"):
+        for positions in (beside, strays, on_path):
+            want = band_loop(path, positions, progress)
+            assert tracked(path, positions, progress) == want, (progress, positions)
+    assert tracked(path, beside, "band") == (True, last)  # completed, though never on it
+    assert tracked(path, beside, "on_path") == (True, 0)  # the old rule: never on the path
+    assert tracked(path, strays, "band") == (False, 2)  # left the band at (3, 2)
+    assert tracked(path, on_path, "on_path") == (True, last)
 
 
 def reference_attempt(key, params, world, path, lookahead, max_steps):
@@ -51,9 +98,8 @@ def reference_attempt(key, params, world, path, lookahead, max_steps):
     action, best = int(gw.direction(path[0], path[1])), 0
     for step in range(max_steps + 1):
         key, key_sense, key_move = jax.random.split(key, 3)
-        on = np.flatnonzero(np.all(path == np.asarray(pos), axis=1))
-        best = max(best, int(on.max()) if on.size else -1)
-        near = np.any(np.max(np.abs(path - np.asarray(pos)), axis=1) <= 1)
+        best = max(best, reached_index(path, pos, GP.progress))
+        near = reached_index(path, pos) >= 0
         r = gw.sense(key_sense, world, pos, GP)
         h, out = elman.forward(params, jnp.concatenate([r, jax.nn.one_hot(action, 4)]), h)
         pending = control.shift_and_add(pending, out[:lookahead, gw.N_SENSORS :])

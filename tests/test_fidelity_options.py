@@ -47,10 +47,9 @@ def reference_after_sensing(key, params, world, path, max_steps):
     previous, best = None, 0
     for step in range(max_steps + 1):
         key, key_sense, key_move = jax.random.split(key, 3)
-        on = np.flatnonzero(np.all(path == np.asarray(pos), axis=1))
-        best = max(best, int(on.max()) if on.size else -1)
-        near = np.any(np.max(np.abs(path - np.asarray(pos)), axis=1) <= 1)
-        if not (near and best < last and step < max_steps):
+        beside = np.flatnonzero(np.max(np.abs(path - np.asarray(pos)), axis=1) <= 1)
+        best = max(best, int(beside.max()) if beside.size else -1)  # the band rule
+        if not (beside.size and best < last and step < max_steps):
             break
         r = gw.sense(key_sense, world, pos, AFTER)
         command = jnp.zeros(4) if previous is None else jax.nn.one_hot(previous, 4)

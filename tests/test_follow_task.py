@@ -69,7 +69,12 @@ def test_errors_are_the_online_errors_of_the_teachers_log():
     np.testing.assert_allclose(obs[1:, gw.N_IN :], hidden[: n - 1], rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(obs[0, gw.N_SENSORS :], 0.0)
     assert not term.any() and not trunc.any()
-    np.testing.assert_array_equal(info["distance"], np.arange(1, n + 1))  # one cell a step
+    # One path cell a step; the band rule counts the furthest path cell beside each.
+    path = np.asarray(PATH)
+    beside = [np.flatnonzero(np.abs(path - path[k]).max(axis=1) <= 1).max() for k in range(n + 1)]
+    np.testing.assert_array_equal(info["distance"], np.maximum.accumulate(beside)[1:])
+    on_path = rollout(ENV, params.replace(progress="on_path"), actions)[-1]
+    np.testing.assert_array_equal(on_path["distance"], np.arange(1, n + 1))
 
 
 def test_the_offline_reward_error_is_the_offline_error_of_the_teachers_log():
@@ -97,10 +102,13 @@ def test_always_right_runs_the_first_straight():
     path's first straight (29 cells), one cell past it, and stops at the grid's edge."""
     net = elman.init_params(jax.random.key(1), gw.N_IN, 5, 2)
     params = ENV.params_for(WORLD, net, PATH, move_prob=1.0, thresholds=Thresholds(end_above=1e9))
-    *_, info = rollout(ENV, params, jnp.full((40,), gw.RIGHT))
+    *_, info = rollout(ENV, params.replace(progress="on_path"), jnp.full((40,), gw.RIGHT))
     assert (int(info["distance"][19]), int(info["moved"][19])) == (20, 20)
     assert (int(info["distance"][39]), int(info["moved"][39])) == (29, 30)
     assert not info["completed"].any()
+    # The band rule: one path cell ahead, and past the corner the next leg's first cell.
+    *_, info = rollout(ENV, params, jnp.full((40,), gw.RIGHT))
+    assert (int(info["distance"][19]), int(info["distance"][39])) == (21, 30)
 
 
 def test_a_large_error_terminates_at_the_second_step_and_resets():

@@ -140,11 +140,19 @@ def test_learner_solves_the_straight_path(learner, config):
 
 
 def test_greedy_attempts_report_each_episode_once():
-    """A policy that always goes RIGHT completes every attempt; one that goes DOWN ends
-    at its second step with distance 0."""
+    """A policy that always goes RIGHT completes every attempt. One that goes DOWN errs at
+    once: its attempts go on to the step limit (the thesis' evaluation), or with
+    `end_on_error` end at their second step as a training episode does. Its first cell is
+    beside path cell 1 (which the band rule counts) and its second leaves the band."""
     params = straight_params(max_steps=10)
     env = GridFollow()
     right = evaluate.greedy_attempts(jax.random.key(0), lambda o: 3, env, params, 4, 30)
     assert right["completed"].all() and (right["steps"] == 10).all()
     down = evaluate.greedy_attempts(jax.random.key(0), lambda o: 1, env, params, 4, 30)
-    assert not down["completed"].any() and (down["distance"] == 0).all()
+    assert not down["completed"].any() and (down["distance"] == 1).all()
+    assert (down["steps"] == 10).all()
+    cut = evaluate.greedy_attempts(jax.random.key(0), lambda o: 1, env, params, 4, 30, True)
+    assert (cut["steps"] == 2).all() and (cut["distance"] == 1).all()
+    on_path = params.replace(progress="on_path")
+    old_rule = evaluate.greedy_attempts(jax.random.key(0), lambda o: 1, env, on_path, 4, 30)
+    assert (old_rule["distance"] == 0).all()

@@ -1,6 +1,7 @@
 """Q-learning from prediction error: known optimal Q, reward and exploration schedules,
 an episode with a known outcome, loading the grid-world checkpoints, the CLI."""
 
+import dataclasses
 import json
 import shutil
 
@@ -92,7 +93,7 @@ def test_an_episode_with_a_known_outcome():
     q = {**jax.tree.map(jnp.zeros_like, q), "b2": jnp.array([0.0, 0.0, 0.0, 1.0])}
     agent = rl.Agent(end_above=1e9)
 
-    def run(max_steps):
+    def run(max_steps, gp=gp):
         _, _, stats = grid_path.q_episode(
             jax.random.key(3),
             q,
@@ -109,8 +110,13 @@ def test_an_episode_with_a_known_outcome():
         )
         return {k: int(v) for k, v in stats.items()}
 
-    assert run(20) == {"distance": 20, "completed": 0, "moved": 20, "steps": 20}
-    assert run(40) == {"distance": 29, "completed": 0, "moved": 30, "steps": 40}
+    # The band rule counts the path index beside the robot: one ahead along the straight,
+    # and at the cell past the corner, the first cell of the next leg (diagonally beside).
+    assert run(20) == {"distance": 21, "completed": 0, "moved": 20, "steps": 20}
+    assert run(40) == {"distance": 30, "completed": 0, "moved": 30, "steps": 40}
+    on_path = dataclasses.replace(gp, progress="on_path")  # only the cells stood on
+    assert run(20, on_path) == {"distance": 20, "completed": 0, "moved": 20, "steps": 20}
+    assert run(40, on_path) == {"distance": 29, "completed": 0, "moved": 30, "steps": 40}
 
 
 def test_a_large_error_ends_the_episode_at_once():
@@ -135,6 +141,41 @@ def test_a_large_error_ends_the_episode_at_once():
         max_steps=50,
     )
     assert int(stats["steps"]) == 2
+
+
+def test_a_greedy_episode_goes_on_past_the_error_limit_and_learns_what_the_ended_one_does():
+    """The thesis' evaluation: the error limit does not end the episode. With the zero
+    network the error crosses it at step 2 (as above); without `end_on_error` the robot
+    drives on to the step limit, and the Q updates are those of the episode that ended."""
+    gp = gw.GridWorldParams()
+    world = gw.make_world(jax.random.key(0), gp)
+    path = gw.make_paths(gp)["original"]
+    zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
+    q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
+
+    def run(end_on_error):
+        return grid_path.q_episode(
+            jax.random.key(3),
+            q,
+            jax.tree.map(jnp.zeros_like, q),
+            zero_net,
+            world,
+            path,
+            gp,
+            rl.Agent(),
+            best=0,
+            explore=False,
+            learn=True,
+            max_steps=50,
+            end_on_error=end_on_error,
+        )
+
+    q_ended, v_ended, ended = run(True)
+    q_on, v_on, went_on = run(False)
+    assert int(ended["steps"]) == 2 and int(went_on["steps"]) == 50
+    for a, b in zip(jax.tree.leaves((q_ended, v_ended)), jax.tree.leaves((q_on, v_on))):
+        np.testing.assert_array_equal(a, b)
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(q), jax.tree.leaves(q_on)))
 
 
 def test_an_error_on_the_last_allowed_step_counts_as_ending_the_episode():

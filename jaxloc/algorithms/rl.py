@@ -201,14 +201,19 @@ def q_episode(
     max_steps: int,
     replay: Replay | None = None,
     replay_batch: int = 0,
+    end_on_error=True,
 ):
     """One Q-learning episode driven by a trained anticipation network `net` (fixed),
     from `env_state`.
 
     `eps_of(t)` is the exploration rate at step `t`; `learn` (bool) switches Q updates.
-    The episode ends when the online error exceeds `agent.end_above`, on `task.ends`, or
-    after `max_steps` steps. Step `t` splits `fold_in(key, t)` into `(choice, move,
-    sense)` keys. Returns `(q, velocity, stats, steps, ended_by_error)`.
+    The episode ends on `task.ends`, after `max_steps` steps, and, where `end_on_error`
+    (bool, traced or not), when the online error exceeds `agent.end_above`. Without
+    `end_on_error` (the thesis' greedy evaluation) the drive goes on past that step, but
+    learns only what the ended episode would have learned: that step is a terminal one
+    and nothing after it updates Q. Step `t` splits `fold_in(key, t)` into `(choice,
+    move, sense)` keys. Returns `(q, velocity, stats, steps, ended_by_error)`, the last
+    whether the error crossed the limit.
 
     With a `replay` buffer, each step that learns also stores its transition and then
     makes one `replay_update` of `replay_batch` stored transitions (drawn with
@@ -231,21 +236,24 @@ def q_episode(
         reward, ends = prediction_reward(error, agent)
 
         state, info = env.transition(k_move, c["env"], action, params)
-        ended_by_error = ends
+        crossed = ends
+        learns = learn & ~c["ended_by_error"]  # nothing is learned past the limit
+        stops = ends & end_on_error
         if task.ends is not None:
             event = task.ends(info)
             reward = jnp.where(event, agent.end_reward, reward)
             ends = ends | event
+            stops = stops | event
         sensed = task.sensor(env.observe(k_sense, state, action, params))
         next_state = jnp.concatenate([sensed, x_t[n_sensors:], hidden])
         target = td_target(reward, q_values(c["q"], next_state), agent.discount, ends)
         q_new, v_new = q_update(
             c["q"], c["velocity"], c["state"], action, target, agent.lr, agent.momentum
         )
-        keep = lambda new, old: jnp.where(learn, new, old)  # noqa: E731
+        keep = lambda new, old: jnp.where(learns, new, old)  # noqa: E731
         out = {}
         if replay is not None:
-            out["replay"] = c["replay"].add(c["state"], action, reward, next_state, ends, learn)
+            out["replay"] = c["replay"].add(c["state"], action, reward, next_state, ends, learns)
             k_replay = jax.random.fold_in(jax.random.fold_in(key, c["t"]), 3)
             q_new, v_new = replay_update(q_new, v_new, out["replay"], k_replay, replay_batch, agent)
         t = c["t"] + 1
@@ -258,8 +266,8 @@ def q_episode(
             "q": jax.tree.map(keep, q_new, c["q"]),
             "velocity": jax.tree.map(keep, v_new, c["velocity"]),
             "stats": task.track(c["stats"], c["t"], c["env"], state, info),
-            "ended_by_error": ended_by_error,
-            "done": ends | (t >= max_steps),
+            "ended_by_error": c["ended_by_error"] | crossed,
+            "done": stops | (t >= max_steps),
         }
 
     h0 = jnp.zeros_like(net["b_hidden"])

@@ -95,10 +95,17 @@ class GridWorldParams:
     contrast: str = struct.field(pytree_node=False, default="stretch")
     # The original path's shape, a key of ORIGINAL_PATHS: "spiral" [ours].
     original_path: str = struct.field(pytree_node=False, default="spiral")
+    # How far along the path a robot got, while it stays within one cell (Chebyshev) of
+    # the path (protocol §3, "Progress along the path"): "band" counts the furthest path
+    # index within one cell of the robot, so a robot beside the last cell completes (the
+    # thesis' "stayed within one grid cell of the path all the way to the end");
+    # "on_path" counts only the path cells the robot stood on.
+    progress: str = struct.field(pytree_node=False, default="band")
 
 
 COMMAND_CHOICES = ("before_sensing", "after_sensing")
 CONTRASTS = ("stretch", "equalize")
+PROGRESS_RULES = ("band", "on_path")
 
 
 @struct.dataclass

@@ -58,6 +58,7 @@ class WorldSection:
     command_chosen: str = "before_sensing"  # [ours]; or "after_sensing" (protocol §3)
     contrast: str = "stretch"  # [ours]; or "equalize" (protocol §3)
     original_path: str = "spiral"  # [ours]; or "varied_turns" (grid_world.ORIGINAL_PATHS)
+    progress: str = "band"  # protocol §3; or "on_path", the path cells stood on only
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +104,7 @@ def world_params(w: WorldSection) -> grid_world.GridWorldParams:
         command_chosen=w.command_chosen,
         contrast=w.contrast,
         original_path=w.original_path,
+        progress=w.progress,
     )
 
 
@@ -155,6 +157,10 @@ def check_world(w: WorldSection) -> dict[str, np.ndarray]:
     require(
         w.contrast in grid_world.CONTRASTS,
         f"world.contrast must be one of {', '.join(grid_world.CONTRASTS)}, got {w.contrast!r}",
+    )
+    require(
+        w.progress in grid_world.PROGRESS_RULES,
+        f"world.progress must be one of {', '.join(grid_world.PROGRESS_RULES)}, got {w.progress!r}",
     )
     require(
         w.original_path in grid_world.ORIGINAL_PATHS,

@@ -43,6 +43,9 @@ class ScheduleSection:
     chunk_episodes: int = 1_000  # one checkpoint per chunk
     max_steps: int = 180
     learn_while_greedy: bool = True  # [ours]: greedy episodes still update Q online
+    # Thesis (its sonar evaluation, "episodes are not terminated when the online prediction
+    # error exceeds the limit"): greedy episodes go on past the limit; True ends them there.
+    greedy_ends_on_error: bool = False
     root_seed: int = 0
 
 
@@ -157,6 +160,7 @@ def block(spec: GroupSpec, state, row, data, eval_index):
             best,
             explore=training,
             learn=training | s.learn_while_greedy,
+            end_on_error=training | s.greedy_ends_on_error,
             max_steps=s.max_steps,
         )
         best = jnp.where(training, jnp.maximum(best, stats["distance"]), best)

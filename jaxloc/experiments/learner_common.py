@@ -47,6 +47,7 @@ class ScheduleSection:
     chunk_updates: int = 100  # one checkpoint per chunk
     attempts: int = 100  # greedy attempts per evaluation, as in the Q-learning sweep
     max_steps: int = 180  # an episode's step limit, in training and evaluation
+    greedy_ends_on_error: bool = False  # the thesis: the error limit ends no greedy attempt
     root_seed: int = 0
 
 
@@ -172,6 +173,7 @@ def grid_task_params(spec: GroupSpec, row, data):
         move_prob=spec.world.move_prob,
         sensor_noise=spec.world.sensor_noise,
         max_steps_in_episode=spec.schedule.max_steps,
+        progress=spec.world.progress,
     )
 
 
@@ -179,7 +181,9 @@ def grid_evaluate(key, policy, env, params, spec: GroupSpec, data) -> dict:
     """`schedule.attempts` greedy attempts from the path's first cell: the means of
     `GRID_GREEDY`."""
     s = spec.schedule
-    greedy = evaluate.greedy_attempts(key, policy, env, params, s.attempts, s.max_steps)
+    greedy = evaluate.greedy_attempts(
+        key, policy, env, params, s.attempts, s.max_steps, s.greedy_ends_on_error
+    )
     return {
         "distance": greedy["distance"].mean(dtype=jnp.float32),
         "completion": greedy["completed"].mean(dtype=jnp.float32),

@@ -39,6 +39,7 @@ class ScheduleSection:
     eval_every: int = 25  # updates per reported point (one greedy evaluation)
     chunk_updates: int = 100  # one checkpoint per chunk
     max_steps: int = 700  # an episode's step limit, as in the sonar Q-learning
+    greedy_ends_on_error: bool = False  # the thesis: the error limit ends no greedy drive
     training_starts: int = 1024  # [ours] draws of the perturbed starts training uses
     root_seed: int = 0
 
@@ -114,7 +115,10 @@ def greedy_from_the_starts(key, policy, env, params, spec: GroupSpec, data) -> d
 
     def from_start(start, k):
         fixed = params.replace(starts=start[None])
-        return evaluate.greedy_attempts(k, policy, env, fixed, 1, spec.schedule.max_steps)
+        s = spec.schedule
+        return evaluate.greedy_attempts(
+            k, policy, env, fixed, 1, s.max_steps, s.greedy_ends_on_error
+        )
 
     greedy = jax.vmap(from_start)(starts, jax.random.split(key, starts.shape[0]))
     greedy = jax.tree.map(lambda v: v[:, 0], greedy)

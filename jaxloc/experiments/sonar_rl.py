@@ -48,6 +48,9 @@ class ScheduleSection:
     chunk_episodes: int = 1_000
     max_steps: int = 700
     collision_ends: bool = False  # [ours] a collision stops the robot; True: ends the episode
+    # Thesis: "episodes are not terminated when the online prediction error exceeds the
+    # limit set for training" in the greedy drives; True ends them there.
+    greedy_ends_on_error: bool = False
     root_seed: int = 0
 
 
@@ -174,7 +177,18 @@ def init(spec: GroupSpec, row, data):
 
 
 def episode(
-    spec: GroupSpec, q, velocity, row, data, key, start, eps, learn, record: int = 0, replay=None
+    spec: GroupSpec,
+    q,
+    velocity,
+    row,
+    data,
+    key,
+    start,
+    eps,
+    learn,
+    record: int = 0,
+    replay=None,
+    end_on_error=True,
 ):
     """`sonar_route.q_episode` of the agent; with `replay`, its buffer is returned last."""
 
@@ -200,6 +214,7 @@ def episode(
         collision_ends=spec.schedule.collision_ends,
         replay=replay,
         replay_batch=spec.replay_batch,
+        end_on_error=end_on_error,
     )
 
 
@@ -256,8 +271,10 @@ def outcomes(folder: Path) -> tuple[dict, dict[str, np.ndarray]]:
 
 
 def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
-    """Every agent drives greedily (no exploration, no learning) from the sonar run's
-    perturbed starts; writes `greedy.npz` and `greedy.json`."""
+    """Every agent drives greedily (no exploration, no learning, not ended by the error
+    limit unless `schedule.greedy_ends_on_error`) from the sonar run's perturbed starts;
+    writes `greedy.npz` and `greedy.json` (`not_ended_by_error`: the drives whose error
+    never crossed the limit)."""
     group, data = plan.groups[0], plan.data
     spec, s = group.static, cfg.schedule
     route = hospital.routes()["training"]
@@ -284,6 +301,7 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
                 0.0,
                 False,
                 record=s.max_steps,
+                end_on_error=s.greedy_ends_on_error,
             )
             return stats, steps, ended
 

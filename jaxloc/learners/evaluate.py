@@ -1,5 +1,7 @@
 """Greedy evaluation of a learned policy on a path-following task: attempts from the
-task's start, each until its episode ends, reporting how far it followed the path."""
+task's start, each until its episode ends, reporting how far it followed the path. As in
+the thesis' evaluation, the error limit that ends a training episode does not end an
+attempt: only the step limit does (and whatever else the task ends on)."""
 
 from __future__ import annotations
 
@@ -17,10 +19,14 @@ def greedy_attempts(
     env_params,
     attempts: int,
     max_steps: int,
+    end_on_error: bool = False,
 ) -> dict[str, jax.Array]:
     """Run `attempts` episodes of `policy (obs [n_obs] -> action [])`, each for at most
-    `max_steps` steps (at least the task's step limit, so each attempt ends). Returns the
-    per-attempt `distance`, `completed` and `steps` reported at each episode's end."""
+    `max_steps` steps (at least the task's step limit, so each attempt ends), and, with
+    `end_on_error`, ended by the task's error limit as a training episode is. Returns
+    the per-attempt `distance`, `completed` and `steps` reported at each episode's end."""
+    if not end_on_error:  # an error limit no error exceeds
+        env_params = env_params.replace(thresholds=env_params.thresholds.replace(end_above=jnp.inf))
 
     def attempt(key):
         key_reset, key_steps = jax.random.split(key)

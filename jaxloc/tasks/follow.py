@@ -10,7 +10,8 @@ end_above` terminates the episode. The step limit truncates it (180 steps). Netw
 those trained with `command_chosen = "before_sensing"`.
 
 Nothing here knows the path except the reports: `info` carries `distance` (furthest path
-index reached while the robot never left the one-cell band around the path),
+index reached while the robot never left the one-cell band around the path; reached as
+`GridWorldParams.progress` says),
 `completed` (that index is the last), `moved` (cells moved), `following` and `error`.
 """
 
@@ -57,6 +58,8 @@ class FollowParams(environment.EnvParams):
     move_prob: float = 0.95
     sensor_noise: float = 0.05
     max_steps_in_episode: int = 180
+    # The reports' progress rule (`GridWorldParams.progress`).
+    progress: str = struct.field(pytree_node=False, default="band")
 
 
 class GridFollow(FollowTask):
@@ -136,10 +139,10 @@ class GridFollow(FollowTask):
 
         # The reports (protocol §3): the path is used here only.
         path = params.path
-        on_band = jnp.any(jnp.max(jnp.abs(path - pos[None, :]), axis=-1) <= 1)
-        following = state.following & on_band
-        index = jnp.arange(path.shape[0])
-        here = jnp.max(jnp.where(jnp.all(path == pos[None, :], axis=-1), index, -1))
+        near = jnp.max(jnp.abs(path - pos[None, :]), axis=-1) <= 1
+        following = state.following & jnp.any(near)
+        reached = near if params.progress == "band" else jnp.all(path == pos[None, :], axis=-1)
+        here = jnp.max(jnp.where(reached, jnp.arange(path.shape[0]), -1))
         distance = jnp.where(following, jnp.maximum(state.distance, here), state.distance)
         moved = state.moved + jnp.any(pos != state.pos).astype(jnp.int32)
 

@@ -2,8 +2,9 @@
 attempts and Q-learning episodes, with what the reports measure along the path.
 
 The path is used only to report: `distance`, the furthest path index reached while the
-robot never left the one-cell (Chebyshev) band around the path, and whether that is the
-last cell. No policy sees it.
+robot never left the one-cell (Chebyshev) band around the path (reached: within one
+cell of the robot, or with `progress = "on_path"` stood on), and whether that is the last
+cell. No policy sees it.
 """
 
 from __future__ import annotations
@@ -15,32 +16,32 @@ from jaxloc.algorithms import control, rl
 from jaxloc.envs import grid_world
 
 
-def path_tables(path: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
-    """Per cell of a `size x size` grid: the largest index of `path [N, 2]` at that cell
-    (-1 off the path), and whether it is within one cell (Chebyshev) of the path. One
-    lookup per step instead of a search of the path."""
-    index_at = (
-        jnp.full((size, size), -1, jnp.int32)
-        .at[path[:, 0], path[:, 1]]
-        .max(jnp.arange(path.shape[0], dtype=jnp.int32))
-    )
-    near_path = jnp.zeros((size + 2, size + 2), bool)  # one cell of margin all round
+def path_tables(path: jax.Array, size: int, progress: str = "band") -> tuple[jax.Array, jax.Array]:
+    """Per cell of a `size x size` grid: the path index a robot there has reached (-1
+    where none), and whether the cell is within one cell (Chebyshev) of `path [N, 2]`.
+    `progress` "band": the largest index of a path cell within one cell; "on_path": the
+    largest index of the path at that cell. One lookup per step instead of a search."""
+    if progress not in grid_world.PROGRESS_RULES:
+        raise ValueError(f"progress must be one of {grid_world.PROGRESS_RULES}, got {progress!r}")
+    index = jnp.arange(path.shape[0], dtype=jnp.int32)
+    on_path = jnp.full((size, size), -1, jnp.int32).at[path[:, 0], path[:, 1]].max(index)
+    near = jnp.full((size + 2, size + 2), -1, jnp.int32)  # one cell of margin all round
     for dr in range(3):
         for dc in range(3):
-            near_path = near_path.at[path[:, 0] + dr, path[:, 1] + dc].set(True)
-    near_path = near_path[1:-1, 1:-1]
-    return index_at, near_path
+            near = near.at[path[:, 0] + dr, path[:, 1] + dc].max(index)
+    near = near[1:-1, 1:-1]
+    return (near if progress == "band" else on_path), near >= 0
 
 
-def band_tracker(path: jax.Array, size: int):
+def band_tracker(path: jax.Array, size: int, progress: str = "band"):
     """`track(following, distance, pos) -> (following, distance)`: the reports' progress
-    after the robot reaches `pos`."""
-    index_at, near_path = path_tables(path, size)
+    after the robot reaches `pos` (`path_tables`' rule `progress`)."""
+    reached, near_path = path_tables(path, size, progress)
 
     def track(following, distance, pos):
         following = following & near_path[pos[0], pos[1]]
         return following, jnp.where(
-            following, jnp.maximum(distance, index_at[pos[0], pos[1]]), distance
+            following, jnp.maximum(distance, reached[pos[0], pos[1]]), distance
         )
 
     return track
@@ -81,7 +82,7 @@ def control_attempt(
         grid_world.direction(path[0], path[1]),
         after_sensing=gp.command_chosen == "after_sensing",
     )
-    band = band_tracker(path, gp.size)
+    band = band_tracker(path, gp.size, gp.progress)
 
     def track(stats, t, state, info):
         following, distance = band(*stats, state.pos)
@@ -127,18 +128,19 @@ def q_episode(
     explore,
     learn,
     max_steps: int,
+    end_on_error=True,
 ):
     """One Q-learning episode from the path's first cell (`rl.q_episode`).
 
     Exploration (`explore`) follows `rl.epsilon(step, best)`. The episode does not end on
-    leaving or finishing the path. Returns `(q, velocity, stats)`: `stats` holds
-    `distance`, `completed` (the last cell reached while following), `moved` (cells
-    moved) and `steps`.
+    leaving or finishing the path, nor, without `end_on_error`, on the error limit.
+    Returns `(q, velocity, stats)`: `stats` holds `distance`, `completed` (the last cell
+    reached while following), `moved` (cells moved) and `steps`.
     """
     path = jnp.asarray(path, jnp.int32)
     last = path.shape[0] - 1
     env, params, state = environment(world, path[0], gp)
-    band = band_tracker(path, gp.size)
+    band = band_tracker(path, gp.size, gp.progress)
 
     def track(stats, t, old_state, state, info):
         following, distance = band(stats["following"], stats["distance"], state.pos)
@@ -159,6 +161,7 @@ def q_episode(
         lambda t: jnp.where(explore, rl.epsilon(t, best, agent), 0.0),
         learn,
         max_steps,
+        end_on_error=end_on_error,
     )
     return (
         q,

@@ -111,15 +111,17 @@ def q_episode(
     collision_ends: bool = False,
     replay: rl.Replay | None = None,
     replay_batch: int = 0,
+    end_on_error=True,
 ):
     """One Q-learning episode from rest at `start` `[3]` (`rl.q_episode`, exploration rate
-    `eps`). A collision stops the robot; with `collision_ends` it also ends the episode,
-    with reward `agent.end_reward`. Returns `(q, velocity, stats, steps, ended_by_error)`;
-    `stats` holds `collisions` (steps that hit a wall), `arrived_at` (first step within
-    `arrive_radius` of `goal`, -1 if never) and, with `record_steps`, the positions
-    `[record_steps, 2]` and collision flags `[record_steps]` after every step. With a
-    `replay` buffer, each step also replays `replay_batch` stored transitions and the
-    buffer is returned last (`rl.q_episode`)."""
+    `eps`; the error limit ends it where `end_on_error`). A collision stops the robot;
+    with `collision_ends` it also ends the episode, with reward `agent.end_reward`.
+    Returns `(q, velocity, stats, steps, ended_by_error)`; `stats` holds `collisions`
+    (steps that hit a wall), `arrived_at` (first step within `arrive_radius` of `goal`,
+    -1 if never) and, with `record_steps`, the positions `[record_steps, 2]` and
+    collision flags `[record_steps]` after every step. With a `replay` buffer, each step
+    also replays `replay_batch` stored transitions and the buffer is returned last
+    (`rl.q_episode`)."""
     env, params, state = environment(walls, start, sp)
 
     def track(stats, t, old_state, state, info):
@@ -153,4 +155,5 @@ def q_episode(
         max_steps,
         replay=replay,
         replay_batch=replay_batch,
+        end_on_error=end_on_error,
     )
