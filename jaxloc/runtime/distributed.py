@@ -16,9 +16,10 @@ A process that cannot reach the coordinator exits with code 2 and one line after
 `--connect-timeout` seconds; process 0 does so at once where the coordinator's port is
 taken. Before any work every process learns, through `agree`, whether any of them cannot
 start (a refused results folder, a bad sweep file, other options or another process
-count than process 0's), and all exit with code 2 and one line. When a process dies, the others' next exchange fails (or the
-runtime misses its heartbeats for `--heartbeat-timeout` seconds and stops them), and they
-stop with one line; `exit_now` skips the shutdown barrier, which would wait for it.
+count than process 0's), and all exit with code 2 and one line. When a process dies, the
+others' next exchange fails (or the runtime misses its heartbeats for
+`--heartbeat-timeout` seconds and stops them), and they stop with one line; `exit_now`
+skips the shutdown barrier, which would wait for it.
 """
 
 from __future__ import annotations
