@@ -195,3 +195,45 @@ def test_sonar_policy_picks_the_command_of_the_lookahead_formula():
         )
     assert chosen == want
     assert len(set(chosen)) >= 2, chosen  # the commands differ, so the check has teeth
+
+
+def straight_then(points, heading):
+    """Poses along `points` `[n, 2]`, all with `heading` (radians)."""
+    points = np.asarray(points, np.float64).reshape(-1, 2)
+    return np.concatenate([points, np.full((len(points), 1), heading)], axis=1)
+
+
+@pytest.mark.parametrize("south", [True, False], ids=["right_turn", "left_turn"])
+def test_the_first_corner_is_made_gone_straight_past_or_turned_short_of(south):
+    """Hand-made drives along a route east then (south or north) from (10, 0): one makes
+    the corner, one drives on east, one turns at the corner into the wall, one stops
+    before the corner; poses past a drive's steps do not count."""
+    sign = -1.0 if south else 1.0
+    route = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0 * sign], [12.0, 5.0 * sign]])
+    east = [(x, 0.0) for x in range(0, 11)]
+    turn = sign * np.pi / 2
+    drives = [
+        np.concatenate(
+            [straight_then(east, 0.0), straight_then([(10, 1 * sign), (10, 2.5 * sign)], turn)]
+        ),
+        straight_then(east + [(11, 0), (12, 0), (13, 0)], 0.0),
+        np.concatenate(
+            [straight_then(east[:-1], 0.0), straight_then([(10.3, 0.5 * sign)] * 3, 1.4 * sign)]
+        ),
+        np.concatenate([straight_then(east[:5], 0.0), straight_then([(4, 0)] * 8, 0.0)]),
+    ]
+    length = max(len(d) for d in drives)
+    steps = np.array([len(d) for d in drives])
+    # Padding past each drive's steps sits on the second leg's middle, and is not driven.
+    poses = np.stack(
+        [
+            np.concatenate(
+                [d, straight_then([route[1] + [0, 2.5 * sign]] * (length - len(d)), turn)]
+            )
+            for d in drives
+        ]
+    )
+    out = sonar_route.first_corner(poses, steps, route, 1.0)
+    np.testing.assert_array_equal(out["made"], [True, False, False, False])
+    np.testing.assert_array_equal(out["went_straight"], [False, True, False, False])
+    np.testing.assert_allclose(out["ended"], [d[-1, :2] for d in drives])

@@ -362,7 +362,6 @@ def control_outcomes(
     floor = jnp.asarray(walls(cfg))
     route = hospital.routes()["training"]
     goal = jnp.asarray(route[-1])
-    second_leg = jnp.asarray(0.5 * (route[1] + route[2]))
     commands = jnp.argmax(data["training_x"][:, -sonar.N_COMMANDS :], axis=1)
     first = commands[0]
     key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), 300)
@@ -386,11 +385,13 @@ def control_outcomes(
             )
 
         poses, collided, arrived_at = jax.jit(jax.vmap(drive))(starts, keys)
-        near_leg = jnp.linalg.norm(poses[..., :2] - second_leg[None, None, :], axis=-1)
+        corner = sonar_route.first_corner(poses, c.max_steps, route, c.corner_radius)
         out[f"{name}_poses"] = np.asarray(poses)
         out[f"{name}_collided"] = np.asarray(collided)
         out[f"{name}_arrived_at"] = np.asarray(arrived_at)
-        out[f"{name}_corner_missed"] = np.asarray(near_leg.min(axis=1) > c.corner_radius)
+        out[f"{name}_corner_missed"] = ~corner["made"]
+        out[f"{name}_corner_went_straight"] = corner["went_straight"]
+        out[f"{name}_ended"] = corner["ended"].astype(np.float32)
     out["starts"] = np.asarray(starts)
     return out
 
@@ -457,6 +458,7 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
                         ("collisions", outcome[f"{m}_collided"].sum()),
                         ("runs_with_collisions", outcome[f"{m}_collided"].any(axis=1).sum()),
                         ("first_corner_missed", outcome[f"{m}_corner_missed"].sum()),
+                        ("first_corner_went_straight", outcome[f"{m}_corner_went_straight"].sum()),
                     )
                 },
                 **{f"online_total_{r}": float(errors[f"online_{r}"].sum()) for r in ROUTES},
@@ -482,7 +484,7 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     summary["totals"] = {
         k: per_seed[0][k] if k.startswith("replay") else sum(s[k] for s in per_seed)
         for k in per_seed[0]
-        if k.endswith(("arrivals", "collisions", "first_corner_missed"))
+        if k.endswith(("arrivals", "collisions", "first_corner_missed", "went_straight"))
     }
     summary["abstraction_final_error"] = float(np.asarray(data["abstraction_curve"])[-1])
     results.atomic_write_npz(out / "control.npz", **stacked)

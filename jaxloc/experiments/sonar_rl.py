@@ -278,7 +278,6 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     group, data = plan.groups[0], plan.data
     spec, s = group.static, cfg.schedule
     route = hospital.routes()["training"]
-    second_leg = jnp.asarray(0.5 * (route[1] + route[2]))
 
     @jax.jit
     def drive_all(q, row):
@@ -312,9 +311,8 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
         row = jax.tree.map(lambda v, i=i: jnp.asarray(v[i]), group.rows)
         q = jax.tree.map(lambda a, i=i: jnp.asarray(a[i]), states[0]["q"])
         stats, steps, ended = jax.device_get(drive_all(q, row))
-        visited = np.arange(s.max_steps)[None, :] < steps[:, None]
-        near = np.linalg.norm(stats["positions"] - np.asarray(second_leg), axis=-1)
-        missed = np.where(visited, near, np.inf).min(axis=1) > spec.control.corner_radius
+        poses = np.concatenate([stats["positions"], stats["headings"][..., None]], axis=-1)
+        corner = sonar_route.first_corner(poses, steps, route, spec.control.corner_radius)
         per_agent.append(
             {
                 "seed": i,
@@ -322,7 +320,8 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
                 "arrivals": int((stats["arrived_at"] >= 0).sum()),
                 "runs_with_collisions": int((stats["collisions"] > 0).sum()),
                 "collisions": int(stats["collisions"].sum()),
-                "first_corner_missed": int(missed.sum()),
+                "first_corner_missed": int((~corner["made"]).sum()),
+                "first_corner_went_straight": int(corner["went_straight"].sum()),
                 "mean_steps": float(steps.mean()),
             }
         )
@@ -332,6 +331,8 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
             ("steps", steps),
             ("collisions", stats["collisions"]),
             ("arrived_at", stats["arrived_at"]),
+            ("headings", stats["headings"]),
+            ("ended", corner["ended"].astype(np.float32)),
         ):
             arrays.setdefault(k, []).append(v)
     stacked = {k: np.stack(v) for k, v in arrays.items()}

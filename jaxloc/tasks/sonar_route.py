@@ -3,7 +3,8 @@ control or open-loop replay from a start, and Q-learning episodes, with what the
 measure along the route.
 
 The route is used only to report: the first step within `arrive_radius` of its goal,
-collisions and, where asked, the positions driven. No policy sees it. The network reads
+collisions and, where asked, the poses driven, and from them how a drive fared at the
+first corner (`first_corner`). No policy sees it. The network reads
 `x_t = (encoder(readings), motor_vector(velocity, command))`.
 """
 
@@ -12,9 +13,40 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax.numpy as jnp
+import numpy as np
 
 from jaxloc.algorithms import control, rl
 from jaxloc.envs import sonar
+
+
+def first_corner(poses, steps, route, radius: float) -> dict[str, np.ndarray]:
+    """How drives fared at the route's first corner, from their poses `[..., T, 3]` (the
+    first `steps [...]` driven): `made` it when they came within `radius` of the second
+    leg's middle [ours]; of the others, `went_straight` (the thesis: "went straight
+    instead of turning") when they reached the corner, within `radius` along the first
+    leg, and at their furthest point along it had turned less than half the corner's
+    angle towards the second leg [ours]; the rest turned, or stopped, short of the
+    second leg. `ended [..., 2]`: where each drive ended. Host numpy."""
+    poses, route = np.asarray(poses, np.float64), np.asarray(route, np.float64)
+    driven = np.arange(poses.shape[-2]) < np.asarray(steps)[..., None]
+    first, second = route[1] - route[0], route[2] - route[1]
+    leg_middle = 0.5 * (route[1] + route[2])
+    near = np.linalg.norm(poses[..., :2] - leg_middle, axis=-1)
+    made = np.where(driven, near, np.inf).min(axis=-1) <= radius
+    along = (poses[..., :2] - route[1]) @ (first / np.linalg.norm(first))
+    along = np.where(driven, along, -np.inf)
+    furthest = along.argmax(axis=-1)
+    heading = np.take_along_axis(poses[..., 2], furthest[..., None], axis=-1)[..., 0]
+    turn = np.arctan2(second[1], second[0]) - np.arctan2(first[1], first[0])
+    turn = np.angle(np.exp(1j * turn))  # the corner's signed angle
+    turned = np.angle(np.exp(1j * (heading - np.arctan2(first[1], first[0])))) * np.sign(turn)
+    reached = along.max(axis=-1) >= -radius
+    last = np.maximum(np.asarray(steps) - 1, 0)[..., None, None]
+    return {
+        "made": made,
+        "went_straight": ~made & reached & (turned < 0.5 * abs(turn)),
+        "ended": np.take_along_axis(poses[..., :2], last, axis=-2)[..., 0, :],
+    }
 
 
 def environment(walls, start, sp: sonar.SonarParams):
@@ -118,8 +150,8 @@ def q_episode(
     with `collision_ends` it also ends the episode, with reward `agent.end_reward`.
     Returns `(q, velocity, stats, steps, ended_by_error)`; `stats` holds `collisions`
     (steps that hit a wall), `arrived_at` (first step within `arrive_radius` of `goal`,
-    -1 if never) and, with `record_steps`, the positions `[record_steps, 2]` and
-    collision flags `[record_steps]` after every step. With a `replay` buffer, each step
+    -1 if never) and, with `record_steps`, the positions `[record_steps, 2]`, headings
+    and collision flags `[record_steps]` after every step. With a `replay` buffer, each step
     also replays `replay_batch` stored transitions and the buffer is returned last
     (`rl.q_episode`)."""
     env, params, state = environment(walls, start, sp)
@@ -132,12 +164,14 @@ def q_episode(
         }
         if record_steps:
             new["positions"] = stats["positions"].at[t].set(state.pose[:2])
+            new["headings"] = stats["headings"].at[t].set(state.pose[2])
             new["collided"] = stats["collided"].at[t].set(info["collided"])
         return new
 
     stats = {"collisions": jnp.int32(0), "arrived_at": jnp.int32(-1)}
     if record_steps:
         stats["positions"] = jnp.tile(state.pose[None, :2], (record_steps, 1))
+        stats["headings"] = jnp.full((record_steps,), state.pose[2])
         stats["collided"] = jnp.zeros((record_steps,), bool)
     collided = (lambda info: info["collided"]) if collision_ends else None
     task = rl.Task(env=env, params=params, sensor=sensor_of(encoder), track=track, ends=collided)
