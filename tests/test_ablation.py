@@ -112,6 +112,19 @@ def test_variants_that_break_the_pairing_are_refused_before_anything_is_written(
     assert not (tmp_path / "out").exists()
 
 
+def test_the_measurement_ablation_varies_only_the_rules_and_the_contrast():
+    protocol = grid_world.Config().world
+    for quick in (False, True):
+        loaded = ablation.load(ablation.SWEEPS / "measurement.toml", quick=quick)
+        worlds = {name: cfg.world for name, (_, cfg) in loaded.variants.items()}
+        assert worlds == {
+            "paper": protocol,
+            "on_path_progress": dataclasses.replace(protocol, progress="on_path"),
+            "equalized_world": dataclasses.replace(protocol, contrast="equalize"),
+        }
+    assert protocol.progress == "band"  # the thesis' rule is the protocol's
+
+
 def test_the_shipped_ablation_file_loads_in_both_profiles():
     for quick in (False, True):
         loaded = ablation.load(ablation.SWEEPS / "fidelity.toml", quick=quick)
