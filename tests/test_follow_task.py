@@ -183,5 +183,15 @@ def test_bad_params_are_refused():
         ENV.params_for(WORLD, net, PATH[:, :1])
     with pytest.raises(ValueError, match="reads"):
         ENV.params_for(WORLD, elman.init_params(jax.random.key(1), 5, 4, 3), PATH)
-    with pytest.raises(ValueError, match="params_for"):
-        ENV.default_params  # noqa: B018
+
+
+def test_the_default_params_are_a_usable_task():
+    """gymnax clients read `env.default_params` (some even when given params)."""
+    default = ENV.default_params
+    assert elman.shapes(default.net) == (gw.N_IN, 80, 10)
+    np.testing.assert_array_equal(default.path, PATH)
+    env = LogWrapper(ENV)
+    obs, state = env.reset(jax.random.key(0), default)
+    assert obs.shape == ENV.observation_space(default).shape
+    obs, state, reward, terminated, truncated, info = env.step(jax.random.key(1), state, 3, default)
+    assert obs.shape == ENV.observation_space(default).shape and int(info["distance"]) >= 1

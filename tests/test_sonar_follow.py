@@ -182,5 +182,7 @@ def test_bad_params_are_refused():
     with pytest.raises(ValueError, match="must read 12 values"):
         wrong = elman.init_params(jax.random.key(1), 7, 6, 3)
         ENV.params_for(WALLS, START, CODER, wrong, marks)
-    with pytest.raises(ValueError, match="no default network"):
-        ENV.default_params  # noqa: B018
+    default = ENV.default_params  # a usable task: gymnax clients read it
+    obs, state = ENV.reset(jax.random.key(0), default)
+    assert obs.shape == ENV.observation_space(default).shape
+    ENV.step(jax.random.key(1), state, 0, default)

@@ -97,7 +97,13 @@ class GridFollow(FollowTask):
 
     @property
     def default_params(self) -> FollowParams:
-        raise ValueError("GridFollow has no default network: build params with params_for")
+        """A usable task, as gymnax clients expect: the default world (key 0), the original
+        path and an untrained 10-step network of 80 hidden units (key 1). Real agents
+        use a trained network (`params_for`)."""
+        gp = gw.GridWorldParams()
+        world = gw.make_world(jax.random.key(0), gp)
+        net = elman.init_params(jax.random.key(1), gw.N_IN, 80, 10)
+        return self.params_for(world, net, gw.make_paths(gp)["original"])
 
     @staticmethod
     def _grid(params: FollowParams) -> gw.GridWorldParams:

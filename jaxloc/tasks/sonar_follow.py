@@ -27,7 +27,7 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment
 
-from jaxloc.envs import sonar
+from jaxloc.envs import hospital, sonar
 from jaxloc.models import autoencoder, elman
 from jaxloc.tasks.anticipation import Expected, FollowTask, Thresholds, thresholded_reward
 
@@ -124,7 +124,15 @@ class SonarFollow(FollowTask):
 
     @property
     def default_params(self) -> SonarFollowParams:
-        raise ValueError("SonarFollow has no default network: build params with params_for")
+        """A usable task, as gymnax clients expect: the hospital, the training route's
+        start and marks, an untrained abstraction of 8 units (key 0) and an untrained
+        80-step network of 80 hidden units (key 1). Real agents use trained networks
+        (`params_for`)."""
+        route = hospital.routes()["training"]
+        coder = autoencoder.init_params(jax.random.key(0), sonar.N_SONARS, 8)
+        net = elman.init_params(jax.random.key(1), 8 + sonar.N_MOTOR, 80, 80)
+        start = hospital.start_pose(route)
+        return self.params_for(hospital.walls(), start, coder, net, route_marks(route))
 
     def _sense(self, key, pose, params: SonarFollowParams):
         readings = sonar.sense(key, pose, params.walls, params.robot)
