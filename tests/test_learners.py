@@ -11,6 +11,7 @@ from follow_helpers import STRAIGHT_CELLS, straight_params
 
 from jaxloc.learners import dqn, evaluate, ppo
 from jaxloc.models import mlp
+from jaxloc.tasks.anticipation import Thresholds
 from jaxloc.tasks.follow import GridFollow
 
 
@@ -67,6 +68,40 @@ def test_ppo_objective_by_hand():
     ahead = batch._replace(log_prob=jnp.log(jnp.array([0.25, 0.5])))  # ratios (2, 1)
     _, (actor, _, _) = ppo.objective(jnp.zeros((2, 2)), jnp.zeros(2), ahead, 0.2, 0.5, 0.01)
     assert actor == pytest.approx(-(1.2 * 1.0 + 1.0 * -1.0) / 2, rel=1e-6)
+
+
+def test_a_truncated_episode_bootstraps_from_its_last_observation():
+    """Three steps of reward 1, cut by the time limit, after which the critic values the
+    last observation at 5: with lambda 1 the targets are the hand-computed returns
+    `sum gamma^k r + gamma^(3-t) * 5`. Had the episode terminated, no 5."""
+    gamma, rewards = 0.9, jnp.ones(3)
+    ends = jnp.array([False, False, True])
+    for terminated, tail in [(False, 5.0), (True, 0.0)]:
+        term = ends & terminated
+        reward = ppo.bootstrapped_reward(rewards, term, ends, jnp.full(3, 5.0), gamma)
+        _, targets = ppo.gae(reward, jnp.zeros(3), ends.astype(jnp.float32), 99.0, gamma, 1.0)
+        want = [sum(gamma**k for k in range(3 - t)) + gamma ** (3 - t) * tail for t in range(3)]
+        np.testing.assert_allclose(targets, want, rtol=1e-6)
+
+
+def test_dqn_stores_a_cut_episode_as_going_on_from_its_last_observation():
+    """No error ends an episode here (threshold 1e9), so every third step is cut by the
+    time limit: the buffer marks none as an end and holds each cut step's own next
+    observation (its last command), not the next episode's first (no command yet)."""
+    params = straight_params(max_steps=3).replace(thresholds=Thresholds(end_above=1e9))
+    config = dqn.DQNConfig(
+        num_envs=1, buffer_size=16, batch_size=8, learning_starts=16, hidden=(4,)
+    )
+    learner = dqn.make_learner(config, GridFollow())
+    runner = learner.init(jax.random.key(0), params)
+    for i in range(6):
+        runner, metrics = learner.update(runner, jax.random.key(i), params)
+    replay = runner.replay
+    np.testing.assert_array_equal(replay.done[:6], 0.0)
+    motor = slice(3, 7)  # c_{t-1} of the observation
+    for cut in (2, 5):
+        assert float(replay.next_obs[cut, motor].sum()) == 1.0  # its last command
+    np.testing.assert_array_equal(replay.obs[3, motor], 0.0)  # the next episode's start
 
 
 def test_dqn_targets_and_target_copies():

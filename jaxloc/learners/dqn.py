@@ -79,7 +79,7 @@ class Replay(NamedTuple):
     action: jax.Array  # [capacity]
     reward: jax.Array  # [capacity]
     next_obs: jax.Array  # [capacity, n_obs]
-    done: jax.Array  # [capacity] float
+    done: jax.Array  # [capacity] float: 1 where the episode ended, not where it was cut
     position: jax.Array  # where the next transition goes
     count: jax.Array
 
@@ -184,7 +184,10 @@ def make_learner(config: DQNConfig, env: environment.Environment) -> Learner:
             jax.random.split(key_step, c.num_envs), state, action, env_params
         )
         done = terminated | truncated
-        replay = add(replay, obs, action, reward, next_obs, done.astype(jnp.float32))
+        # The step limit truncates: bootstrap from the episode's last observation (gymnax
+        # returns the next episode's first as `next_obs`); only a true end does not.
+        final_obs = info["final_observation"]
+        replay = add(replay, obs, action, reward, final_obs, terminated.astype(jnp.float32))
 
         def learn(q, opt_state):
             batch = sample(key_sample, replay, c.batch_size)

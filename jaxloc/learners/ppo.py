@@ -107,6 +107,13 @@ def gae(rewards, values, dones, last_value, gamma, lam):
     return advantages, advantages + values
 
 
+def bootstrapped_reward(reward, terminated, truncated, final_value, gamma):
+    """The reward `gae` sees: at a step the time limit truncated (and that did not
+    terminate), `reward + gamma * V(final observation)`, the return the episode would
+    have gone on to earn; elsewhere `reward`. `gae` still cuts the episode there."""
+    return reward + gamma * jnp.where(truncated & ~terminated, final_value, 0.0)
+
+
 def _log_prob(logits, action):
     """`log pi(action)` of `logits [B, n_actions]` and `action [B]`."""
     return jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=-1)[:, 0]
@@ -176,6 +183,8 @@ def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
             keys, state, action, env_params
         )
         done = terminated | truncated
+        _, final_value = actor_critic(params, info["final_observation"])
+        target_reward = bootstrapped_reward(reward, terminated, truncated, final_value, c.gamma)
         episode_return = episode_return + reward
         ended = {
             "return": jnp.where(done, episode_return, 0.0),
@@ -184,7 +193,7 @@ def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
             "distance": jnp.where(done, info["distance"], 0).astype(jnp.float32),
         }
         episode_return = jnp.where(done, 0.0, episode_return)
-        step = (obs, action, log_prob, value, reward, done.astype(jnp.float32))
+        step = (obs, action, log_prob, value, target_reward, done.astype(jnp.float32))
         return (next_obs, state, episode_return), (step, ended)
 
     def minibatch_step(carry, batch):
