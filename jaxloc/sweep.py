@@ -22,6 +22,7 @@ import signal
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -180,9 +181,15 @@ def source_folder(cfg) -> Path | None:
 
 
 def file_hint(name: str) -> str:
-    """How to run the shipped sweep file NAME.toml when NAME is a sweep file rather than a
-    sweep (e.g. sonar_reduced)."""
+    """How to run the shipped file NAME.toml when NAME is a sweep file rather than a sweep
+    (e.g. sonar_reduced), or an ablation file (e.g. fidelity)."""
     path = SWEEPS / f"{name}.toml"
+    try:
+        is_ablation = "variants" in tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return ""
+    if is_ablation:
+        return f"; {shown(path)} is an ablation file: python -m jaxloc.ablation {name}"
     for sweep_name, experiment in EXPERIMENTS.items():
         try:
             config_lib.load(path, experiment.Config)

@@ -238,6 +238,13 @@ def test_a_sweep_file_named_as_a_sweep_is_shown_as_the_command_to_run(capsys, mo
     assert "python -m jaxloc.sweep sonar --config sweeps/sonar_reduced.toml" in err, err
 
 
+def test_an_ablation_file_named_as_a_sweep_is_shown_as_the_ablation_to_run(capsys):
+    assert sweep.main(["fidelity"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: unknown sweep 'fidelity'"), err
+    assert err.rstrip().endswith("is an ablation file: python -m jaxloc.ablation fidelity"), err
+
+
 def test_elsewhere_a_shipped_sweep_file_is_shown_in_full(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert sweep.main(["sonar_reduced"]) == 2
