@@ -71,10 +71,10 @@ def start_two(cfg, out, *extra, second=()):
     ]
 
 
-def kill_after_first_checkpoint(processes, out, victim):
-    """SIGKILL `victim` once `out` holds a checkpoint; the others' `finish`."""
+def kill_after_checkpoint(processes, out, victim, number=1):
+    """SIGKILL `victim` once `out` holds checkpoint `number`; the others' `finish`."""
     deadline = time.monotonic() + 300
-    while not (out / "checkpoints" / "1").is_dir():
+    while not (out / "checkpoints" / str(number)).is_dir():
         assert all(p.poll() is None for p in processes), processes[0].stderr.read()
         assert time.monotonic() < deadline, "the run wrote no checkpoint in time"
         time.sleep(0.05)
@@ -122,7 +122,7 @@ def test_a_killed_process_stops_the_other_and_one_process_resumes(runs):
     folder, cfg, reference = runs
     out = folder / "killed"
     first, second = start_two(cfg, out)
-    ((code, _, stderr),) = kill_after_first_checkpoint([first, second], out, second)
+    ((code, _, stderr),) = kill_after_checkpoint([first, second], out, second)
     assert code == 1, stderr
     message = stderr.strip().splitlines()[-1]
     assert message.startswith("error: process 0 of 2: another process stopped"), message
@@ -144,32 +144,30 @@ def test_a_killed_process_stops_the_other_and_one_process_resumes(runs):
     assert killed["checkpointed_chunks"] >= provenance["resumed_from_chunk"] - 1
 
 
-def test_two_processes_resume_a_killed_two_process_run(runs):
-    folder, cfg, reference = runs
-    out = folder / "killed_twice"
-    first, second = start_two(cfg, out)
-    kill_after_first_checkpoint([first, second], out, first)
-    done = [finish(p) for p in start_two(cfg, out, "--resume")]
-    for code, _, stderr in done:
-        assert code == 0, stderr
-    np.testing.assert_array_equal(metrics(out), metrics(reference))
-    provenance = json.loads((out / "provenance.json").read_text())
-    assert provenance["resumed_from_chunk"] >= 1 and len(provenance["processes"]) == 2
+def newest_checkpoint(out) -> int:
+    return max(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())
 
 
-def test_two_processes_resume_a_killed_one_process_run(runs):
+def test_two_processes_resume_a_killed_one_process_run_and_then_a_killed_two_process_run(runs):
+    """1 -> 2 -> 2 processes, each run killed after a checkpoint of its own: the same bits."""
     folder, cfg, reference = runs
     out = folder / "one_then_two"
     alone = subprocess.Popen(
         command(cfg, out), env=cpu_devices(2), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
-    kill_after_first_checkpoint([alone], out, alone)
+    kill_after_checkpoint([alone], out, alone)
+    first, second = start_two(cfg, out, "--resume")
+    kill_after_checkpoint([first, second], out, first, newest_checkpoint(out) + 1)
     done = [finish(p) for p in start_two(cfg, out, "--resume")]
     for code, _, stderr in done:
         assert code == 0, stderr
     np.testing.assert_array_equal(metrics(out), metrics(reference))
-    (killed,) = json.loads((out / "provenance.json").read_text())["earlier"]
-    assert "processes" not in killed and killed["checkpointed_chunks"] >= 1
+    provenance = json.loads((out / "provenance.json").read_text())
+    alone_record, two_record = provenance["earlier"]
+    assert "processes" not in alone_record and alone_record["checkpointed_chunks"] >= 1
+    assert len(two_record["processes"]) == 2 and two_record["finished"] is None
+    assert two_record["checkpointed_chunks"] > alone_record["checkpointed_chunks"]
+    assert len(provenance["processes"]) == 2 and provenance["finished"]
 
 
 def one_line_errors(done):

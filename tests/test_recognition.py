@@ -20,8 +20,9 @@ def sigmoid(z):
     return 1 / (1 + np.exp(-z))
 
 
-def loop_online_errors(params, x, length):
-    """Online errors of one network along one log, step by step (protocol §1)."""
+def loop_online_errors(params, x, length, newest=False):
+    """Online errors of one network along one log, step by step (protocol §1); with
+    `newest`, only how far the newest prediction misses `x_t`."""
     p = {k: np.asarray(v, np.float64) for k, v in params.items()}
     n_in, horizon = x.shape[1], p["w_out"].shape[1] // x.shape[1]
     h = np.zeros(p["w_ctx"].shape[0])
@@ -31,17 +32,19 @@ def loop_online_errors(params, x, length):
         preds = sigmoid(h @ p["w_out"] + p["b_out"]).reshape(horizon, n_in)
         if t > 0:
             total = np.sum((x[t] - previous[0]) ** 2)
-            for j in range(1, horizon):
+            for j in range(1, 1 if newest else horizon):
                 total += np.sum((preds[j - 1] - previous[j]) ** 2)
             errors[t] = total / horizon
         previous = preds
     return errors
 
 
-def loop_recognize(bank, x, length, window):
+def loop_recognize(bank, x, length, window, newest=False, calibration=None):
     """`recognize` written as loops over networks and steps."""
     networks = [{k: v[i] for k, v in bank.items()} for i in range(bank["w_in"].shape[0])]
-    errors = np.stack([loop_online_errors(p, x, length) for p in networks])
+    errors = np.stack([loop_online_errors(p, x, length, newest) for p in networks])
+    if calibration is not None:
+        errors = errors / np.asarray(calibration)[:, None]
     winner, margin = np.full(x.shape[0], -1), np.zeros(x.shape[0])
     for t in range(length):
         scores = errors[:, max(0, t - window + 1) : t + 1].mean(axis=1)
@@ -66,6 +69,30 @@ def test_recognize_matches_a_loop(window):
     np.testing.assert_array_equal(np.asarray(winner), want_winner)
     np.testing.assert_allclose(np.asarray(margin), want_margin, rtol=1e-4, atol=1e-6)
     assert np.all(np.asarray(winner)[length:] == -1)
+
+
+@pytest.mark.parametrize("score", ["online", "newest"])
+def test_recognize_by_either_score_over_calibration_means_matches_a_loop(score):
+    bank = random_bank(jax.random.key(0), 3)
+    x = np.asarray(jax.random.uniform(jax.random.key(1), (12, 4)))
+    calibration = np.array([0.5, 2.0, 1.0], np.float32)
+    run = jax.jit(recognition.recognize, static_argnames="score")
+    winner, margin = run(bank, x, 9, 4, score=score, calibration=calibration)
+    want_winner, want_margin = loop_recognize(bank, x, 9, 4, score == "newest", calibration)
+    np.testing.assert_array_equal(np.asarray(winner), want_winner)
+    np.testing.assert_allclose(np.asarray(margin), want_margin, rtol=1e-4, atol=1e-6)
+
+
+def test_recognize_refuses_a_window_below_1_a_lone_network_and_an_unknown_score():
+    bank = random_bank(jax.random.key(0), 2)
+    x = np.zeros((5, 4), np.float32)
+    with pytest.raises(ValueError, match="window must be at least 1 step, got 0"):
+        recognition.recognize(bank, x, 5, 0)
+    lone = jax.tree.map(lambda v: v[:1], bank)
+    with pytest.raises(ValueError, match="at least two networks to choose from, got 1"):
+        recognition.recognize(lone, x, 5, 3)
+    with pytest.raises(ValueError, match="score must be one of"):
+        recognition.recognize(bank, x, 5, 3, score="offline")
 
 
 def test_window_means_known_answer():

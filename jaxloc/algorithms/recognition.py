@@ -29,12 +29,21 @@ def window_means(values, length, window):
     return jnp.where(steps < length, means, 0.0)
 
 
-def online_errors(bank_params, x, length):
-    """Online prediction error of every network of the bank (params stacked on a leading
-    axis `K`) along the log `x [T, n_in]`: `[K, T]`, zero at step 0 and past `length`."""
+SCORES = ("online", "newest")
+
+
+def online_errors(bank_params, x, length, score: str = "online"):
+    """Per-step error of every network of the bank (params stacked on a leading axis `K`)
+    along the log `x [T, n_in]`: `[K, T]`, zero at step 0 and past `length`. `score`
+    "online": the online prediction error (protocol §1); "newest": its first term only,
+    how far the newest prediction `P[i-1, 0]` misses `x_i` (divided by `n` alike)."""
+    if score not in SCORES:
+        raise ValueError(f"score must be one of {SCORES}, got {score!r}")
 
     def one(params):
         preds, _ = elman.predict_log(params, x, length)
+        if score == "newest":
+            return metrics.online_error_terms(preds, x, length, 0)[:, 1]  # all of x_i
         return metrics.online_prediction_error(preds, x, length)
 
     return jax.vmap(one)(bank_params)
@@ -50,16 +59,26 @@ def winner_and_margin(scores, length):
     return winner, margin
 
 
-def recognize(bank_params, x, length, window):
+def recognize(bank_params, x, length, window, score: str = "online", calibration=None):
     """Recognise the path of the drive `x [T, n_in]` (`length` steps) with a bank of
-    networks, one per path (params stacked on a leading axis `K`).
+    networks, one per path (params stacked on a leading axis `K`, at least two).
 
-    Returns `(winner [T], margin [T])`: at each step, the index of the network whose online
-    error over the last `window` steps is lowest, and how much lower it is than the next
-    best. Step 0 has no prediction to score (every error is 0, the winner is network 0,
-    margin 0). Past `length`: winner -1, margin 0."""
-    scores = window_means(online_errors(bank_params, x, length), length, window)
-    return winner_and_margin(scores, length)
+    Returns `(winner [T], margin [T])`: at each step, the index of the network whose error
+    (`online_errors`' `score`) over the last `window` steps (at least 1) is lowest, and
+    how much lower it is than the next best. With `calibration [K]`, each network's error
+    is divided by it first (e.g. its own mean error on drives of its path). Step 0 has no
+    prediction to score (every error is 0, the winner is network 0, margin 0). Past
+    `length`: winner -1, margin 0. Raises `ValueError` for a window below 1 or a bank of
+    fewer than two networks."""
+    if not isinstance(window, jax.core.Tracer) and int(window) < 1:
+        raise ValueError(f"window must be at least 1 step, got {window}")
+    n_networks = jax.tree.leaves(bank_params)[0].shape[0]
+    if n_networks < 2:
+        raise ValueError(f"a bank needs at least two networks to choose from, got {n_networks}")
+    errors = online_errors(bank_params, x, length, score)
+    if calibration is not None:
+        errors = errors / jnp.asarray(calibration)[:, None]
+    return winner_and_margin(window_means(errors, length, window), length)
 
 
 def windows(x, window):
