@@ -72,11 +72,13 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
         np.load(out / "metrics.npz")["metrics"], np.load(reference / "metrics.npz")["metrics"]
     )
     assert sorted(int(p.name) for p in checkpoints(out)) == [4, 5, 6]  # old ones pruned
-    # The killed run's record (where it started) stays beside the one that finished.
+    # The killed run's record stays beside the one that finished, with the checkpoints it
+    # wrote (at most one behind, where the kill fell between a checkpoint and the record).
     provenance = json.loads((out / "provenance.json").read_text())
     (killed,) = provenance["earlier"]
-    assert killed["finished"] is None and killed["checkpointed_chunks"] == 0
     assert provenance["finished"] and provenance["resumed_from_chunk"] >= wait_for
+    assert killed["finished"] is None
+    assert 0 <= provenance["resumed_from_chunk"] - killed["checkpointed_chunks"] <= 1
 
 
 def interrupt_at_chunk(monkeypatch, number: int) -> None:
