@@ -133,6 +133,13 @@ def per_step_figure(control: dict, network: dict) -> Figure:
     return fig
 
 
+def went_straight(counts: dict, prefix: str = "") -> str:
+    """How many drives went straight on at the first corner, as a title's addition, for
+    a summary entry that counts them (earlier runs did not); else nothing."""
+    n = counts.get(f"{prefix}first_corner_went_straight")
+    return "" if n is None else f" ({n} went straight)"
+
+
 def control_figure(control: dict, summary: dict) -> Figure:
     """Trajectories of seed 0's network from every perturbed start, per method."""
     fig = new_figure(12.0, 11.0)
@@ -153,6 +160,7 @@ def control_figure(control: dict, summary: dict) -> Figure:
             f"{seed0[f'{method}_runs_with_collisions']} runs collide "
             f"({seed0[f'{method}_collisions']} collision steps), first corner missed "
             f"{seed0[f'{method}_first_corner_missed']} times"
+            f"{went_straight(seed0, f'{method}_')}"
         )
         draw_map(
             ax,
@@ -239,9 +247,9 @@ def greedy_figure(greedy: dict, summary: dict) -> Figure:
     )
     title = (
         f"greedy policy of run {agent} (longest drives): {first['not_ended_by_error']}/"
-        f"{summary['starts']} not ended by the error limit, {first['arrivals']} arrive, "
+        f"{summary['starts']} never above the error limit, {first['arrivals']} arrive, "
         f"{first['runs_with_collisions']} collide, first corner missed "
-        f"{first['first_corner_missed']}x"
+        f"{first['first_corner_missed']}x{went_straight(first)}"
     )
     draw_map(
         fig.add_subplot(),
