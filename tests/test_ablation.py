@@ -117,12 +117,13 @@ def test_the_measurement_ablation_varies_only_the_rules_and_the_contrast():
     for quick in (False, True):
         loaded = ablation.load(ablation.SWEEPS / "measurement.toml", quick=quick)
         worlds = {name: cfg.world for name, (_, cfg) in loaded.variants.items()}
+        stretched = dataclasses.replace(protocol, contrast="stretch")
         assert worlds == {
             "paper": protocol,
-            "on_path_progress": dataclasses.replace(protocol, progress="on_path"),
-            "equalized_world": dataclasses.replace(protocol, contrast="equalize"),
+            "stretched_world": stretched,
+            "stretched_on_path": dataclasses.replace(stretched, progress="on_path"),
         }
-    assert protocol.progress == "band"  # the thesis' rule is the protocol's
+    assert (protocol.progress, protocol.contrast) == ("band", "equalize")
 
 
 def test_the_shipped_ablation_file_loads_in_both_profiles():
@@ -131,7 +132,8 @@ def test_the_shipped_ablation_file_loads_in_both_profiles():
         assert next(iter(loaded.variants)) == "paper"
         paper = loaded.variants["paper"][1]
         assert paper.training == grid_world.Config().training  # the reference is the protocol
-        assert paper.world == grid_world.Config().world
+        earlier = dataclasses.replace(grid_world.Config().world, contrast="stretch")
+        assert paper.world == dataclasses.replace(earlier, progress="on_path")  # as run
 
 
 def test_a_variant_stopped_before_its_first_checkpoint_starts_again(tmp_path, capsys):

@@ -209,10 +209,10 @@ def test_the_training_route_is_driven_forward_only():
 
 def test_equalized_worlds_cover_the_range_evenly_in_the_same_order():
     key = jax.random.key(9)
-    stretched = np.asarray(gw.make_world(key, BEFORE)).reshape(-1, 3)
-    equalized = np.asarray(gw.make_world(key, gw.GridWorldParams(contrast="equalize"))).reshape(
-        -1, 3
-    )
+    stretched = np.asarray(gw.make_world(key, gw.GridWorldParams(contrast="stretch")))
+    stretched = stretched.reshape(-1, 3)
+    equalized = np.asarray(gw.make_world(key, BEFORE)).reshape(-1, 3)  # the default
+    assert BEFORE.contrast == "equalize"
     n = len(equalized)
     for c in range(3):
         # Every rank once: the values are k / (n - 1), k = 0 .. n - 1 ...

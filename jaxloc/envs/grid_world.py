@@ -90,9 +90,9 @@ class GridWorldParams:
     # at `t = 0`), so the command executed from `t` is the one predicted after sensing it.
     command_chosen: str = struct.field(pytree_node=False, default="before_sensing")
     # How the blurred colours are "adjusted so that all colors are still represented"
-    # (protocol §3): "stretch" [ours] maps each channel's range onto [0, 1]; "equalize"
-    # maps each channel's values to their ranks, so that [0, 1] is evenly covered.
-    contrast: str = struct.field(pytree_node=False, default="stretch")
+    # (protocol §3): "equalize" [ours: calibrated] maps each channel's values to their
+    # ranks, so that [0, 1] is evenly covered; "stretch" maps each channel's range onto it.
+    contrast: str = struct.field(pytree_node=False, default="equalize")
     # The original path's shape, a key of ORIGINAL_PATHS: "spiral" [ours].
     original_path: str = struct.field(pytree_node=False, default="spiral")
     # How far along the path a robot got, while it stays within one cell (Chebyshev) of
@@ -131,8 +131,8 @@ def _blur_axis(image: jax.Array, kernel: np.ndarray, axis: int) -> jax.Array:
 
 
 def make_world(key: jax.Array, params: GridWorldParams) -> jax.Array:
-    """Random smooth colour image `[size, size, 3]`, each channel stretched (or, with
-    `contrast="equalize"`, equalised) to [0, 1].
+    """Random smooth colour image `[size, size, 3]`, each channel equalised (or, with
+    `contrast="stretch"`, stretched) to [0, 1].
 
     [ours] Uniform noise blurred by a Gaussian of `blur_sigma` cells, reflected at the
     edges."""

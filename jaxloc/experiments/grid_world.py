@@ -56,7 +56,7 @@ class WorldSection:
     move_prob: float = 0.95
     sensor_noise: float = 0.05
     command_chosen: str = "before_sensing"  # [ours]; or "after_sensing" (protocol §3)
-    contrast: str = "stretch"  # [ours]; or "equalize" (protocol §3)
+    contrast: str = "equalize"  # [ours: calibrated]; or "stretch" (protocol §3)
     original_path: str = "spiral"  # [ours]; or "varied_turns" (grid_world.ORIGINAL_PATHS)
     progress: str = "band"  # protocol §3; or "on_path", the path cells stood on only
 
