@@ -65,8 +65,9 @@ def control_attempt(
     """One predictive-control attempt along `path [N, 2]` from its first cell.
 
     The attempt runs while the robot is within one cell (Chebyshev) of the path; it ends
-    when it leaves, reaches the last cell, or after `max_steps` moves. `gp.command_chosen`
-    says when the command is chosen (`control.predictive_policy`'s `after_sensing`).
+    when it leaves, has reached the last cell (`gp.progress`), or after `max_steps`
+    moves. `gp.command_chosen` says when the command is chosen
+    (`control.predictive_policy`'s `after_sensing`).
     Step `i` splits the key of step `i - 1` into `(key, sense key, move key)`.
     Returns `(distance, completed)`.
     """
