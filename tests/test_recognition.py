@@ -181,6 +181,9 @@ paths = ["cross", "long_down"]
 [training]
 lr = 0.05
 
+[world]
+contrast = "stretch"  # the shipped recognition sweep's worlds
+
 [recognition]
 drives = 3
 window = 5

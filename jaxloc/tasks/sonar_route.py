@@ -28,7 +28,8 @@ def first_corner(poses, steps, route, radius: float) -> dict[str, np.ndarray]:
     angle towards the second leg [ours]; the rest turned, or stopped, short of the
     second leg. `ended [..., 2]`: where each drive ended. Host numpy."""
     poses, route = np.asarray(poses, np.float64), np.asarray(route, np.float64)
-    driven = np.arange(poses.shape[-2]) < np.asarray(steps)[..., None]
+    steps = np.broadcast_to(np.asarray(steps), poses.shape[:-2])  # one count for all, or each
+    driven = np.arange(poses.shape[-2]) < steps[..., None]
     first, second = route[1] - route[0], route[2] - route[1]
     leg_middle = 0.5 * (route[1] + route[2])
     near = np.linalg.norm(poses[..., :2] - leg_middle, axis=-1)
@@ -41,7 +42,7 @@ def first_corner(poses, steps, route, radius: float) -> dict[str, np.ndarray]:
     turn = np.angle(np.exp(1j * turn))  # the corner's signed angle
     turned = np.angle(np.exp(1j * (heading - np.arctan2(first[1], first[0])))) * np.sign(turn)
     reached = along.max(axis=-1) >= -radius
-    last = np.maximum(np.asarray(steps) - 1, 0)[..., None, None]
+    last = np.maximum(steps - 1, 0)[..., None, None]
     return {
         "made": made,
         "went_straight": ~made & reached & (turned < 0.5 * abs(turn)),
