@@ -119,27 +119,33 @@ def test_an_episode_with_a_known_outcome():
     assert run(40, on_path) == {"distance": 29, "completed": 0, "moved": 30, "steps": 40}
 
 
-def test_a_large_error_ends_the_episode_at_once():
+ZERO_Q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
+
+
+def zero_network_episode(explore, end_on_error=True):
+    """An episode of the zero network in the default world: every prediction is
+    sigmoid(0) = 0.5, so the command part alone errs by 4 * 0.25 / 2 > 0.2 from step 2."""
     gp = gw.GridWorldParams()
-    world = gw.make_world(jax.random.key(0), gp)
-    path = gw.make_paths(gp)["original"]
     zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
-    q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
-    # Every prediction is sigmoid(0) = 0.5: the command part alone errs by 4 * 0.25 / 2.
-    _, _, stats = grid_path.q_episode(
+    return grid_path.q_episode(
         jax.random.key(3),
-        q,
-        jax.tree.map(jnp.zeros_like, q),
+        ZERO_Q,
+        jax.tree.map(jnp.zeros_like, ZERO_Q),
         zero_net,
-        world,
-        path,
+        gw.make_world(jax.random.key(0), gp),
+        gw.make_paths(gp)["original"],
         gp,
         rl.Agent(),
         best=0,
-        explore=True,
+        explore=explore,
         learn=True,
         max_steps=50,
+        end_on_error=end_on_error,
     )
+
+
+def test_a_large_error_ends_the_episode_at_once():
+    _, _, stats = zero_network_episode(explore=True)
     assert int(stats["steps"]) == 2
 
 
@@ -147,28 +153,10 @@ def test_a_greedy_episode_goes_on_past_the_error_limit_and_learns_what_the_ended
     """The thesis' evaluation: the error limit does not end the episode. With the zero
     network the error crosses it at step 2 (as above); without `end_on_error` the robot
     drives on to the step limit, and the Q updates are those of the episode that ended."""
-    gp = gw.GridWorldParams()
-    world = gw.make_world(jax.random.key(0), gp)
-    path = gw.make_paths(gp)["original"]
-    zero_net = jax.tree.map(jnp.zeros_like, elman.init_params(jax.random.key(1), gw.N_IN, 5, 2))
-    q = rl.init_q(jax.random.key(2), gw.N_IN + 5, 4, gw.N_ACTIONS)
+    q = ZERO_Q
 
     def run(end_on_error):
-        return grid_path.q_episode(
-            jax.random.key(3),
-            q,
-            jax.tree.map(jnp.zeros_like, q),
-            zero_net,
-            world,
-            path,
-            gp,
-            rl.Agent(),
-            best=0,
-            explore=False,
-            learn=True,
-            max_steps=50,
-            end_on_error=end_on_error,
-        )
+        return zero_network_episode(explore=False, end_on_error=end_on_error)
 
     q_ended, v_ended, ended = run(True)
     q_on, v_on, went_on = run(False)
