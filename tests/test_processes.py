@@ -1,8 +1,8 @@
 """One sweep over two processes (one CPU device each, JAX's distributed runtime on this
-machine): the metrics of a one-process run with two devices; a process killed mid-run
-stops the other with one line, and the run resumes in one or two processes to the same
-bits; bad starts (a refused folder, disagreeing processes, a taken port) stop every
-process with exit code 2 and one line before any work."""
+machine): a process killed mid-run stops the other with one line, and the run resumes in
+one or two processes to the bits of a one-process run with two devices; bad starts (a
+refused folder, disagreeing processes, a taken port) stop every process with exit code 2
+and one line before any work."""
 
 import json
 import os
@@ -104,20 +104,6 @@ def runs(tmp_path_factory):
     return folder, cfg, reference
 
 
-def test_two_processes_give_the_metrics_of_one(runs):
-    folder, cfg, reference = runs
-    out = folder / "two"
-    done = [finish(p) for p in start_two(cfg, out)]
-    for code, _, stderr in done:
-        assert code == 0, stderr
-    np.testing.assert_array_equal(metrics(out), metrics(reference))
-    assert f"process 1 done: process 0 writes the results in {out}" in done[1][1]
-    provenance = json.loads((out / "provenance.json").read_text())
-    assert [p["process"] for p in provenance["processes"]] == [0, 1]
-    assert all(len(p["devices"]) == 1 for p in provenance["processes"])
-    assert len(provenance["devices"]) == 2
-
-
 def test_a_killed_process_stops_the_other_and_one_process_resumes(runs):
     folder, cfg, reference = runs
     out = folder / "killed"
@@ -149,7 +135,8 @@ def newest_checkpoint(out) -> int:
 
 
 def test_two_processes_resume_a_killed_one_process_run_and_then_a_killed_two_process_run(runs):
-    """1 -> 2 -> 2 processes, each run killed after a checkpoint of its own: the same bits."""
+    """1 -> 2 -> 2 processes, each run killed after a checkpoint of its own: the same
+    bits as one process with two devices, and process 0 writes the results."""
     folder, cfg, reference = runs
     out = folder / "one_then_two"
     alone = subprocess.Popen(
@@ -162,12 +149,16 @@ def test_two_processes_resume_a_killed_one_process_run_and_then_a_killed_two_pro
     for code, _, stderr in done:
         assert code == 0, stderr
     np.testing.assert_array_equal(metrics(out), metrics(reference))
+    assert f"process 1 done: process 0 writes the results in {out}" in done[1][1]
     provenance = json.loads((out / "provenance.json").read_text())
+    assert [p["process"] for p in provenance["processes"]] == [0, 1]
+    assert all(len(p["devices"]) == 1 for p in provenance["processes"])
+    assert len(provenance["devices"]) == 2
     alone_record, two_record = provenance["earlier"]
     assert "processes" not in alone_record and alone_record["checkpointed_chunks"] >= 1
     assert len(two_record["processes"]) == 2 and two_record["finished"] is None
     assert two_record["checkpointed_chunks"] > alone_record["checkpointed_chunks"]
-    assert len(provenance["processes"]) == 2 and provenance["finished"]
+    assert provenance["finished"]
 
 
 def one_line_errors(done):
