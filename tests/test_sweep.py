@@ -26,8 +26,10 @@ def tiny_cfg(tmp_path_factory):
 
 
 def run_program(cfg, strategy, devices=None):
+    """`strategy` for every group, or a list of one per group."""
     plan = grid_world.make_plan(cfg)
-    program = Program(grid_world, plan, [strategy] * len(plan.groups), devices=devices)
+    strategies = [strategy] * len(plan.groups) if isinstance(strategy, str) else strategy
+    program = Program(grid_world, plan, strategies, devices=devices)
     states = program.init()
     chunks = []
     for chunk in range(plan.passes // plan.chunk_passes):
@@ -41,9 +43,15 @@ def reference(tiny_cfg):
     return run_program(tiny_cfg, "map")
 
 
-@pytest.mark.parametrize("strategy", ["vmap", "chunk2", "vmap+1", "chunk1+2"])
-def test_strategies_agree(tiny_cfg, reference, strategy):
-    metrics, states = run_program(tiny_cfg, strategy)
+# One program per order, a strategy per group (n1_h3, n1_h5, n3_h3, n3_h5): each
+# strategy meets both horizons and both hidden sizes, for half the compiling of running
+# every strategy on every group.
+STRATEGIES = ["vmap", "chunk2", "vmap+1", "chunk1+2"]
+
+
+@pytest.mark.parametrize("strategies", [STRATEGIES, STRATEGIES[::-1]], ids=["forward", "reversed"])
+def test_strategies_agree(tiny_cfg, reference, strategies):
+    metrics, states = run_program(tiny_cfg, strategies)
     np.testing.assert_allclose(metrics, reference[0], rtol=1e-6, atol=1e-6)
     for a, b in zip(jax.tree.leaves(states), jax.tree.leaves(reference[1])):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
