@@ -34,7 +34,11 @@ SMOKE_RUNS = (
     ("train_step", "train_step", []),
     ("two_devices", "two_devices", []),
     ("train_step_sonar", "train_step", ["--world", "sonar"]),
-    ("train_step_one_device", "train_step", ["--devices", "1", "--seeds", "3"]),
+    (
+        "train_step_one_device",
+        "train_step",
+        ["--devices", "1", "--seeds", "3", "--strategies", "vmap"],
+    ),
     ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
     ("profile", "profile", []),
 )
