@@ -77,6 +77,44 @@ def test_errors_are_the_online_errors_of_the_teachers_log():
     np.testing.assert_array_equal(on_path["distance"], np.arange(1, n + 1))
 
 
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"observe_hidden": False},
+        {"observe_sensed": False},
+        {"observe_prediction": True},
+    ],
+)
+def test_demonstrations_are_what_the_task_observes_along_the_teachers_log(options):
+    """With certain moves and no noise, the task's observations when its actions are the
+    teacher's are the demonstrations of the teacher's log, and their actions the
+    teacher's commands; steps past the log's length are not valid."""
+    env = GridFollow(**options)
+    net = elman.init_params(jax.random.key(1), gw.N_IN, 6, 3)
+    x, length = gw.teacher_log(jax.random.key(2), WORLD, PATH, GP)
+    n = 40
+    actions = jnp.argmax(x[:n, gw.N_SENSORS :], axis=-1)
+    params = env.params_for(
+        WORLD, net, PATH, move_prob=1.0, sensor_noise=0.0, thresholds=Thresholds(end_above=1e9)
+    )
+    obs = rollout(env, params, actions)[0]
+    demo_obs, demo_action, valid = env.demonstrations(net, x[None], length[None])
+    assert demo_obs.shape[-1] == env.observation_space(params).shape[0] == obs.shape[-1]
+    np.testing.assert_allclose(demo_obs[0, :n], obs, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(demo_action[0, :n], actions)
+    np.testing.assert_array_equal(valid[0], np.arange(x.shape[0]) < length)
+    if options.get("observe_prediction"):  # the readout's command, zero at the start
+        preds, _ = elman.predict_log(net, x, length)
+        np.testing.assert_allclose(
+            demo_obs[0, 1:n, -gw.N_ACTIONS :],
+            preds[: n - 1, 0, gw.N_SENSORS :],
+            rtol=1e-5,
+            atol=1e-6,
+        )
+        np.testing.assert_array_equal(demo_obs[0, 0, -gw.N_ACTIONS :], 0.0)
+
+
 def test_the_offline_reward_error_is_the_offline_error_of_the_teachers_log():
     """`reward_error="offline"`: stepping the teacher's commands gives, step by step,
     `metrics.offline_prediction_error` of the teacher's log, and the reward thresholds it."""

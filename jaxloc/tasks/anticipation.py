@@ -89,21 +89,36 @@ REWARD_ERRORS = ("online", "offline")
 
 class FollowTask(environment.Environment):
     """A world's "follow the route you were taught" task: the observation is `(r_t,
-    c_{t-1}, h_{t-1})`, everything known before the command is chosen (`observe_hidden
-    = False` leaves `h_{t-1}` out: does an agent use the network's localisation?), and an
-    error above `thresholds.end_above` terminates the episode. The error is the online one
-    (protocol §1), or with `reward_error = "offline"` the offline one. A subclass's state
-    has `sensed`, `motor`, `hidden`, `preds`, `expected`, `error` and `time`, its params
-    `net` and `thresholds`, and it sets `n_actions`."""
+    c_{t-1}, h_{t-1})`, everything known before the command is chosen, and an error above
+    `thresholds.end_above` terminates the episode. The error is the online one (protocol
+    §1), or with `reward_error = "offline"` the offline one.
+
+    What is observed can be ablated: `observe_hidden = False` leaves `h_{t-1}` out (does
+    an agent use the network's localisation?), `observe_sensed = False` leaves `r_t` out,
+    and `observe_prediction = True` appends the command the network predicted for this
+    step (the one-hot part of `P[t-1]`'s prediction of `x_t`, zero at the start).
+
+    A subclass's state has `sensed`, `motor`, `hidden`, `preds`, `expected`, `error` and
+    `time`, its params `net` and `thresholds`; it sets `n_actions` and `n_motor` (the motor
+    part of `x_t`, whose last `n_actions` values are the one-hot command)."""
 
     n_actions: int
+    n_motor: int
 
-    def __init__(self, observe_hidden: bool = True, reward_error: str = "online"):
+    def __init__(
+        self,
+        observe_hidden: bool = True,
+        reward_error: str = "online",
+        observe_sensed: bool = True,
+        observe_prediction: bool = False,
+    ):
         super().__init__()
         if reward_error not in REWARD_ERRORS:
             raise ValueError(f"reward_error must be one of {REWARD_ERRORS}, got {reward_error!r}")
         self.observe_hidden = observe_hidden
         self.reward_error = reward_error
+        self.observe_sensed = observe_sensed
+        self.observe_prediction = observe_prediction
 
     def judge(self, net: elman.Params, x_t, state):
         """The network's step on `x_t` from `state`, and the error the reward comes
@@ -115,14 +130,52 @@ class FollowTask(environment.Environment):
             error, expected = offline_step(expected, preds, x_t, state.time)
         return hidden, preds, expected, error
 
-    def _obs(self, sensed, motor, hidden):
-        parts = [sensed, motor, hidden] if self.observe_hidden else [sensed, motor]
+    def _obs(self, state):
+        """The observation of `state`, in the order `r_t`, `c_{t-1}`, `h_{t-1}`, the
+        predicted command, each part as the task's options say."""
+        parts = [state.sensed] if self.observe_sensed else []
+        parts.append(state.motor)
+        if self.observe_hidden:
+            parts.append(state.hidden)
+        if self.observe_prediction:
+            parts.append(state.preds[0, state.preds.shape[1] - self.n_actions :])
         return jnp.concatenate(parts)
 
     def observe(self, key, state, action, params):
-        """`(r_t, c_{t-1}, h_{t-1})` of `state` (the sensing is in the state already)."""
+        """The observation of `state` (the sensing is in the state already)."""
         del key, action, params
-        return self._obs(state.sensed, state.motor, state.hidden)
+        return self._obs(state)
+
+    def demonstrations(self, net: elman.Params, x, length):
+        """What the task observes along the teacher's logs `x [L, T, n_in]` (each of
+        `length [L]` steps), with the teacher's commands: `(obs [L, T, n_obs], action
+        [L, T] int32, valid [L, T] bool)`. The network steps through each log as it does
+        in the task, so `obs` is exactly what a policy sees there when it acts as the
+        teacher did (`action` is the one-hot part of `x_t`)."""
+        _, n_hidden, horizon = elman.shapes(net)
+        n_in = x.shape[-1]
+        n_sensed = n_in - self.n_motor
+
+        def one_log(x_log):
+            def step(carry, x_t):
+                hidden, preds, motor = carry
+                here = _Observed(sensed=x_t[:n_sensed], motor=motor, hidden=hidden, preds=preds)
+                obs = self._obs(here)
+                hidden, preds = elman.forward(net, x_t, hidden)
+                return (hidden, preds, x_t[n_sensed:]), obs
+
+            init = (
+                jnp.zeros((n_hidden,), jnp.float32),
+                jnp.zeros((horizon, n_in), jnp.float32),
+                jnp.zeros((self.n_motor,), jnp.float32),
+            )
+            _, obs = jax.lax.scan(step, init, x_log)
+            return obs
+
+        obs = jax.vmap(one_log)(x)
+        action = jnp.argmax(x[..., n_in - self.n_actions :], axis=-1).astype(jnp.int32)
+        valid = jnp.arange(x.shape[1])[None, :] < jnp.asarray(length)[:, None]
+        return obs, action, valid
 
     def is_terminated(self, state, params) -> jax.Array:
         """Whether the last step's error ended the episode."""
@@ -137,7 +190,22 @@ class FollowTask(environment.Environment):
         return spaces.Discrete(self.n_actions)
 
     def observation_space(self, params) -> spaces.Box:
-        """`r_t`, `c_{t-1}` and (unless left out) `h_{t-1}`, all in [0, 1]."""
+        """The parts `_obs` gives, all in [0, 1]."""
         n_in, n_hidden, _ = elman.shapes(params.net)
-        size = n_in + (n_hidden if self.observe_hidden else 0)
+        size = (
+            (n_in - self.n_motor if self.observe_sensed else 0)
+            + self.n_motor
+            + (n_hidden if self.observe_hidden else 0)
+            + (self.n_actions if self.observe_prediction else 0)
+        )
         return spaces.Box(0.0, 1.0, (size,), jnp.float32)
+
+
+@struct.dataclass
+class _Observed:
+    """What `FollowTask._obs` reads of a state, for the demonstrations."""
+
+    sensed: jax.Array
+    motor: jax.Array
+    hidden: jax.Array
+    preds: jax.Array

@@ -77,6 +77,7 @@ class GridFollow(FollowTask):
     """
 
     n_actions = gw.N_ACTIONS
+    n_motor = gw.N_ACTIONS
 
     @staticmethod
     def params_for(world, net: elman.Params, path, start=None, **fields) -> FollowParams:
@@ -129,7 +130,7 @@ class GridFollow(FollowTask):
             moved=jnp.int32(0),
             time=jnp.int32(0),
         )
-        return self._obs(state.sensed, state.motor, state.hidden), state
+        return self._obs(state), state
 
     def step_env(self, key: jax.Array, state: FollowState, action, params: FollowParams):
         """The network judges `x_t = (r_t, a_t)`, then the robot moves and senses."""
@@ -172,7 +173,7 @@ class GridFollow(FollowTask):
             "moved": moved,
             "following": following,
         }
-        obs = self._obs(sensed, command, hidden)
+        obs = self._obs(state)
         obs, state = self._apply_transition_gradient_policy(obs, state)
         return obs, state, reward, ends, info
 

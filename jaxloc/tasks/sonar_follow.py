@@ -93,6 +93,7 @@ class SonarFollow(FollowTask):
     """
 
     n_actions = sonar.N_COMMANDS
+    n_motor = sonar.N_MOTOR
 
     @staticmethod
     def params_for(walls, starts, coder, net, marks, **fields) -> SonarFollowParams:
@@ -156,7 +157,7 @@ class SonarFollow(FollowTask):
             collisions=jnp.int32(0),
             time=jnp.int32(0),
         )
-        return self._obs(state.sensed, state.motor, state.hidden), state
+        return self._obs(state), state
 
     def step_env(self, key: jax.Array, state: SonarFollowState, action, params):
         """The network judges `x_t = (r_t, motor_vector(v_t, a_t))`, then the robot moves
@@ -198,7 +199,7 @@ class SonarFollow(FollowTask):
             "collisions": collisions,
             "collided": collided,
         }
-        obs = self._obs(sensed, motor, hidden)
+        obs = self._obs(state)
         obs, state = self._apply_transition_gradient_policy(obs, state)
         return obs, state, reward, ends, info
 
