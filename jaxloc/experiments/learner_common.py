@@ -53,8 +53,16 @@ class ScheduleSection:
 
 @dataclasses.dataclass(frozen=True)
 class TaskSection:
+    """What an agent observes and the error its reward thresholds (`FollowTask`)."""
+
     observe_hidden: bool = True  # ablation: false leaves the network's hidden layer out
     reward_error: str = "online"  # protocol §3; ablation: "offline" (tasks.anticipation)
+    observe_sensed: bool = True  # ablation: false leaves r_t out
+    observe_prediction: bool = False  # ablation: true adds the network's predicted command
+
+    def options(self) -> dict:
+        """The `FollowTask` options."""
+        return dataclasses.asdict(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,7 +144,9 @@ def validate_grid(cfg, updates: int) -> None:
     check_grid_source(cfg.source)
 
 
-def make_grid_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
+def make_grid_plan(cfg, learner_config, updates: int, unit: str, demonstrations=False) -> Plan:
+    """The plan of one agent per chosen network; with `demonstrations` its data holds
+    the networks' training logs too (`GridSource.train_logs`)."""
     validate_grid(cfg, updates)
     source = grid_source(
         cfg.source,
@@ -152,7 +162,11 @@ def make_grid_plan(cfg, learner_config, updates: int, unit: str) -> Plan:
     s = cfg.schedule
     return Plan(
         groups=source.groups,
-        data={"world": source.worlds, "reward": cfg.reward},
+        data={
+            "world": source.worlds,
+            "reward": cfg.reward,
+            **(source.train_logs if demonstrations else {}),
+        },
         metric_names=METRICS,
         passes=updates,
         eval_every=s.eval_every,
@@ -192,21 +206,22 @@ def grid_evaluate(key, policy, env, params, spec: GroupSpec, data) -> dict:
 
 
 GRID = World(
-    env=lambda task: GridFollow(task.observe_hidden, task.reward_error),
+    env=lambda task: GridFollow(**task.options()),
     task_params=grid_task_params,
     evaluate=grid_evaluate,
     greedy=GRID_GREEDY,
 )
 
 
-def _key(spec: GroupSpec, row, stream: int):
+def agent_key(spec: GroupSpec, row, stream: int):
+    """The agent's key of `stream` (0 its start, 1 its updates, 2 its evaluations)."""
     key = common.experiment_key(spec.schedule.root_seed, row["config_id"], row["seed"])
     return jax.random.fold_in(key, stream)
 
 
 def init(kind: LearnerKind, world: World, spec: GroupSpec, row, data):
     learner = kind.make(spec.learner, world.env(spec.task))
-    return learner.init(_key(spec, row, 0), world.task_params(spec, row, data))
+    return learner.init(agent_key(spec, row, 0), world.task_params(spec, row, data))
 
 
 def block(kind: LearnerKind, world: World, spec: GroupSpec, state, row, data, eval_index):
@@ -215,7 +230,7 @@ def block(kind: LearnerKind, world: World, spec: GroupSpec, state, row, data, ev
     s, env = spec.schedule, world.env(spec.task)
     learner = kind.make(spec.learner, env)
     params = world.task_params(spec, row, data)
-    update_key = _key(spec, row, 1)
+    update_key = agent_key(spec, row, 1)
 
     def one_update(runner, i):
         key = jax.random.fold_in(update_key, eval_index * s.eval_every + i)
@@ -224,7 +239,7 @@ def block(kind: LearnerKind, world: World, spec: GroupSpec, state, row, data, ev
     state, trained = jax.lax.scan(one_update, state, jnp.arange(s.eval_every))
     trained = jax.tree.map(jnp.sum, trained)
     episodes = jnp.maximum(trained["episodes"], 1.0)
-    key = jax.random.fold_in(_key(spec, row, 2), eval_index)
+    key = jax.random.fold_in(agent_key(spec, row, 2), eval_index)
     greedy = world.evaluate(key, kind.policy(state), env, params, spec, data)
     steps = (eval_index + 1) * s.eval_every * kind.steps(spec.learner)
     values = jnp.stack(

@@ -69,12 +69,17 @@ def check_grid_source(source: SourceSection) -> None:
 @dataclasses.dataclass(frozen=True)
 class GridSource:
     """A finished grid-world run's networks as groups of batch rows (one group per
-    network shape; rows `config_id`, `seed` and `net`, the network's weights), with its worlds."""
+    network shape; rows `config_id`, `seed`, `train_logs` and `net`, the network's
+    weights), with its worlds and training logs."""
 
     groups: tuple[Group, ...]
     configurations: tuple[dict, ...]
     world: gw.GridWorldParams
     worlds: np.ndarray  # [seeds, size, size, 3]
+    # The training logs the networks learned from, cut after the longest: `train_x`
+    # [seeds, logs, T, 7] and `train_len` [seeds, logs]; a network read the first
+    # `train_logs` of its seed's.
+    train_logs: dict[str, np.ndarray]
 
 
 def grid_source(source: SourceSection, make_spec: Callable[..., object]) -> GridSource:
@@ -100,13 +105,19 @@ def grid_source(source: SourceSection, make_spec: Callable[..., object]) -> Grid
         rows = {
             "config_id": np.array([new_id[c] for c in net["config_id"]], np.int32),
             "seed": net["seed"],
+            "train_logs": np.array(
+                [source_confs[c]["train_logs"] for c in net["config_id"]], np.int32
+            ),
             "net": net["params"],
         }
         name = f"n{net['horizon']}_h{net['hidden']}"
         groups.append(Group(name=name, static=make_spec(net, gp), rows=rows))
+    data = source_sweep.make_data(source_cfg)
+    longest = int(np.max(data["train_len"]))
     return GridSource(
         groups=tuple(groups),
         configurations=tuple(source_confs[cid] for cid in chosen),
         world=gp,
-        worlds=source_sweep.make_data(source_cfg)["world"],
+        worlds=data["world"],
+        train_logs={"train_x": data["train_x"][:, :, :longest], "train_len": data["train_len"]},
     )

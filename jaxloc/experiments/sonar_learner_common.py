@@ -131,7 +131,7 @@ def greedy_from_the_starts(key, policy, env, params, spec: GroupSpec, data) -> d
 
 
 SONAR = World(
-    env=lambda task: SonarFollow(task.observe_hidden, task.reward_error),
+    env=lambda task: SonarFollow(**task.options()),
     task_params=task_params,
     evaluate=greedy_from_the_starts,
     greedy=GREEDY,
