@@ -1,11 +1,11 @@
-"""Q-learning, PPO, DQN and the network's own control on the same networks (beyond the
-thesis), for the grid world or the sonar robot.
+"""Q-learning, PPO, DQN, imitation and the network's own control on the same networks
+(beyond the thesis), for the grid world or the sonar robot.
 
 `python -m jaxloc.learner_comparison [grid_world|sonar] [--runs results] [--source DIR]
 [--quick] [--out DIR] [--force]` reads the finished learner runs of that world in
-`RUNS/NAME` (`grid_world_rl`, `grid_world_ppo`, `grid_world_dqn`, or `sonar_rl`,
-`sonar_ppo`, `sonar_dqn`; `RUNS/NAME/quick` with `--quick`; a missing one is left out, at
-least one is needed). All must have learned from the same run, and `DIR` (default
+`RUNS/NAME` (`grid_world_rl`, `grid_world_ppo`, `grid_world_dqn`, `grid_world_imitation`,
+or `sonar_rl`, `sonar_ppo`, `sonar_dqn`; `RUNS/NAME/quick` with `--quick`; a missing one
+is left out, at least one is needed). All must have learned from the same run, and `DIR` (default
 `RUNS/grid_world` or `RUNS/sonar`, with `/quick`) must be that run: its references come
 from there. It writes to `--out` (default `RUNS/WORLD_learners`, with `/quick`):
 
@@ -89,8 +89,10 @@ def grid_curves(name: str, folder: Path, configuration: tuple) -> dict:
     arrays, keys, metrics, names = _runs_of(folder, configuration)
     if name == "grid_world_rl":
         steps = _q_learning_steps(arrays, metrics, names)
-    else:
+    elif "env_steps" in names:
         steps = metrics[:, :, names.index("env_steps")]
+    else:  # imitation takes no environment step
+        steps = np.zeros(metrics.shape[:2])
     return {
         key: {
             "steps": steps[i],
@@ -170,7 +172,12 @@ def sonar_references(folder: Path, configuration: tuple) -> dict:
 WORLDS = {
     "grid_world": World(
         label="grid-world",
-        learners={"grid_world_rl": "Q-learning", "grid_world_ppo": "PPO", "grid_world_dqn": "DQN"},
+        learners={
+            "grid_world_rl": "Q-learning",
+            "grid_world_ppo": "PPO",
+            "grid_world_dqn": "DQN",
+            "grid_world_imitation": "imitation",
+        },
         configuration=("hidden", "train_logs", "horizon"),
         columns=("hidden", "train_logs"),  # every learner network has horizon 10
         metrics=(

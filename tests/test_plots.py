@@ -222,3 +222,11 @@ def test_the_sweep_of_a_folder_comes_from_its_provenance(tmp_path, record, sweep
 def test_plots_does_not_import_jax():
     code = "import sys, jaxloc.plots; sys.exit('jax' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+
+
+def test_every_sweep_has_its_figures():
+    """A sweep writes its figures at the end of its run; one without a `PLOTTERS` entry
+    would fail there, after the work."""
+    from jaxloc.experiments import EXPERIMENTS
+
+    assert set(EXPERIMENTS) <= set(plots.PLOTTERS)

@@ -27,7 +27,7 @@ from jaxloc.models import mlp
 
 @dataclasses.dataclass(frozen=True)
 class ImitationConfig:
-    hidden: tuple[int, ...] = (64, 64)  # () fits a linear (softmax) policy (in code)
+    hidden: tuple[int, ...] = (64, 64)  # () fits a linear (softmax) policy
     lr: float = 1e-3
     batch_size: int = 256  # demonstration steps per update
     num_updates: int = 2000

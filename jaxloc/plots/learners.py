@@ -29,18 +29,27 @@ from jaxloc.plots.common import (
 from jaxloc.plots.grid_world_rl import source_control
 from jaxloc.runtime import results
 
-TITLES = {"grid_world_ppo": "PPO", "grid_world_dqn": "DQN", "sonar_ppo": "PPO", "sonar_dqn": "DQN"}
+TITLES = {
+    "grid_world_ppo": "PPO",
+    "grid_world_dqn": "DQN",
+    "grid_world_imitation": "imitation",
+    "sonar_ppo": "PPO",
+    "sonar_dqn": "DQN",
+}
+# What each learner learns from, in its figure's title.
+SIGNAL = {"imitation": "the teacher's commands"}
 
 
 def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
     """One column per hidden size, one curve per training-log count: greedy distance
-    (top) and completion % (bottom) against environment steps; dashed: predictive
-    control of the same networks."""
+    (top) and completion % (bottom) against environment steps (against updates for a
+    learner that takes none); dashed: predictive control of the same networks."""
     confs = configs(arrays)
     hiddens = unique(c["hidden"] for c in confs)
     logs = unique(c["train_logs"] for c in confs)
     colours = dict(zip(logs, ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=False))
     control = source_control(folder)
+    steps_known = "env_steps" in [str(n) for n in arrays["metric_names"]]
 
     fig = new_figure(4.0 * len(hiddens) + 1.0, 6.4)
     axes = fig.subplots(2, len(hiddens), sharex=True, sharey="row", squeeze=False)
@@ -50,7 +59,11 @@ def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
             if c["hidden"] != hidden:
                 continue
             colour = colours.get(c["train_logs"], "0.3")
-            steps = seed_runs(arrays, cid, "env_steps").mean(axis=0)
+            steps = (
+                seed_runs(arrays, cid, "env_steps").mean(axis=0)
+                if steps_known
+                else np.asarray(arrays["passes"], np.float64)
+            )
             draw_band(top, steps, seed_runs(arrays, cid, "distance"), color=colour)
             completion = 100 * seed_runs(arrays, cid, "completion")
             draw_band(bottom, steps, completion, limits=(0, 100), color=colour)
@@ -62,7 +75,8 @@ def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
         for ax in (top, bottom):
             ax.grid(alpha=0.3)
             ax.tick_params(labelsize=8)
-        bottom.set_xlabel("environment steps per agent", fontsize=9)
+        xlabel = "environment steps per agent" if steps_known else "updates (no environment step)"
+        bottom.set_xlabel(xlabel, fontsize=9)
     axes[0, 0].set_ylabel("greedy distance along the path (cells)", fontsize=9)
     axes[1, 0].set_ylabel("greedy attempts completing it (%)", fontsize=9)
     axes[0, 0].set_ylim(bottom=0)
@@ -77,7 +91,8 @@ def learner_figure(arrays: dict, folder: Path, title: str) -> Figure:
         )
     legend_below(fig, handles)
     fig.suptitle(
-        f"Grid world: {title} from prediction error (mean ± std over {seed_note(arrays)})",
+        f"Grid world: {title} from {SIGNAL.get(title, 'prediction error')} "
+        f"(mean ± std over {seed_note(arrays)})",
         fontsize=11,
     )
     return fig
@@ -152,13 +167,19 @@ def learner_figures(name: str):
     return figures
 
 
-METHOD_COLOURS = {"Q-learning": "tab:blue", "PPO": "tab:orange", "DQN": "tab:green"}
+METHOD_COLOURS = {
+    "Q-learning": "tab:blue",
+    "PPO": "tab:orange",
+    "DQN": "tab:green",
+    "imitation": "tab:red",
+}
 
 
 def comparison_figure(series: dict, references: dict) -> Figure:
     """Greedy completion % against environment steps per agent, one panel per hidden size
     (columns) and training-log count (rows); a band per learner over seeds, dashed:
-    predictive control of the same networks. `series`: `{learner: {(hidden, logs, horizon,
+    predictive control of the same networks; dotted: the final completion of a learner
+    that takes no environment step (imitation). `series`: `{learner: {(hidden, logs, horizon,
     seed): {"steps", "completion", ...}}}`; `references`: `{key: {"predictive control":
     {"completion", ...}}}`."""
     keys = sorted(set.intersection(*(set(s) for s in series.values())))
@@ -176,7 +197,11 @@ def comparison_figure(series: dict, references: dict) -> Figure:
             for method, table in series.items():
                 steps = np.mean([table[k]["steps"] for k in chosen], axis=0)
                 runs = 100 * np.array([table[k]["completion"] for k in chosen])
-                draw_band(ax, steps, runs, limits=(0, 100), color=METHOD_COLOURS.get(method))
+                colour = METHOD_COLOURS.get(method)
+                if not steps.any():
+                    ax.axhline(runs[:, -1].mean(), color=colour, linestyle=":", linewidth=1.5)
+                else:
+                    draw_band(ax, steps, runs, limits=(0, 100), color=colour)
             if all(k in references for k in chosen):
                 for method in references[chosen[0]]:
                     level = np.mean([references[k][method]["completion"] for k in chosen])
@@ -192,7 +217,7 @@ def comparison_figure(series: dict, references: dict) -> Figure:
         handles.append(Line2D([], [], color="0.3", linestyle="--", linewidth=1, label=method))
     legend_below(fig, handles)
     fig.suptitle(
-        "Grid world: learners on the prediction-error reward (mean ± std over seeds)",
+        "Grid world: learners on the anticipation networks (mean ± std over seeds)",
         fontsize=11,
     )
     return fig
