@@ -320,7 +320,9 @@ def make_config(args) -> grid_world.Config:
     )
     cfg = dataclasses.replace(cfg, sweep=sweep)
     if args.smoke:
-        grid = grid_world.GridSection(horizons=(1, 3), hidden=(3, 5), train_logs=(2,))
+        # Two configurations: the padded variant pads the horizon (its hidden-unit
+        # padding is tests/test_padding.py's).
+        grid = grid_world.GridSection(horizons=(1, 3), hidden=(3,), train_logs=(2,))
         evals = dataclasses.replace(
             cfg.eval,
             test_logs=2,

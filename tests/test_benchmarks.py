@@ -293,7 +293,7 @@ def test_a_count_below_one_is_refused_before_any_work(script, option, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-# Smoke batches: train_step 6 experiments a device, sweep's padded group 4.
+# Smoke batches: train_step 6 experiments a device, sweep's padded group 2.
 @pytest.mark.parametrize(
     "script, option, strategy",
     [("train_step", "--strategies", "chunk4+1"), ("sweep", "--padded-strategies", "chunk3+1")],
