@@ -84,3 +84,26 @@ def test_nothing_changes_once_jax_has_started():
         "print('XLA_FLAGS' in os.environ)\n"
     )
     assert out == "False"
+
+
+def test_the_console_script_runs_the_commands(tmp_path):
+    """`jaxloc COMMAND ...` is `python -m jaxloc.COMMAND ...`; installed beside python."""
+    script = os.path.join(os.path.dirname(sys.executable), "jaxloc")
+    assert os.path.isfile(script), "pip install -e . installs the jaxloc console script"
+    shown = subprocess.run([script, "--help"], capture_output=True, text=True, timeout=300)
+    assert shown.returncode == 0 and "jaxloc {sweep,ablation,plots," in shown.stdout
+    for argv, message in (
+        (["nope"], "error: unknown command 'nope'"),
+        ([], "error: no command given"),
+        (["sweep", "nope"], "error: unknown sweep 'nope'"),
+    ):
+        proc = subprocess.run([script, *argv], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2 and proc.stderr.strip().splitlines()[-1].startswith(message)
+    # A command's own parser and work: the figures of a folder with no run.
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxloc", "plots", "grid_world", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 2 and "error:" in proc.stderr and str(tmp_path) in proc.stderr

@@ -38,6 +38,7 @@ LAYERS = (
         "jaxloc.learner_comparison",
         "jaxloc.corner_payoff",
         "jaxloc.route_errors",
+        "jaxloc.__main__",
     ),
 )
 # Edges that break a rule, each with the reason it stays: (importer, imported) -> reason.
