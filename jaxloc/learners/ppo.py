@@ -41,6 +41,9 @@ class PPOConfig:
     clip_eps: float = 0.2
     vf_coef: float = 0.5
     ent_coef: float = 0.01
+    # Weight of the mean KL(policy || anchor) in the loss, for a learner started from a
+    # given actor (the anchor, `init(..., actor=)`); ignored without one.
+    anchor_coef: float = 0.0
 
     def __post_init__(self):
         for name in ("num_envs", "num_steps", "num_updates", "update_epochs", "num_minibatches"):
@@ -56,6 +59,8 @@ class PPOConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.lr <= 0 or self.clip_eps <= 0:
             raise ValueError("lr and clip_eps must be positive")
+        if self.anchor_coef < 0:
+            raise ValueError(f"anchor_coef must be >= 0, got {self.anchor_coef}")
 
     @property
     def env_steps(self) -> int:
@@ -114,6 +119,13 @@ def bootstrapped_reward(reward, terminated, truncated, final_value, gamma):
     return reward + gamma * jnp.where(truncated & ~terminated, final_value, 0.0)
 
 
+def kl_to_anchor(logits, anchor_logits):
+    """Mean over the batch of KL(pi || pi_anchor) between the policies of `logits` and
+    `anchor_logits`, both `[B, n_actions]`."""
+    log_p, log_q = jax.nn.log_softmax(logits), jax.nn.log_softmax(anchor_logits)
+    return jnp.mean(jnp.sum(jnp.exp(log_p) * (log_p - log_q), axis=-1))
+
+
 def _log_prob(logits, action):
     """`log pi(action)` of `logits [B, n_actions]` and `action [B]`."""
     return jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=-1)[:, 0]
@@ -140,6 +152,7 @@ class Runner(NamedTuple):
     obs: jax.Array  # [num_envs, n_obs]
     env_state: environment.EnvState
     episode_return: jax.Array  # [num_envs] of the running episodes
+    anchor: mlp.Layers | None = None  # the actor the policy is held near, if any
 
 
 def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
@@ -158,19 +171,28 @@ def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
     )
     step_envs = jax.vmap(env.step, (0, 0, 0, None))
 
-    def loss(params, batch):
+    def loss(params, batch, anchor):
         logits, values = actor_critic(params, batch.obs)
-        return objective(logits, values, batch, c.clip_eps, c.vf_coef, c.ent_coef)
+        total, parts = objective(logits, values, batch, c.clip_eps, c.vf_coef, c.ent_coef)
+        if anchor is None:
+            return total, parts
+        kl = kl_to_anchor(logits, mlp.apply(anchor, batch.obs))
+        return total + c.anchor_coef * kl, parts
 
-    def init(key, env_params) -> Runner:
+    def init(key, env_params, actor=None) -> Runner:
+        """A fresh learner; with `actor` (layers of `init_params`' actor shape) its
+        policy starts as `actor` and, for `anchor_coef > 0`, is held near it."""
         n_obs = env.observation_space(env_params).shape[0]
         key_init, key_reset = jax.random.split(key)
         params = init_params(key_init, n_obs, env.num_actions, c.hidden)
+        if actor is not None:
+            params = {**params, "actor": actor}
         obs, state = jax.vmap(env.reset, (0, None))(
             jax.random.split(key_reset, c.num_envs), env_params
         )
         zeros = jnp.zeros((c.num_envs,), jnp.float32)
-        return Runner(params, optimiser.init(params), obs, state, zeros)
+        anchor = actor if actor is not None and c.anchor_coef > 0 else None
+        return Runner(params, optimiser.init(params), obs, state, zeros, anchor)
 
     def collect(params, env_params, carry, key):
         obs, state, episode_return = carry
@@ -196,19 +218,21 @@ def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
         step = (obs, action, log_prob, value, target_reward, done.astype(jnp.float32))
         return (next_obs, state, episode_return), (step, ended)
 
-    def minibatch_step(carry, batch):
+    def minibatch_step(anchor, carry, batch):
         params, opt_state = carry
-        grads, _ = jax.grad(loss, has_aux=True)(params, batch)
+        grads, _ = jax.grad(loss, has_aux=True)(params, batch, anchor)
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state), None
 
-    def epoch(carry, key):
+    def epoch(anchor, carry, key):
         params, opt_state, batch = carry
         order = jax.random.permutation(key, n_batch)
         shuffled = jax.tree.map(
             lambda a: a[order].reshape(c.num_minibatches, -1, *a.shape[1:]), batch
         )
-        (params, opt_state), _ = jax.lax.scan(minibatch_step, (params, opt_state), shuffled)
+        (params, opt_state), _ = jax.lax.scan(
+            functools.partial(minibatch_step, anchor), (params, opt_state), shuffled
+        )
         return (params, opt_state, batch), None
 
     def update(runner: Runner, key, env_params):
@@ -225,10 +249,12 @@ def make_learner(config: PPOConfig, env: environment.Environment) -> Learner:
         flat = lambda a: a.reshape(n_batch, *a.shape[2:])  # noqa: E731
         batch = Batch(*map(flat, (step_obs, action, log_prob, advantage, target)))
         (params, opt_state, _), _ = jax.lax.scan(
-            epoch, (params, opt_state, batch), jax.random.split(key_epochs, c.update_epochs)
+            functools.partial(epoch, runner.anchor),
+            (params, opt_state, batch),
+            jax.random.split(key_epochs, c.update_epochs),
         )
         metrics = jax.tree.map(jnp.sum, ended)
-        return Runner(params, opt_state, obs, state, episode_return), metrics
+        return Runner(params, opt_state, obs, state, episode_return, runner.anchor), metrics
 
     return Learner(init, update)
 
