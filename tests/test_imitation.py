@@ -4,18 +4,22 @@ training logs and scores it as the other learners' sweeps do."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
+import follow_helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxloc import sweep
-from jaxloc.experiments import grid_world_imitation
-from jaxloc.learners import imitation, learner
+from jaxloc.experiments import grid_world_anchored, grid_world_imitation
+from jaxloc.learners import imitation, learner, ppo
+from jaxloc.models import mlp
 from jaxloc.runtime import config
 from jaxloc.runtime.program import Program
+from jaxloc.tasks.follow import GridFollow
 
 
 def linear_demonstrations(key, n=600, n_obs=5, n_actions=3):
@@ -124,3 +128,92 @@ def test_the_sweep_fits_each_network_to_its_own_logs(tiny_grid_run, tmp_path):
         states, chunk_values = program.chunk(states, chunk * program.evals_per_chunk)
         chunks.append(np.concatenate(chunk_values))
     np.testing.assert_allclose(np.concatenate(chunks, axis=1), values, rtol=1e-5, atol=1e-5)
+    # `fitted_policy` is that final policy, bit for bit (what grid_world_anchored starts from).
+    final = program.to_host(states)[0]
+    spec = dataclasses.replace(group.static, learner=cfg.imitation)
+    fitted = jax.jit(
+        lambda r: grid_world_imitation.fitted_policy(spec, r, plan.data, cfg.imitation)
+    )(row)
+    for a, b in zip(jax.tree.leaves(fitted), jax.tree.leaves(final.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[0])
+
+
+def test_the_kl_to_the_anchor():
+    logits = jnp.log(jnp.array([[0.5, 0.5], [0.9, 0.1]]))
+    anchor = jnp.log(jnp.array([[0.9, 0.1], [0.9, 0.1]]))
+    want = (0.5 * np.log(0.5 / 0.9) + 0.5 * np.log(0.5 / 0.1)) / 2
+    np.testing.assert_allclose(ppo.kl_to_anchor(logits, anchor), want, rtol=1e-6)
+    np.testing.assert_allclose(ppo.kl_to_anchor(anchor, anchor), 0.0, atol=1e-7)
+
+
+def test_ppo_from_a_given_actor_starts_there_and_the_anchor_holds_it():
+    """With `actor`, the learner's policy starts as it; with `anchor_coef = 0` nothing
+    holds it (no anchor), with a large one the updates stay near it."""
+    env = GridFollow()
+    task = follow_helpers.straight_params()
+    n_obs = env.observation_space(task).shape[0]
+    actor = mlp.init(jax.random.key(7), (n_obs, 8, env.num_actions))
+    small = dict(num_envs=2, num_steps=8, num_updates=4, num_minibatches=2, hidden=(8,))
+    obs = jax.random.uniform(jax.random.key(8), (64, n_obs))
+    drift = {}
+    for coef in (0.0, 100.0):
+        lr = ppo.make_learner(ppo.PPOConfig(**small, ent_coef=1.0, anchor_coef=coef), env)
+        runner = lr.init(jax.random.key(9), task, actor=actor)
+        for a, b in zip(jax.tree.leaves(runner.params["actor"]), jax.tree.leaves(actor)):
+            np.testing.assert_array_equal(a, b)
+        assert (runner.anchor is None) == (coef == 0.0)
+        for i in range(4):
+            runner, _ = jax.jit(lr.update)(runner, jax.random.key(10 + i), task)
+        drift[coef] = float(
+            ppo.kl_to_anchor(mlp.apply(runner.params["actor"], obs), mlp.apply(actor, obs))
+        )
+    assert drift[100.0] < drift[0.0]
+
+
+ANCHORED = (
+    SWEEP
+    + """
+[ppo]
+num_envs = 2
+num_steps = 8
+num_updates = 16
+num_minibatches = 2
+hidden = [8]
+anchor_coef = 1.0
+"""
+)
+
+
+def test_the_anchored_sweep_starts_from_the_imitation_policy(tiny_grid_run, tmp_path):
+    cfg_path = tmp_path / "anchored.toml"
+    cfg_path.write_text(ANCHORED.format(source=tiny_grid_run))
+    cfg = config.load(cfg_path, grid_world_anchored.Config)
+    plan = grid_world_anchored.make_plan(cfg)
+    group = plan.groups[0]
+    row = jax.tree.map(lambda a: a[0], group.rows)
+    state = jax.jit(lambda r: grid_world_anchored.init(group.static, r, plan.data))(row)
+    spec = dataclasses.replace(group.static, learner=cfg.imitation)
+    fitted = jax.jit(
+        lambda r: grid_world_imitation.fitted_policy(spec, r, plan.data, cfg.imitation)
+    )(row)
+    for a, b, c in zip(*map(jax.tree.leaves, (state.params["actor"], state.anchor, fitted))):
+        np.testing.assert_array_equal(a, c)
+        np.testing.assert_array_equal(b, c)
+    out = tmp_path / "run"
+    argv = ["grid_world_anchored", "--config", str(cfg_path), "--out", str(out), "--no-figures"]
+    assert sweep.main(argv) == 0
+    values = np.load(out / "metrics.npz")["metrics"]
+    assert values.shape == (8, 4, len(grid_world_anchored.METRICS)) and np.isfinite(values).all()
+
+
+def test_the_anchor_needs_the_imitation_policy_shape(tiny_grid_run, tmp_path):
+    cfg_path = tmp_path / "anchored.toml"
+    cfg_path.write_text(
+        ANCHORED.format(source=tiny_grid_run).replace(
+            "hidden = [8]\nanchor", "hidden = [4]\nanchor"
+        )
+    )
+    with pytest.raises(
+        config.ConfigError, match=r"imitation.hidden \[8\] must be ppo.hidden \[4\]"
+    ):
+        grid_world_anchored.validate(config.load(cfg_path, grid_world_anchored.Config))

@@ -7,6 +7,7 @@ scans, and `finish(cfg, plan, states, out)` (or None), run once on the final sta
 from jaxloc.experiments import (
     alternating,
     grid_world,
+    grid_world_anchored,
     grid_world_dqn,
     grid_world_imitation,
     grid_world_ppo,
@@ -26,6 +27,7 @@ EXPERIMENTS = {
     "grid_world_ppo": grid_world_ppo,
     "grid_world_dqn": grid_world_dqn,
     "grid_world_imitation": grid_world_imitation,
+    "grid_world_anchored": grid_world_anchored,
     "grid_world_recognition": grid_world_recognition,
     "sonar": sonar,
     "sonar_rl": sonar_rl,

@@ -68,30 +68,46 @@ def demonstrations(spec, row, data) -> imitation.Demonstrations:
     return imitation.Demonstrations(flat(obs), flat(action), flat(weight))
 
 
-def _learner(spec, row, data):
+def _learner(spec, row, data, config: ImitationConfig):
     params = GRID.task_params(spec, row, data)
     n_obs = _env(spec).observation_space(params).shape[0]
-    return imitation.make_learner(spec.learner, n_obs, _env(spec).num_actions), params
+    return imitation.make_learner(config, n_obs, _env(spec).num_actions), params
+
+
+def _updates(learner, spec, row, demos, state, first: int, count: int):
+    """`count` minibatch steps from update number `first`, each with its own key."""
+    update_key = learner_common.agent_key(spec, row, 1)
+
+    def one_update(runner, i):
+        return learner.update(runner, jax.random.fold_in(update_key, first + i), demos)
+
+    return jax.lax.scan(one_update, state, jnp.arange(count))
 
 
 def init(spec, row, data):
-    learner, _ = _learner(spec, row, data)
+    learner, _ = _learner(spec, row, data, spec.learner)
     return learner.init(learner_common.agent_key(spec, row, 0), None)
+
+
+def fitted_policy(spec, row, data, config: ImitationConfig):
+    """The policy this sweep fits with `config` after its `num_updates` updates, with
+    the sweep's keys: the same bits as its final state (for the sweeps that start from
+    it)."""
+    learner, _ = _learner(spec, row, data, config)
+    state = learner.init(learner_common.agent_key(spec, row, 0), None)
+    demos = demonstrations(spec, row, data)
+    state, _ = _updates(learner, spec, row, demos, state, 0, config.num_updates)
+    return state.params
 
 
 def block(spec, state, row, data, eval_index):
     """`schedule.eval_every` minibatch steps, then the greedy evaluation: `(state,
     metrics)` in `METRICS` order."""
     s = spec.schedule
-    learner, params = _learner(spec, row, data)
+    learner, params = _learner(spec, row, data, spec.learner)
     demos = demonstrations(spec, row, data)
-    update_key = learner_common.agent_key(spec, row, 1)
-
-    def one_update(runner, i):
-        key = jax.random.fold_in(update_key, eval_index * s.eval_every + i)
-        return learner.update(runner, key, demos)
-
-    state, fitted = jax.lax.scan(one_update, state, jnp.arange(s.eval_every))
+    first = eval_index * s.eval_every
+    state, fitted = _updates(learner, spec, row, demos, state, first, s.eval_every)
     key = jax.random.fold_in(learner_common.agent_key(spec, row, 2), eval_index)
     policy = imitation.greedy_policy(state.params)
     greedy = GRID.evaluate(key, policy, _env(spec), params, spec, data)

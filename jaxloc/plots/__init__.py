@@ -9,8 +9,9 @@ global state, no JAX), so this also runs on headless machines.
 One module per sweep, on the helpers of `common` (aggregation over seeds, drawing, saving):
 
 * `grid_world`, `alternating`, `grid_world_rl`, `learners` (`grid_world_ppo`,
-  `grid_world_dqn`, `grid_world_imitation`, `sonar_ppo`, `sonar_dqn`), `recognition`
-  (`grid_world_recognition`, `sonar_recognition`): the figures of those sweeps;
+  `grid_world_dqn`, `grid_world_imitation`, `grid_world_anchored`, `sonar_ppo`,
+  `sonar_dqn`), `recognition` (`grid_world_recognition`, `sonar_recognition`): the figures
+  of those sweeps;
 * `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`;
 * `localization`: `python -m jaxloc.localization`; `ablation`: `python -m jaxloc.ablation`.
 
@@ -106,6 +107,7 @@ PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
     "grid_world_ppo": learner_figures("grid_world_ppo"),
     "grid_world_dqn": learner_figures("grid_world_dqn"),
     "grid_world_imitation": learner_figures("grid_world_imitation"),
+    "grid_world_anchored": learner_figures("grid_world_anchored"),
     "grid_world_recognition": recognition_figures,
     "sonar_recognition": recognition_figures,
     "sonar": sonar_figures,

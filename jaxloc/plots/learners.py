@@ -33,6 +33,7 @@ TITLES = {
     "grid_world_ppo": "PPO",
     "grid_world_dqn": "DQN",
     "grid_world_imitation": "imitation",
+    "grid_world_anchored": "anchored PPO",
     "sonar_ppo": "PPO",
     "sonar_dqn": "DQN",
 }
