@@ -6,8 +6,9 @@ of minibatch steps on the clipped objective. `jax.vmap(train)` trains one agent 
 `env_params`; `make_learner` gives the update alone, for runs that checkpoint.
 
 The actor and the critic are separate MLPs (`jaxloc.models.mlp`). An episode cut by
-the step limit is treated as ended [ours, as PureJaxRL]: gymnax's auto-reset replaces
-the observation it would bootstrap from.
+the step limit is truncated, not ended: the reward there bootstraps from the critic's
+value of the episode's last observation (`bootstrapped_reward`). A learner can start
+from a given actor and be held near it by a KL penalty (`anchor_coef`, `init(actor=)`).
 """
 
 from __future__ import annotations
