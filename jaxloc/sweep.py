@@ -55,8 +55,14 @@ def parse_args(argv):
         action="store_true",
         help="the [quick] profile of the sweep file (minutes, not hours)",
     )
-    parser.add_argument(
+    files = parser.add_mutually_exclusive_group()
+    files.add_argument(
         "--config", type=Path, help="sweep file (default NAME.toml of jaxloc's, in jaxloc/sweeps)"
+    )
+    files.add_argument(
+        "--profile",
+        help="jaxloc's sweep file NAME_PROFILE.toml instead of NAME.toml (e.g. sonar "
+        "--profile reduced: sonar_reduced.toml, writing results/sonar_reduced)",
     )
     parser.add_argument(
         "--out",
@@ -95,10 +101,31 @@ def resolve_together(args):
     return resolved
 
 
+def sweep_file(args) -> Path:
+    """The sweep file of `args`: `--config`, or jaxloc's own for the sweep and `--profile`."""
+    if args.config is not None:
+        return args.config
+    return SWEEPS / (f"{args.name}_{args.profile}.toml" if args.profile else f"{args.name}.toml")
+
+
+def profiles(name: str) -> list[str]:
+    """The profiles of sweep `name` among jaxloc's sweep files: `NAME_PROFILE.toml` that
+    is neither another sweep's file (`sonar_rl.toml`, `sonar_rl_reduced.toml`) nor an
+    ablation file."""
+    longer = [e for e in EXPERIMENTS if e.startswith(f"{name}_")]
+    found = []
+    for path in sorted(SWEEPS.glob(f"{name}_*.toml")):
+        if any(path.stem == e or path.stem.startswith(f"{e}_") for e in longer):
+            continue
+        if "variants" not in tomllib.loads(path.read_text(encoding="utf-8")):
+            found.append(path.stem[len(name) + 1 :])
+    return found
+
+
 def run_digest(args) -> bytes:
     """What every process of a run must share: the sweep, its file and the options that
     change the work (32 bytes)."""
-    path = args.config or SWEEPS / f"{args.name}.toml"
+    path = sweep_file(args)
     try:
         text = path.read_bytes()
     except OSError:
@@ -123,7 +150,12 @@ def resolve(args):
         except ValueError as err:
             raise UsageError(str(err)) from None
     experiment = EXPERIMENTS[args.name]
-    path = args.config or SWEEPS / f"{args.name}.toml"
+    path = sweep_file(args)
+    if args.profile and not path.is_file():
+        raise UsageError(
+            f"sweep {args.name} has no profile {args.profile!r} "
+            f"(known: {', '.join(profiles(args.name)) or 'none'})"
+        )
     cfg = config_lib.load(path, experiment.Config, quick=args.quick)
     experiment.validate(cfg)
     out = args.out or results.default_folder(path, args.quick)

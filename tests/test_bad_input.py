@@ -208,6 +208,20 @@ def test_a_sweep_file_given_with_config_writes_to_its_own_folder(tmp_path, monke
     assert not (here / "results").exists()
 
 
+def test_a_profile_is_named_not_pathed(tmp_path, monkeypatch, capsys):
+    """`sonar --profile reduced` reads the shipped sonar_reduced.toml and writes
+    results/sonar_reduced, wherever it runs; an unknown profile names the known ones."""
+    monkeypatch.chdir(tmp_path)
+    args = sweep.parse_args(["sonar", "--profile", "reduced", "--force"])
+    assert sweep.sweep_file(args) == sweep.SWEEPS / "sonar_reduced.toml"
+    assert sweep.resolve(args)[2] == (tmp_path / "results" / "sonar_reduced").resolve()
+    assert sweep.profiles("sonar") == ["reduced"] and sweep.profiles("grid_world") == []
+    assert sweep.main(["sonar", "--profile", "nope"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "error: sweep sonar has no profile 'nope' (known: reduced)", err
+    assert not (tmp_path / "results").exists()
+
+
 def test_the_longest_horizon_the_logs_allow_is_accepted(tmp_path):
     # The overlapping path (79 cells) is the shortest one the sweep logs; shorter paths
     # are only pictured.
