@@ -306,7 +306,7 @@ def markdown(world: World, table: dict) -> str:
 
     head = " | ".join(FIELD_TITLES[f] for f in shown)
     lines = [
-        "# Learners on the prediction-error reward, on the same networks\n",
+        "# Learners and the network's own control, on the same networks\n",
         f"Networks of `{table['source']}`; runs: "
         + ", ".join(f"{m} `{f}`" for m, f in table["runs"].items())
         + ". Final greedy values, mean ± std over seeds.\n",

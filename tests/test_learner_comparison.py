@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from jaxloc import learner_comparison
-from jaxloc.experiments import learner_common, sonar_learner_common
+from jaxloc.experiments import grid_world_imitation, learner_common, sonar_learner_common
 from jaxloc.runtime import results
 
 CONFS = [
@@ -91,6 +91,28 @@ def test_the_table_pairs_networks_and_reads_the_last_evaluation(tmp_path, capsys
     # The results are not replaced without --force.
     assert learner_comparison.main(["--runs", str(tmp_path), "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
+
+
+def test_a_learner_without_environment_steps_counts_none(tmp_path):
+    """Imitation takes no environment step: it enters with 0 of them, and the figure draws
+    its final completion as a level."""
+    source = make_runs(tmp_path)
+    names = grid_world_imitation.METRICS
+
+    def fitted(c, s):
+        row = dict.fromkeys(names, 1.0)
+        row.update(distance=70.0, completion=0.7 + 0.1 * s)
+        return np.array([[*dict(row, completion=0.0).values()], [*row.values()]])
+
+    write_run(tmp_path / "grid_world_imitation", names, fitted, [250, 500], CONFS, source)
+    out = tmp_path / "comparison"
+    assert learner_comparison.main(["--runs", str(tmp_path), "--out", str(out)]) == 0
+    table = json.loads((out / "comparison.json").read_text())
+    assert table["runs"].keys() == {"Q-learning", "PPO", "imitation"}
+    m = {(r["hidden"], r["train_logs"]): r for r in table["configurations"]}[(80, 10)]["methods"]
+    np.testing.assert_allclose(m["imitation"]["completion"], [0.75, 0.05], atol=1e-7)
+    np.testing.assert_allclose(m["imitation"]["env_steps"], [0.0, 0.0])
+    assert (out / "figures" / "comparison.png").stat().st_size > 0
 
 
 def test_runs_on_different_networks_are_refused(tmp_path, capsys):
