@@ -143,8 +143,10 @@ def test_two_processes_resume_a_killed_one_process_run_and_then_a_killed_two_pro
         command(cfg, out), env=cpu_devices(2), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     kill_after_checkpoint([alone], out, alone)
+    alone_wrote = newest_checkpoint(out)
     first, second = start_two(cfg, out, "--resume")
-    kill_after_checkpoint([first, second], out, first, newest_checkpoint(out) + 1)
+    kill_after_checkpoint([first, second], out, first, alone_wrote + 1)
+    two_wrote = newest_checkpoint(out)
     done = [finish(p) for p in start_two(cfg, out, "--resume")]
     for code, _, stderr in done:
         assert code == 0, stderr
@@ -155,10 +157,13 @@ def test_two_processes_resume_a_killed_one_process_run_and_then_a_killed_two_pro
     assert all(len(p["devices"]) == 1 for p in provenance["processes"])
     assert len(provenance["devices"]) == 2
     alone_record, two_record = provenance["earlier"]
-    assert "processes" not in alone_record and alone_record["checkpointed_chunks"] >= 1
+    assert "processes" not in alone_record
     assert len(two_record["processes"]) == 2 and two_record["finished"] is None
-    assert two_record["checkpointed_chunks"] > alone_record["checkpointed_chunks"]
-    assert provenance["finished"]
+    # Each record counts the checkpoints its run wrote, at most one behind (where the kill
+    # fell between a checkpoint and the record).
+    assert alone_wrote - 1 <= alone_record["checkpointed_chunks"] <= alone_wrote
+    assert two_wrote - 1 <= two_record["checkpointed_chunks"] <= two_wrote
+    assert two_wrote > alone_wrote and provenance["finished"]
 
 
 def one_line_errors(done):
