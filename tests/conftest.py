@@ -3,10 +3,16 @@ import shutil
 import tempfile
 
 # Two CPU devices, so sharding over devices is exercised (must precede importing jax).
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
-    )
+# The tests' programs are tiny, so compiling them is most of the suite's time: LLVM's
+# lowest optimization level compiles about a third faster and gives the same bits (the
+# tests that compare programs bit for bit run under it). Subprocesses inherit both.
+_FLAGS = {
+    "xla_force_host_platform_device_count": "2",
+    "xla_backend_optimization_level": "0",
+}
+for _name, _value in _FLAGS.items():
+    if _name not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + f" --{_name}={_value}"
 
 # One persistent compilation cache for the whole test run (a temporary folder, unless
 # JAX_COMPILATION_CACHE_DIR names one to keep): many tests compile the same tiny sweep
