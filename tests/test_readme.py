@@ -44,6 +44,7 @@ def test_the_recognition_example(after_block):
     winner, length = np.asarray(ns["winner"]), int(ns["length"])
     assert winner.shape == (ns["x"].shape[0],)
     assert set(np.unique(winner[:length])) <= {0, 1} and (winner[length:] == -1).all()
+    assert int(ns["now"]) == winner[length - 1] and int(ns["state"].step) == length
 
 
 def test_the_sonar_example(after_block):

@@ -3,6 +3,7 @@ loops, and the `grid_world_recognition` sweep end to end."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -83,6 +84,24 @@ def test_recognize_by_either_score_over_calibration_means_matches_a_loop(score):
     np.testing.assert_allclose(np.asarray(margin), want_margin, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("window,score,calibrated", [(4, "online", False), (3, "newest", True)])
+def test_the_recognizer_stepped_along_a_drive_gives_recognize_s_answers(window, score, calibrated):
+    bank = random_bank(jax.random.key(2), 3)
+    x = jax.random.uniform(jax.random.key(3), (11, 4))
+    calibration = jnp.array([0.5, 2.0, 1.0]) if calibrated else None
+    recognizer = recognition.Recognizer(bank, calibration, window=window, score=score)
+    step = jax.jit(recognition.Recognizer.step)
+    state, online = recognizer.init(), []
+    for t in range(x.shape[0]):
+        state, winner, margin = step(recognizer, state, x[t])
+        online.append((int(winner), float(margin)))
+    want_winner, want_margin = recognition.recognize(bank, x, 11, window, score, calibration)
+    np.testing.assert_array_equal([w for w, _ in online], np.asarray(want_winner))
+    margins = [m for _, m in online]
+    np.testing.assert_allclose(margins, np.asarray(want_margin), rtol=1e-5, atol=1e-7)
+    assert int(state.step) == 11
+
+
 def test_recognize_refuses_a_window_below_1_a_lone_network_and_an_unknown_score():
     bank = random_bank(jax.random.key(0), 2)
     x = np.zeros((5, 4), np.float32)
@@ -93,6 +112,12 @@ def test_recognize_refuses_a_window_below_1_a_lone_network_and_an_unknown_score(
         recognition.recognize(lone, x, 5, 3)
     with pytest.raises(ValueError, match="score must be one of"):
         recognition.recognize(bank, x, 5, 3, score="offline")
+    with pytest.raises(ValueError, match="window must be at least 1 step, got 0"):
+        recognition.Recognizer(bank, window=0)
+    with pytest.raises(ValueError, match="at least two networks to choose from, got 1"):
+        recognition.Recognizer(lone)
+    with pytest.raises(ValueError, match="score must be one of"):
+        recognition.Recognizer(bank, score="offline")
 
 
 def test_window_means_known_answer():
@@ -186,6 +211,7 @@ contrast = "stretch"  # the shipped recognition sweep's worlds
 
 [recognition]
 drives = 3
+validation_drives = 2
 window = 5
 baseline_window = 4
 """
@@ -209,6 +235,64 @@ def test_a_bank_of_two_networks_tells_two_paths_apart(tmp_path):
         assert np.all(f["parting_step"] >= 1) and np.median(f["parting_step"]) == 1
     for path in json.loads((out / "summary.json").read_text())["configurations"]:
         assert path["final"]["online_own"]["max"] < path["final"]["online_others"]["min"]
+    conf = summary["configurations"][0]
+    # The chosen score is the best on the validation drives, and its test result is the bank's.
+    best = max(conf["candidates"], key=lambda row: row["validation_accuracy"])
+    assert conf["score"] == best["score"]
+    chosen = next(row for row in conf["candidates"] if row["score"] == conf["score"])
+    assert chosen["test"] == bank
+    # Integrated over a 1-step window, the baseline is the baseline afresh.
+    (one_step,) = [row for row in conf["by_window"] if row["window"] == 1]
+    assert one_step["baseline_end_accuracy"] == conf["baseline_afresh"]["end_accuracy"]
+
+
+def test_validation_drives_are_drawn_apart_from_the_test_drives():
+    from jaxloc.runtime import config
+
+    cfg = config.from_dict(
+        rec.Config,
+        {
+            "sweep": {"seeds": 1},
+            "grid": {"paths": ["cross", "long_down"], "train_logs": [1]},
+            "recognition": {"drives": 2, "validation_drives": 3},
+        },
+    )
+    data = rec.make_data(cfg)
+    assert data["val_x"].shape[:3] == (1, 2, 3) and data["drive_x"].shape[:3] == (1, 2, 2)
+    for p in range(2):
+        for a in data["val_x"][0, p]:
+            assert all(not np.array_equal(a, b) for b in data["drive_x"][0, p])
+    more = rec.make_data(dataclasses.replace(cfg, recognition=rec.RecognitionSection(drives=2)))
+    # The test drives do not depend on how many validation drives are drawn (past the
+    # longest log, the sets are cut to their longest).
+    np.testing.assert_array_equal(more["drive_len"], data["drive_len"])
+    t = min(more["drive_x"].shape[3], data["drive_x"].shape[3])
+    np.testing.assert_array_equal(more["drive_x"][:, :, :, :t], data["drive_x"][:, :, :, :t])
+
+
+def test_the_candidate_chosen_is_the_best_on_validation_ties_to_the_earlier():
+    from jaxloc.experiments import recognition_common as common
+
+    right = np.zeros((3, len(common.CANDIDATES), 2, 2), bool)  # [seeds, C, paths, drives]
+    right[:, 0, 0] = True  # online: half right
+    right[:, 2, :] = True  # online/calibrated: all right
+    right[0, 2, 1, 1] = False  # ... but one drive on seed 0
+    chosen, rows = common.choose_candidate(right)
+    assert common.CANDIDATES[chosen] == ("online", True)
+    assert rows[2]["seeds_above_online"] == 3 and rows[1]["seeds_below_online"] == 3
+    assert rows[2]["validation_accuracy"] == (1 + 1 + 0.75) / 3
+    right[:, 3] = right[:, 2]
+    assert common.choose_candidate(right)[0] == chosen  # a tie goes to the earlier
+
+
+def test_own_means_known_answer():
+    from jaxloc.experiments import recognition_common as common
+
+    errors = jnp.array(
+        [[[1.0, 1.0, 0.0], [5.0, 5.0, 0.0]], [[2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]]
+    )  # [drives, K, T]: drive 0 on path 0 (2 steps), drive 1 on path 1 (3 steps)
+    means = common.own_means(errors, jnp.array([2, 3]), jnp.array([0, 1]), 2)
+    np.testing.assert_allclose(np.asarray(means), [1.0, 3.0])
 
 
 def test_distance_to_a_route_known_answers():
@@ -238,6 +322,7 @@ lr = 0.01
 
 [drives]
 starts = 2
+validation_starts = 2
 
 [recognition]
 window = 50

@@ -6,13 +6,17 @@ names the path. Everything here is pure and jittable. A score matrix `[K, T]` (l
 better, one row per candidate path) is turned into a per-step winner and margin by
 `winner_and_margin`; `recognize` scores by the bank's online errors, and
 `nearest_window_scores` is the baseline that scores by the raw sensorimotor window's
-distance to the nearest window of each path's reference logs.
+distance to the nearest window of each path's reference logs. `Recognizer` gives
+`recognize`'s answers one reading at a time, for a robot that is driving.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from jaxloc.algorithms import metrics
 from jaxloc.models import elman
@@ -59,6 +63,15 @@ def winner_and_margin(scores, length):
     return winner, margin
 
 
+def check_bank(bank_params, window) -> None:
+    """Refuse a window below 1 step or a bank of fewer than two networks."""
+    if not isinstance(window, jax.core.Tracer) and int(window) < 1:
+        raise ValueError(f"window must be at least 1 step, got {window}")
+    n_networks = jax.tree.leaves(bank_params)[0].shape[0]
+    if n_networks < 2:
+        raise ValueError(f"a bank needs at least two networks to choose from, got {n_networks}")
+
+
 def recognize(bank_params, x, length, window, score: str = "online", calibration=None):
     """Recognise the path of the drive `x [T, n_in]` (`length` steps) with a bank of
     networks, one per path (params stacked on a leading axis `K`, at least two).
@@ -70,15 +83,74 @@ def recognize(bank_params, x, length, window, score: str = "online", calibration
     prediction to score (every error is 0, the winner is network 0, margin 0). Past
     `length`: winner -1, margin 0. Raises `ValueError` for a window below 1 or a bank of
     fewer than two networks."""
-    if not isinstance(window, jax.core.Tracer) and int(window) < 1:
-        raise ValueError(f"window must be at least 1 step, got {window}")
-    n_networks = jax.tree.leaves(bank_params)[0].shape[0]
-    if n_networks < 2:
-        raise ValueError(f"a bank needs at least two networks to choose from, got {n_networks}")
+    check_bank(bank_params, window)
     errors = online_errors(bank_params, x, length, score)
     if calibration is not None:
         errors = errors / jnp.asarray(calibration)[:, None]
     return winner_and_margin(window_means(errors, length, window), length)
+
+
+class RecognizerState(NamedTuple):
+    """What a `Recognizer` carries from one reading to the next."""
+
+    hidden: jax.Array  # [K, H] each network's context
+    preds: jax.Array  # [K, horizon, n_in] each network's predictions of the last step
+    recent: jax.Array  # [K, window] the last `window` step errors, a ring
+    step: jax.Array  # int32: readings seen so far
+
+
+@struct.dataclass
+class Recognizer:
+    """`recognize` one reading at a time: `state = r.init()`, then per reading `x_t`
+    `state, winner, margin = r.step(state, x_t)`. Along a drive the winners are
+    `recognize`'s and the margins equal its to float32 rounding (it sums the window by a
+    cumulative sum, this by a ring). Jittable: `jax.jit(Recognizer.step)(r, state, x_t)`.
+
+    `bank_params`: one network per path, stacked on a leading axis `K` (at least two);
+    `calibration [K]` as for `recognize`; `window` and `score` are static."""
+
+    bank_params: dict
+    calibration: jax.Array | None = None
+    window: int = struct.field(pytree_node=False, default=200)
+    score: str = struct.field(pytree_node=False, default="online")
+
+    def __post_init__(self):
+        check_bank(self.bank_params, self.window)
+        if self.score not in SCORES:
+            raise ValueError(f"score must be one of {SCORES}, got {self.score!r}")
+
+    def init(self) -> RecognizerState:
+        w_out = self.bank_params["w_out"]
+        n_networks, n_hidden = self.bank_params["b_hidden"].shape
+        n_in = self.bank_params["w_in"].shape[1]
+        horizon = w_out.shape[-1] // n_in
+        return RecognizerState(
+            hidden=jnp.zeros((n_networks, n_hidden), w_out.dtype),
+            preds=jnp.zeros((n_networks, horizon, n_in), w_out.dtype),
+            recent=jnp.zeros((n_networks, self.window), w_out.dtype),
+            step=jnp.zeros((), jnp.int32),
+        )
+
+    def step(self, state: RecognizerState, x_t):
+        """Take the reading `x_t [n_in]`; `(state, winner, margin)` at this step."""
+
+        def one(params, h_prev, prev_preds):
+            hidden, preds = elman.forward(params, x_t, h_prev)
+            if self.score == "newest":
+                error = jnp.sum((x_t - prev_preds[0]) ** 2) / preds.shape[0]
+            else:
+                error = metrics.online_step_error(prev_preds, preds, x_t)
+            return hidden, preds, error
+
+        hidden, preds, error = jax.vmap(one)(self.bank_params, state.hidden, state.preds)
+        error = jnp.where(state.step == 0, 0.0, error)  # no prediction of the first reading
+        if self.calibration is not None:
+            error = error / jnp.asarray(self.calibration)
+        recent = state.recent.at[:, state.step % self.window].set(error)
+        means = recent.sum(axis=1) / jnp.minimum(state.step + 1, self.window)
+        winner, margin = winner_and_margin(means[:, None], 1)
+        state = RecognizerState(hidden, preds, recent, state.step + 1)
+        return state, winner[0], margin[0]
 
 
 def windows(x, window):

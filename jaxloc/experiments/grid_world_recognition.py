@@ -40,7 +40,9 @@ class GridSection:
 
 @dataclasses.dataclass(frozen=True)
 class RecognitionSection:
-    drives: int = 10  # held-out drives per path
+    drives: int = 10  # held-out test drives per path
+    # [ours] held-out drives per path on which the bank's score is chosen (and calibrated)
+    validation_drives: int = 10
     # [ours] Steps of online error each network is scored on. The default covers the whole
     # drive so far: the network whose error "stays lowest" along the drive wins.
     window: int = 200
@@ -96,6 +98,10 @@ def validate(cfg: Config) -> None:
         f"({len(paths[shortest])} cells)",
     )
     require(r.drives > 0, f"recognition.drives must be > 0, got {r.drives}")
+    require(
+        r.validation_drives > 0,
+        f"recognition.validation_drives must be > 0, got {r.validation_drives}",
+    )
     require(r.window > 0, f"recognition.window must be > 0, got {r.window}")
     require(
         r.baseline_window > 0,
@@ -135,22 +141,31 @@ def parting_cells(cfg: Config) -> np.ndarray:
 
 def make_data(cfg: Config):
     """Per seed its world and, per path of `grid.paths`, a pool of training logs and the
-    held-out drives: `train_x [seeds, paths, logs, T, 7]`, `train_len`, `drive_x`,
-    `drive_len`, `drive_index` (the path index at every step). A path's logs are drawn from
-    its place in `grid_world.PATH_RUNS`, so they do not depend on which paths are chosen."""
+    held-out test and validation drives: `train_x [seeds, paths, logs, T, 7]`, `train_len`,
+    `drive_x`, `drive_len`, `drive_index` (the path index at every step), `val_x`,
+    `val_len`. A path's logs are drawn from its place in `grid_world.PATH_RUNS`, so they do
+    not depend on which paths are chosen."""
     gp = grid_experiment.world_params(cfg.world)
     paths = grid_world.make_paths(gp)
     number = {name: i for i, name in enumerate(grid_world.PATH_RUNS)}
-    counts = {"train": max(cfg.grid.train_logs), "drive": cfg.recognition.drives}
+    r = cfg.recognition
+    counts = {"train": max(cfg.grid.train_logs), "drive": r.drives, "val": r.validation_drives}
+    n_runs = len(grid_world.PATH_RUNS)
+    streams = {  # each set's key of a path, apart from every other's
+        "train": lambda n: 2 * n,
+        "drive": lambda n: 2 * n + 1,
+        "val": lambda n: 2 * n_runs + n,
+    }
 
     def one_seed(seed):
         key_world, key_logs = jax.random.split(common.data_key(cfg.sweep.root_seed, seed))
         world = grid_world.make_world(key_world, gp)
         data = {"world": world}
-        for s, (name, count) in enumerate(counts.items()):
+        for name, count in counts.items():
             per_path = []
             for p in cfg.grid.paths:
-                keys = jax.random.split(jax.random.fold_in(key_logs, 2 * number[p] + s), count)
+                stream = streams[name](number[p])
+                keys = jax.random.split(jax.random.fold_in(key_logs, stream), count)
                 per_path.append(
                     jax.vmap(
                         lambda k, cells=paths[p]: grid_world.teacher_log(
@@ -172,10 +187,10 @@ def make_data(cfg: Config):
                 data[f"{name}_len"][:, i],
                 len(paths[p]),
             )
-    del data["train_index"]  # only the drives' positions are needed (the parting steps)
+    del data["train_index"], data["val_index"]  # only the test drives' parting is reported
     # Cut every log set after the longest log: the zero rows past it change no result.
-    longest = int(max(np.max(data["train_len"]), np.max(data["drive_len"])))
-    for name in ("train_x", "drive_x", "drive_index"):
+    longest = int(max(np.max(data[f"{name}_len"]) for name in counts))
+    for name in ("train_x", "drive_x", "drive_index", "val_x"):
         data[name] = data[name][:, :, :, :longest]
     return data
 
@@ -302,7 +317,7 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     recognition_common.analyse(
         out,
         [({"hidden": h, "train_logs": k}, bank) for (h, k), bank in configured.items()],
-        {k: data[k] for k in ("drive_x", "drive_len", "train_x", "train_len")},
+        {k: data[k] for k in recognition_common.INPUTS},
         True,
         drive_len,
         parting,

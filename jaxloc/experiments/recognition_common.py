@@ -20,6 +20,7 @@ from jaxloc.models import elman
 from jaxloc.runtime import results
 
 EXTRA_FILES = ("recognition.npz", "recognition.json", "recognition.md")
+INPUTS = ("drive_x", "drive_len", "val_x", "val_len", "train_x", "train_len")  # of `analyse`
 LAG_TARGET = 10  # steps after the paths part: the target for telling overlapping apart
 # Windows whose end accuracy and lag are also reported, beside the configured window.
 WINDOW_SCAN = (1, 3, 10, 30, 100, 200)
@@ -38,53 +39,118 @@ def online_totals(params, x, length):
     return jax.vmap(one)(x, length)
 
 
+# The bank's candidate scores: `recognition.online_errors`' score, each as it is and divided
+# by the network's own mean error on the validation drives of its path. The one with the
+# highest validation accuracy is reported on the test drives.
+CANDIDATES = (("online", False), ("newest", False), ("online", True), ("newest", True))
+
+
+def candidate_name(score: str, calibrated: bool) -> str:
+    return f"{score}/calibrated" if calibrated else score
+
+
+def own_means(errors, length, truth, n_networks: int):
+    """Each network's mean step error over the drives of its own path: `[K]` from
+    `errors [drives, K, T]`, `length [drives]` and `truth [drives]` (the drives' paths)."""
+    own = truth[:, None] == jnp.arange(n_networks)[None, :]  # [drives, K]
+    total = jnp.where(own, errors.sum(axis=-1), 0.0).sum(axis=0)
+    return total / jnp.where(own, length[:, None], 0).sum(axis=0)
+
+
 def recognize_seed(
     bank, seed_data, train_logs: int, window: int, baseline_window: int, scan=WINDOW_SCAN
 ):
-    """Bank and baseline recognition of one seed's drives `[paths, drives]`: winners and
-    margins `[paths, drives, T]`, the bank's scores along each path's first drive, and per
-    window of `scan` the bank's winner at each drive's end and its lead step."""
-    drive_x, drive_len = seed_data["drive_x"], seed_data["drive_len"]
-    n_paths, n_drives = drive_len.shape
-    flat_x = drive_x.reshape(-1, *drive_x.shape[2:])
-    flat_len = drive_len.reshape(-1)
-    truth = jnp.repeat(jnp.arange(n_paths), n_drives)
+    """Bank and baseline recognition of one seed's test drives `[paths, drives]`.
 
-    errors = jax.lax.map(lambda a: recognition.online_errors(bank, *a), (flat_x, flat_len))
-    n = flat_len[:, None, None]  # [P*D, K, T] below
+    For each of `CANDIDATES` (axis `C`): the validation drives' end winners are right or
+    not (`val_end_right [C, paths, val drives]`), and the test drives' winners and margins
+    `[C, paths, drives, T]`, the scores along each path's first drive, and per window of
+    `scan` each drive's end winner and lead step. The baseline's nearest-window distance
+    is integrated over the configured `window` (`baseline_*`) and over each of `scan`;
+    `afresh_*` is the baseline that decides from the window's distance alone."""
+    n_paths, n_drives = seed_data["drive_len"].shape
+    test_x, test_len, truth = flat_drives(seed_data["drive_x"], seed_data["drive_len"])
+    val_x, val_len, val_truth = flat_drives(seed_data["val_x"], seed_data["val_len"])
+    ones = jnp.ones(n_paths)
 
-    def recognised(w):
-        scores = recognition.window_means(errors, n, w)
-        return scores, jax.vmap(recognition.winner_and_margin)(scores, flat_len)
+    def scanned(scores, length):
+        """Per window of `scan`: the end winners and lead steps of `scores [drives, K, T]`."""
+        ends, leads = [], []
+        for w in scan:
+            winner, _ = jax.vmap(recognition.winner_and_margin)(
+                recognition.window_means(scores, length[:, None, None], w), length
+            )
+            ends.append(winner[jnp.arange(winner.shape[0]), length - 1])
+            leads.append(jax.vmap(recognition.lead_step)(winner, length, truth))
+        return jnp.stack(ends), jnp.stack(leads)
 
-    scores, (winner, margin) = recognised(window)
-    scan_end, scan_lead = [], []
-    for w in scan:
-        _, (winner_w, _) = recognised(w)
-        scan_end.append(winner_w[jnp.arange(winner_w.shape[0]), flat_len - 1])
-        scan_lead.append(jax.vmap(recognition.lead_step)(winner_w, flat_len, truth))
+    def windowed(scores, length):
+        means = recognition.window_means(scores, length[:, None, None], window)
+        return means, jax.vmap(recognition.winner_and_margin)(means, length)
+
+    per_candidate = {}
+    for score in dict.fromkeys(s for s, _ in CANDIDATES):
+
+        def errors(x, length, score=score):
+            return jax.lax.map(lambda a: recognition.online_errors(bank, *a, score), (x, length))
+
+        test_errors, val_errors = errors(test_x, test_len), errors(val_x, val_len)
+        calibration = own_means(val_errors, val_len, val_truth, n_paths)
+        for calibrated in (False, True):
+            c = (calibration if calibrated else ones)[None, :, None]
+            _, (val_winner, _) = windowed(val_errors / c, val_len)
+            val_end = val_winner[jnp.arange(val_winner.shape[0]), val_len - 1]
+            means, (winner, margin) = windowed(test_errors / c, test_len)
+            scan_end, scan_lead = scanned(test_errors / c, test_len)
+            for name, value in (
+                ("val_end_right", val_end == val_truth),
+                ("winner", winner),
+                ("margin", margin),
+                ("trace", means.reshape(n_paths, n_drives, *means.shape[1:])[:, 0]),
+                ("scan_end_winner", scan_end),
+                ("scan_lead_step", scan_lead),
+            ):
+                per_candidate.setdefault(name, {})[(score, calibrated)] = value
+
     ref_x = seed_data["train_x"][:, :train_logs]
     ref_len = seed_data["train_len"][:, :train_logs]
     ref_label = jnp.repeat(jnp.arange(n_paths), train_logs)
     ref_x, ref_len = ref_x.reshape(-1, *ref_x.shape[2:]), ref_len.reshape(-1)
-
-    def baseline(x, n):
-        s = recognition.nearest_window_scores(
+    distances = jax.lax.map(
+        lambda x: recognition.nearest_window_scores(
             ref_x, ref_len, ref_label, n_paths, x, baseline_window
-        )
-        return recognition.winner_and_margin(s, n)
+        ),
+        test_x,
+    )  # [drives, K, T]
+    _, (base_winner, base_margin) = windowed(distances, test_len)
+    afresh_winner, afresh_margin = jax.vmap(recognition.winner_and_margin)(distances, test_len)
+    base_end, base_lead = scanned(distances, test_len)
 
-    base_winner, base_margin = jax.lax.map(lambda a: baseline(*a), (flat_x, flat_len))
-    shape = drive_len.shape
+    def paths_and_drives(v, leading: int = 0):
+        return v.reshape(*v.shape[:leading], n_paths, -1, *v.shape[leading + 1 :])
+
+    found = {name: jnp.stack([by[c] for c in CANDIDATES]) for name, by in per_candidate.items()}
     return {
-        "winner": winner.reshape(*shape, -1),
-        "margin": margin.reshape(*shape, -1),
-        "baseline_winner": base_winner.reshape(*shape, -1),
-        "baseline_margin": base_margin.reshape(*shape, -1),
-        "trace": scores.reshape(*shape, *scores.shape[1:])[:, 0],  # [paths, K, T]
-        "scan_end_winner": jnp.stack(scan_end).reshape(len(scan), *shape),
-        "scan_lead_step": jnp.stack(scan_lead).reshape(len(scan), *shape),
+        "val_end_right": paths_and_drives(found["val_end_right"], 1),
+        "winner": paths_and_drives(found["winner"], 1),
+        "margin": paths_and_drives(found["margin"], 1),
+        "trace": found["trace"],  # [C, paths, K, T]
+        "scan_end_winner": paths_and_drives(found["scan_end_winner"], 2),
+        "scan_lead_step": paths_and_drives(found["scan_lead_step"], 2),
+        "baseline_winner": paths_and_drives(base_winner),
+        "baseline_margin": paths_and_drives(base_margin),
+        "afresh_winner": paths_and_drives(afresh_winner),
+        "afresh_margin": paths_and_drives(afresh_margin),
+        "baseline_scan_end_winner": paths_and_drives(base_end, 1),
+        "baseline_scan_lead_step": paths_and_drives(base_lead, 1),
     }
+
+
+def flat_drives(x, length):
+    """Drives `[paths, drives, T, d]` as one list: `(x [P*D, T, d], length, truth)`."""
+    n_paths, n_drives = length.shape
+    truth = jnp.repeat(jnp.arange(n_paths), n_drives)
+    return x.reshape(-1, *x.shape[2:]), length.reshape(-1), truth
 
 
 def lead_steps(winner, drive_len) -> np.ndarray:
@@ -156,23 +222,43 @@ def method_summary(winner, drive_len, parting, paths: tuple[str, ...]) -> dict:
     }
 
 
-def window_scan(found: dict, drive_len, parting, paths: tuple[str, ...], scan) -> list[dict]:
-    """The bank's end accuracy and median lag per path for each window of `scan`."""
+def window_scan(ends, leads, drive_len, parting, paths: tuple[str, ...], scan) -> list[dict]:
+    """End accuracy and median lag per path for each window of `scan`, from the end winners
+    and lead steps `[seeds, windows, paths, drives]`."""
     truth = np.arange(len(paths))[:, None]
     out = []
-    by_window = (np.moveaxis(found[k], 1, 0) for k in ("scan_end_winner", "scan_lead_step"))
-    for w, ends, lead in zip(scan, *by_window):  # [seeds, paths, drives] each
+    for w, end, lead in zip(scan, np.moveaxis(ends, 1, 0), np.moveaxis(leads, 1, 0)):
         lag = np.where(lead < drive_len, lead - parting, np.inf)
         out.append(
             {
                 "window": w,
-                "end_accuracy": float((ends == truth).mean()),
+                "end_accuracy": float((end == truth).mean()),
                 "median_lag": {
                     p: finite_or_none(np.median(lag[:, i])) for i, p in enumerate(paths)
                 },
             }
         )
     return out
+
+
+def choose_candidate(val_end_right) -> tuple[int, list[dict]]:
+    """The candidate score with the highest accuracy on the validation drives
+    (`[seeds, C, paths, drives]`; ties go to the earlier of `CANDIDATES`), and per
+    candidate its validation accuracy and on how many seeds it beats the plain online error
+    there (paired evidence)."""
+    per_seed = val_end_right.mean(axis=(2, 3))  # [seeds, C]
+    mean = per_seed.mean(axis=0)
+    chosen = int(np.argmax(mean))
+    rows = [
+        {
+            "score": candidate_name(*c),
+            "validation_accuracy": float(mean[i]),
+            "seeds_above_online": int((per_seed[:, i] > per_seed[:, 0]).sum()),
+            "seeds_below_online": int((per_seed[:, i] < per_seed[:, 0]).sum()),
+        }
+        for i, c in enumerate(CANDIDATES)
+    ]
+    return chosen, rows
 
 
 def analyse(
@@ -189,15 +275,17 @@ def analyse(
     extra: dict[str, np.ndarray],
     scan: tuple[int, ...] = WINDOW_SCAN,
 ) -> None:
-    """Recognise every drive with every bank and with the baseline, then write the files.
+    """Recognise every test drive with every bank and with the baseline, then write the
+    files. The bank's score is chosen per configuration on the validation drives.
 
     `banks`: per configuration its labels (`{"hidden": ...}`) and its banks of all seeds
-    (params `[seeds, paths, ...]`). `inputs`: `drive_x`, `drive_len`, `train_x`,
-    `train_len`, with a leading seeds axis when `seeded_inputs`, else shared by every seed.
-    `drive_len` and `parting` (the first step past the prefix a drive's path shares with
-    another) are `[seeds, paths, drives]`. `reference_logs`: per configuration, the
-    training logs per path the baseline matches against (the first ones). `extra`: more
-    arrays for `recognition.npz`."""
+    (params `[seeds, paths, ...]`). `inputs`: `drive_x`, `drive_len` (the test drives),
+    `val_x`, `val_len` (the validation drives), `train_x`, `train_len`, with a leading seeds
+    axis when `seeded_inputs`, else shared by every seed. `drive_len` and `parting` (the
+    first step past the prefix a drive's path shares with another) are the test drives'
+    `[seeds, paths, drives]`. `reference_logs`: per configuration, the training logs per
+    path the baseline matches against (the first ones). `extra`: more arrays for
+    `recognition.npz`."""
     arrays = {
         **extra,
         "paths": np.array(paths),
@@ -206,6 +294,7 @@ def analyse(
         "window": np.array(window),
         "baseline_window": np.array(baseline_window),
         "window_scan": np.array(scan),
+        "candidates": np.array([candidate_name(*c) for c in CANDIDATES]),
         "running_by_step": (np.arange(inputs["drive_x"].shape[-2]) < drive_len[..., None]).sum(
             (0, 1, 2)
         ),
@@ -226,52 +315,94 @@ def analyse(
             )
         )
         found = {name: np.asarray(v) for name, v in run(bank, inputs).items()}
-        found["lead_step"] = lead_steps(found["winner"], drive_len)
-        found["baseline_lead_step"] = lead_steps(found["baseline_winner"], drive_len)
-        found["accuracy_by_step"] = accuracy_by_step(found["winner"], drive_len)
-        found["baseline_accuracy_by_step"] = accuracy_by_step(found["baseline_winner"], drive_len)
+        chosen, candidates = choose_candidate(found.pop("val_end_right"))
+        for name in ("winner", "margin", "trace", "scan_end_winner", "scan_lead_step"):
+            every = found.pop(name)  # [seeds, C, ...]
+            found[name] = every[:, chosen]
+            if name == "winner":
+                for row, winner in zip(candidates, np.moveaxis(every, 1, 0)):
+                    row["test"] = method_summary(winner, drive_len, parting, paths)
+        for method in ("", "baseline_", "afresh_"):
+            found[f"{method}lead_step"] = lead_steps(found[f"{method}winner"], drive_len)
+            found[f"{method}accuracy_by_step"] = accuracy_by_step(
+                found[f"{method}winner"], drive_len
+            )
+        found["chosen_candidate"] = np.array(chosen)
         for name, v in found.items():
             per_conf.setdefault(name, []).append(v)
+        bank_scan = window_scan(
+            found["scan_end_winner"], found["scan_lead_step"], drive_len, parting, paths, scan
+        )
+        base_scan = window_scan(
+            found["baseline_scan_end_winner"],
+            found["baseline_scan_lead_step"],
+            drive_len,
+            parting,
+            paths,
+            scan,
+        )
+        for row, base in zip(bank_scan, base_scan):
+            row["baseline_end_accuracy"] = base["end_accuracy"]
         summary["configurations"].append(
             {
                 **labels,
-                "by_window": window_scan(found, drive_len, parting, paths, scan),
+                "score": candidates[chosen]["score"],
+                "candidates": candidates,
+                "by_window": bank_scan,
                 "bank": method_summary(found["winner"], drive_len, parting, paths),
                 "baseline": method_summary(found["baseline_winner"], drive_len, parting, paths),
+                "baseline_afresh": method_summary(
+                    found["afresh_winner"], drive_len, parting, paths
+                ),
             }
         )
     arrays.update({name: np.stack(v) for name, v in per_conf.items()})
     arrays["trace"] = arrays["trace"][:, 0]  # seed 0: [configs, paths, K, T]
     for label in banks[0][0]:
         arrays[f"config_{label}"] = np.array([labels[label] for labels, _ in banks])
-    for name in ("winner", "baseline_winner"):
-        arrays[name] = arrays[name].astype(np.int8)
-    for name in ("accuracy_by_step", "baseline_accuracy_by_step"):
-        arrays[name] = arrays[name].astype(np.float32)
+    for method in ("", "baseline_", "afresh_"):
+        arrays[f"{method}winner"] = arrays[f"{method}winner"].astype(np.int8)
+        arrays[f"{method}accuracy_by_step"] = arrays[f"{method}accuracy_by_step"].astype(np.float32)
     results.atomic_write_npz(out / "recognition.npz", **arrays)
     results.atomic_write_json(out / "recognition.json", summary)
     results.atomic_write_bytes(out / "recognition.md", markdown(summary).encode())
 
 
 def markdown(summary: dict) -> str:
-    """`recognition.json` as tables: end accuracy, confusion, and the lead lag."""
+    """`recognition.json` as tables: the scores tried, end accuracy, the lead lag, windows
+    and confusion."""
     paths = summary["paths"]
+    w = summary["window"]
     lines = [
         "# Recognition of the path by a bank of networks",
         "",
-        f"Online error over the last {summary['window']} steps; baseline: nearest "
-        f"{summary['baseline_window']}-step window of the training logs. Lag: the step from "
+        f"The bank's score over the last {w} steps, chosen on the validation drives; "
+        f"baseline: the distance of the last {summary['baseline_window']} steps to the "
+        f"nearest such window of the training logs, integrated over the same {w} steps "
+        "(afresh: not integrated). Accuracies are on the test drives. Lag: the step from "
         "which the right path wins to the end, minus the first step past the prefix the "
         f"drive's path shares with another; within target: at most {summary['lag_target']} steps.",
     ]
     for c in summary["configurations"]:
         lines += ["", f"## {heading(c)}", ""]
-        lines += ["| | bank | baseline |", "|---|---|---|"]
-        for name, key in (("end accuracy", "end_accuracy"),):
-            lines.append(f"| {name} | {c['bank'][key]:.3f} | {c['baseline'][key]:.3f} |")
+        lines += [
+            "| bank's score | validation accuracy | seeds above / below online | test accuracy |",
+            "|---|---|---|---|",
+        ]
+        for row in c["candidates"]:
+            mark = " (chosen)" if row["score"] == c["score"] else ""
+            lines.append(
+                f"| {row['score']}{mark} | {row['validation_accuracy']:.3f} | "
+                f"{row['seeds_above_online']} / {row['seeds_below_online']} | "
+                f"{row['test']['end_accuracy']:.3f} |"
+            )
+        lines += ["", "| | bank | baseline | baseline afresh |", "|---|---|---|---|"]
+        methods = [c[m] for m in ("bank", "baseline", "baseline_afresh")]
+        accuracy = " | ".join(f"{m['end_accuracy']:.3f}" for m in methods)
+        lines.append(f"| end accuracy | {accuracy} |")
+        lowest = (min(m["end_accuracy_per_seed"]) for m in methods)
+        lines.append("| lowest seed | " + " | ".join(f"{v:.3f}" for v in lowest) + " |")
         seeds_bank = c["bank"]["end_accuracy_per_seed"]
-        seeds_base = c["baseline"]["end_accuracy_per_seed"]
-        lines.append(f"| lowest seed | {min(seeds_bank):.3f} | {min(seeds_base):.3f} |")
         lines += [
             "",
             "| path | end accuracy (bank / baseline) | median lag (bank / baseline) "
@@ -301,14 +432,18 @@ def markdown(summary: dict) -> str:
             lines.append(f"| {p} | " + " | ".join(f"{b[k]:.3f} / {n[k]:.3f}" for k in steps) + " |")
         lines += [
             "",
-            "The bank with other windows: end accuracy, and median lag per path:",
+            "Other windows: end accuracy of the bank and of the baseline integrated over "
+            "the same window, and the bank's median lag per path:",
             "",
-            "| window | end accuracy | " + " | ".join(paths) + " |",
-            "|---" * (len(paths) + 2) + "|",
+            "| window | bank | baseline | " + " | ".join(paths) + " |",
+            "|---" * (len(paths) + 3) + "|",
         ]
         for row in c["by_window"]:
             lags = " | ".join(lag_text(row["median_lag"][p]) for p in paths)
-            lines.append(f"| {row['window']} | {row['end_accuracy']:.3f} | {lags} |")
+            lines.append(
+                f"| {row['window']} | {row['end_accuracy']:.3f} | "
+                f"{row['baseline_end_accuracy']:.3f} | {lags} |"
+            )
         lines += ["", "Confusion of the bank at the end of the drives (rows: true path):", ""]
         lines += ["| | " + " | ".join(paths) + " |", "|---" * (len(paths) + 1) + "|"]
         for p, row in zip(paths, c["bank"]["confusion"]):

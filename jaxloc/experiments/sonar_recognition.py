@@ -43,7 +43,8 @@ class DriveSection:
     """The held-out drives: the teacher from perturbed starts around each route's start,
     drawn as `sonar`'s `[control]` draws them."""
 
-    starts: int = 30
+    starts: int = 30  # test drives per route
+    validation_starts: int = 30  # [ours] drives per route the bank's score is chosen on
     heading_deg: float = 4.0
     forward: float = 2.0
     back: float = 0.5
@@ -105,6 +106,9 @@ def validate(cfg: Config) -> None:
     require(len(set(g.routes)) == len(g.routes), f"grid.routes has duplicates: {list(g.routes)}")
     require(len(g.routes) >= 2, f"grid.routes needs 2 routes or more, got {list(g.routes)}")
     require(d.starts > 0, f"drives.starts must be > 0, got {d.starts}")
+    require(
+        d.validation_starts > 0, f"drives.validation_starts must be > 0, got {d.validation_starts}"
+    )
     for name in ("heading_deg", "forward", "back", "sideways"):
         require(getattr(d, name) >= 0, f"drives.{name} must be >= 0, got {getattr(d, name)}")
     require(r.window > 0, f"recognition.window must be > 0, got {r.window}")
@@ -121,17 +125,17 @@ def configurations(cfg: Config) -> list[dict]:
     ]
 
 
-def drive_from_starts(cfg: Config, ae, route_name: str, number: int):
-    """The teacher's drives of one route from `drives.starts` perturbed starts: `(x [n, T,
-    n_in], length [n], poses [n, T, 3], starts [n, 3])`. The training route is driven
-    forward only, as for the training drive."""
+def drive_from_starts(cfg: Config, ae, route_name: str, stream: int, count: int):
+    """The teacher's drives of one route from `count` perturbed starts drawn from the
+    data key's `stream`: `(x [n, T, n_in], length [n], poses [n, T, 3], starts [n, 3])`.
+    The training route is driven forward only, as for the training drive."""
     sp = sonar_experiment.sonar_params(cfg.robot)
     walls = jnp.asarray(sonar_experiment.walls(cfg))
     route = jnp.asarray(hospital.routes()[route_name])
-    key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), 500 + number)
+    key = jax.random.fold_in(common.data_key(cfg.sweep.root_seed, 0), stream)
     key_starts, key_drives = jax.random.split(key)
     starts = sonar_experiment.perturbed_starts(
-        cfg.drives, key_starts, cfg.drives.starts, nominal=hospital.start_pose(route)
+        cfg.drives, key_starts, count, nominal=hospital.start_pose(route)
     )
     forward_only = route_name == "training"
 
@@ -143,7 +147,7 @@ def drive_from_starts(cfg: Config, ae, route_name: str, number: int):
         valid = (jnp.arange(readings.shape[0]) < length)[:, None]
         return jnp.where(valid, jnp.concatenate([code, motor], axis=1), 0.0), length, poses
 
-    keys = jax.random.split(key_drives, cfg.drives.starts)
+    keys = jax.random.split(key_drives, count)
     x, length, poses = jax.jit(jax.vmap(one))(keys, starts)
     unfinished = int((np.asarray(length) >= cfg.robot.max_log_len).sum())
     require(
@@ -162,19 +166,27 @@ def make_data(cfg: Config):
     data = {"autoencoder": base["autoencoder"]}
     data["train_x"] = jnp.stack([base[f"{r}_x"] for r in cfg.grid.routes])[:, None]
     data["train_len"] = jnp.stack([base[f"{r}_len"] for r in cfg.grid.routes])[:, None]
-    drives = [
-        drive_from_starts(cfg, base["autoencoder"], r, sonar_experiment.ROUTES.index(r))
-        for r in cfg.grid.routes
-    ]
-    for name, parts in zip(("drive_x", "drive_len", "drive_poses", "starts"), zip(*drives)):
-        data[name] = jnp.stack(parts)
+    for stream, count, names in (
+        (500, cfg.drives.starts, ("drive_x", "drive_len", "drive_poses", "starts")),
+        (600, cfg.drives.validation_starts, ("val_x", "val_len", "val_poses", "val_starts")),
+    ):
+        drives = [
+            drive_from_starts(
+                cfg, base["autoencoder"], r, stream + sonar_experiment.ROUTES.index(r), count
+            )
+            for r in cfg.grid.routes
+        ]
+        for name, parts in zip(names, zip(*drives)):
+            data[name] = jnp.stack(parts)
+    del data["val_poses"], data["val_starts"]
+    shortest = int(min(jnp.min(data["drive_len"]), jnp.min(data["val_len"])))
     require(
-        cfg.grid.horizon < int(jnp.min(data["drive_len"])),
+        cfg.grid.horizon < shortest,
         f"grid.horizon ({cfg.grid.horizon}) is not shorter than the shortest held-out drive "
-        f"({int(jnp.min(data['drive_len']))} steps)",
+        f"({shortest} steps)",
     )
-    longest = int(max(jnp.max(data["train_len"]), jnp.max(data["drive_len"])))
-    for name in ("train_x", "drive_x", "drive_poses"):
+    longest = int(max(jnp.max(data[name]) for name in ("train_len", "drive_len", "val_len")))
+    for name in ("train_x", "drive_x", "drive_poses", "val_x"):
         data[name] = data[name][:, :, :longest]
     return data
 
@@ -296,7 +308,7 @@ def finish(cfg: Config, plan: Plan, states, out: Path) -> None:
     recognition_common.analyse(
         out,
         banks,
-        {k: data[k] for k in ("drive_x", "drive_len", "train_x", "train_len")},
+        {k: data[k] for k in recognition_common.INPUTS},
         False,
         np.broadcast_to(length, (seeds, *length.shape)),
         np.broadcast_to(parting, (seeds, *parting.shape)),
