@@ -30,7 +30,7 @@ def test_committed_run_matches_its_sweep_file(run):
     command = shlex.split(json.loads((run / "provenance.json").read_text())["command"])
     assert command[:3] == ["python", "-m", "jaxloc.sweep"], command
     args = sweep.parse_args(command[3:])  # the CLI's own reading of the recorded command
-    sweep_file = REPO / args.config if args.config else sweep.SWEEPS / f"{args.name}.toml"
+    sweep_file = REPO / args.config if args.config else sweep.sweep_file(args)
     cfg = config.load(sweep_file, EXPERIMENTS[args.name].Config, quick=args.quick)
     assert config.matches(json.loads((run / "config.json").read_text()), cfg)
 
