@@ -29,6 +29,13 @@ passes = 20
 """
 
 
+# One shape group (its rows still differ in training logs and seeds): for the tests whose
+# subject is the run itself (stopping, resuming, processes), a quarter of the compiling.
+ONE_SHAPE = TINY_GRID_WORLD.replace("horizons = [1, 3]", "horizons = [3]").replace(
+    "hidden = [3, 5]", "hidden = [5]"
+)
+
+
 def run_tiny(name: str, text: str, folder):
     """Run sweep `name` from the sweep file `text` into `folder/run` (no figures)."""
     from jaxloc import sweep

@@ -12,13 +12,13 @@ import time
 
 import numpy as np
 import pytest
-from sweep_helpers import TINY_GRID_WORLD
+from sweep_helpers import ONE_SHAPE
 
 from jaxloc import sweep
 from jaxloc.runtime import program
 
 # Six chunks of 400 passes (about a second each): the kill lands well before the end.
-SIX_CHUNKS = TINY_GRID_WORLD.replace("passes = 40", "passes = 2400").replace(
+SIX_CHUNKS = ONE_SHAPE.replace("passes = 40", "passes = 2400").replace(
     "chunk_passes = 20", "chunk_passes = 400"
 )
 
@@ -97,7 +97,7 @@ def interrupt_at_chunk(monkeypatch, number: int) -> None:
 @pytest.mark.parametrize("force", [False, True])
 def test_ctrl_c_prints_the_command_that_continues(tmp_path, monkeypatch, capsys, force):
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(TINY_GRID_WORLD)  # two chunks
+    cfg.write_text(ONE_SHAPE)  # two chunks
     reference = tmp_path / "reference"
     assert sweep.main(sweep_command(cfg, reference)[3:]) == 0
     out = tmp_path / "out"
@@ -129,7 +129,7 @@ def test_ctrl_c_during_a_save_waits_for_it(tmp_path, monkeypatch, capsys):
     from jaxloc.runtime import checkpoints as checkpoints_module
 
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(TINY_GRID_WORLD)  # two chunks
+    cfg.write_text(ONE_SHAPE)  # two chunks
     out = tmp_path / "out"
     real = checkpoints_module.Checkpoints.save
 
@@ -175,7 +175,7 @@ def test_a_second_ctrl_c_stops_at_once_and_an_ignored_one_stays_ignored(capsys):
 
 def test_ctrl_c_before_the_first_checkpoint_says_to_start_over(tmp_path, monkeypatch, capsys):
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(TINY_GRID_WORLD)
+    cfg.write_text(ONE_SHAPE)
     command = sweep_command(cfg, tmp_path / "out")[3:]
     with monkeypatch.context() as patch:
         interrupt_at_chunk(patch, 1)

@@ -15,12 +15,12 @@ import time
 import jax
 import numpy as np
 import pytest
-from sweep_helpers import TINY_GRID_WORLD
+from sweep_helpers import ONE_SHAPE
 
 from jaxloc import sweep
 
 # Twenty short chunks: a kill after the first checkpoint lands well before the end.
-TWENTY_CHUNKS = TINY_GRID_WORLD.replace("passes = 40", "passes = 400")
+TWENTY_CHUNKS = ONE_SHAPE.replace("passes = 40", "passes = 400")
 
 
 def free_port() -> int:
