@@ -264,6 +264,17 @@ def test_evaluation_needs_a_finished_run(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def run_in_process(script: str, argv: list[str], capsys) -> tuple[int, str, str]:
+    """`benchmarks/SCRIPT.py ARGV` in this process (a refusal needs no fresh JAX):
+    `(exit code, stdout, stderr)`."""
+    try:
+        code = load_benchmark(script).main(argv)
+    except SystemExit as stop:  # argparse's refusal
+        code = stop.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 @pytest.mark.parametrize(
     "script, option",
     [
@@ -273,23 +284,10 @@ def test_evaluation_needs_a_finished_run(tmp_path):
         ("envs", "--numpy-batch"),
     ],
 )
-def test_a_count_below_one_is_refused_before_any_work(script, option, tmp_path):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(BENCHMARKS / f"{script}.py"),
-            option,
-            "0",
-            "--out",
-            str(tmp_path / "out"),
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT_S,
-    )
-    assert proc.returncode == 2, proc.stderr
-    assert f"argument {option}: must be at least 1, got 0" in proc.stderr
+def test_a_count_below_one_is_refused_before_any_work(script, option, tmp_path, capsys):
+    code, _, err = run_in_process(script, [option, "0", "--out", str(tmp_path / "out")], capsys)
+    assert code == 2, err
+    assert f"argument {option}: must be at least 1, got 0" in err
     assert not (tmp_path / "out").exists()
 
 
@@ -299,27 +297,15 @@ def test_a_count_below_one_is_refused_before_any_work(script, option, tmp_path):
     [("train_step", "--strategies", "chunk4+1"), ("sweep", "--padded-strategies", "chunk3+1")],
 )
 def test_a_padded_chunk_that_does_not_divide_is_refused_before_compiling(
-    script, option, strategy, tmp_path
+    script, option, strategy, tmp_path, capsys
 ):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(BENCHMARKS / f"{script}.py"),
-            "--smoke",
-            option,
-            strategy,
-            "--out",
-            str(tmp_path / "out"),
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT_S,
-    )
+    (tmp_path / "out").mkdir()
+    argv = ["--smoke", option, strategy, "--out", str(tmp_path / "out")]
+    code, out, err = run_in_process(script, argv, capsys)
     k = strategy[len("chunk") : -len("+1")]
-    assert proc.returncode == 2, proc.stderr
-    assert f"error: {option}: {strategy}: chunks of {k} do not divide" in proc.stderr
-    assert "compiled" not in proc.stdout  # sweep.py reports each variant it compiles
+    assert code == 2, err
+    assert f"error: {option}: {strategy}: chunks of {k} do not divide" in err
+    assert "compiled" not in out  # sweep.py reports each variant it compiles
     assert not any((tmp_path / "out").iterdir())
 
 
