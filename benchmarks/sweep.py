@@ -102,7 +102,7 @@ class PaddedGridWorld:
         key = exp_common.experiment_key(base.root_seed, row["config_id"], row["seed"])
 
         def branch(hidden: int, horizon: int):
-            return lambda k: elman._zero_padded(
+            return lambda k: elman.zero_padded(
                 elman.init_params(k, env.N_IN, hidden, horizon), base.hidden, base.horizon
             )
 
@@ -118,7 +118,7 @@ class PaddedGridWorld:
         seed_data = grid_world.seed_data_of(row, data)
         n_logs, hidden, horizon = row["train_logs"], row["hidden"], row["horizon"]
 
-        params, velocity, losses = elman._masked_train_passes(
+        params, velocity, losses = elman.masked_train_passes(
             state["params"],
             state["velocity"],
             seed_data["train_x"],

@@ -1,10 +1,10 @@
 """jaxloc: implicit robot localization through prediction, in JAX.
 
 The layers, each importing only those before it: `envs` (the worlds), `models` (the
-networks), `algorithms`, `learners` and `tasks` (what runs networks on worlds),
-`runtime` (what runs a sweep), `experiments` (one module per sweep), `plots` (figures
-from saved results), and the commands at the top: `sweep`, `ablation`, `localization`,
-`learner_comparison`, `corner_payoff`, `route_errors`.
+networks), `algorithms`, `tasks` and `learners` (what runs networks on worlds, in that
+order), `runtime` (what runs a sweep), `experiments` (one module per sweep), `plots`
+(figures from saved results), and the commands at the top: `sweep`, `ablation`,
+`localization`, `learner_comparison`, `corner_payoff`, `route_errors`.
 """
 
 import importlib

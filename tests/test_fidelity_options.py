@@ -125,10 +125,10 @@ def test_derivative_offset_leaves_switched_off_units_off():
     params = elman.init_params(jax.random.key(3), 4, 6, 2)
     x = jax.random.uniform(jax.random.key(4), (12, 4))
     velocity = elman.zeros_like(params)
-    trained, _, _ = elman._masked_train_pass(
+    trained, _, _ = elman.masked_train_pass(
         params, velocity, x, 12, lr=0.5, active_hidden=4, derivative_offset=0.1
     )
-    plain, _, _ = elman._masked_train_pass(params, velocity, x, 12, lr=0.5, active_hidden=4)
+    plain, _, _ = elman.masked_train_pass(params, velocity, x, 12, lr=0.5, active_hidden=4)
     # The two units switched off keep their input weights: no delta reaches them.
     np.testing.assert_array_equal(trained["w_in"][:, 4:], params["w_in"][:, 4:])
     assert not np.allclose(trained["w_out"], plain["w_out"])  # the offset changes the rest

@@ -1,14 +1,16 @@
 """The import graph of `jaxloc`, read from its source with `ast` (nothing is imported).
 
-Every `import` and `from ... import` counts, at module level or inside a function. A
-package's `__init__.py` is the package itself. `from jaxloc.pkg import name` is an edge to
-the submodule `jaxloc.pkg.name` where there is one, else to `jaxloc.pkg`; the parent
-packages Python also runs on the way are not edges of the cycle rule.
+Every `import` and `from ... import` counts, at module level or inside a function, and so
+does every jaxloc module a module names in a string when it imports `importlib` (a module
+loaded by name). A package's `__init__.py` is the package itself. `from jaxloc.pkg import
+name` is an edge to the submodule `jaxloc.pkg.name` where there is one, else to
+`jaxloc.pkg`; the parent packages Python also runs on the way are not edges of the cycle
+rule.
 
 The rules: every module belongs to one layer of `LAYERS` and imports only from its own
 layer and those below (the simulators, `jaxloc.envs`, stand alone); no cycle among jaxloc
 modules; the figures (`jaxloc.plots`) are drawn from saved results, so they need no JAX
-and nothing of what runs a sweep.
+and nothing of what runs a sweep; `benchmarks/` uses jaxloc's public names only.
 """
 
 from __future__ import annotations
@@ -27,7 +29,9 @@ NOT_FOR_PLOTS = ("jaxloc.experiments", "jaxloc.runtime.program", "jaxloc.sweep")
 LAYERS = (
     ("jaxloc.envs",),
     ("jaxloc.models",),
-    ("jaxloc.algorithms", "jaxloc.learners", "jaxloc.tasks"),
+    ("jaxloc.algorithms",),
+    ("jaxloc.tasks",),
+    ("jaxloc.learners",),
     ("jaxloc.runtime",),
     ("jaxloc.experiments",),
     ("jaxloc.plots",),
@@ -101,12 +105,24 @@ def imported_names(module: str, tree: ast.AST, module_level_only: bool = False) 
     return names
 
 
+def named_modules(tree: ast.AST) -> set[str]:
+    """The jaxloc modules a module names in strings, when it loads modules by name."""
+    imports = (node for node in ast.walk(tree) if isinstance(node, ast.Import))
+    if "importlib" not in {alias.name for node in imports for alias in node.names}:
+        return set()
+    return {
+        node.value
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in MODULES
+    }
+
+
 def read(module: str) -> ast.AST:
     return ast.parse(MODULES[module].read_text(), filename=str(MODULES[module]))
 
 
 TREES = {m: read(m) for m in MODULES}
-IMPORTS = {m: imported_names(m, tree) for m, tree in TREES.items()}
+IMPORTS = {m: imported_names(m, tree) | named_modules(tree) for m, tree in TREES.items()}
 
 
 def edges(module: str) -> set[str]:
@@ -181,9 +197,42 @@ def test_every_module_has_a_layer():
     assert layer("jaxloc.envs.sonar") == 0 and layer("jaxloc.sweep") == len(LAYERS) - 1
 
 
-def test_the_root_imports_nothing():
-    # `jaxloc` re-exports the modules that lived at its top lazily, by name only.
-    assert not GRAPH["jaxloc"]
+def test_the_root_loads_its_modules_by_name_only():
+    # `jaxloc` re-exports the modules that lived at its top lazily, by name only: nothing
+    # runs on `import jaxloc`.
+    assert not {jaxloc_module(n) for n in imported_names("jaxloc", TREES["jaxloc"])} - {None}
+    assert "jaxloc.models.elman" in GRAPH["jaxloc"]  # the names count as edges
+    assert "jaxloc.sweep" in GRAPH["jaxloc.__main__"]
+
+
+BENCHMARKS = SOURCE.parent / "benchmarks"
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in BENCHMARKS.glob("*.py")))
+def test_benchmarks_use_public_names_only(script):
+    tree = ast.parse((BENCHMARKS / script).read_text())
+    aliases = {}  # local name -> jaxloc module
+    private = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            aliases.update(
+                {a.asname or a.name: a.name for a in node.names if a.name.startswith("jaxloc")}
+            )
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("jaxloc"):
+            for a in node.names:
+                if a.name.startswith("_"):
+                    private.add(f"{node.module}.{a.name}")
+                aliases[a.asname or a.name] = f"{node.module}.{a.name}"
+    for node in ast.walk(tree):
+        if (
+            isinstance(node, ast.Attribute)
+            and node.attr.startswith("_")
+            and not node.attr.startswith("__")
+            and isinstance(node.value, ast.Name)
+            and node.value.id in aliases
+        ):
+            private.add(f"{aliases[node.value.id]}.{node.attr}")
+    assert not private, f"benchmarks/{script} uses private names: {sorted(private)}"
 
 
 @pytest.mark.parametrize("module", sorted(m for m in MODULES if m != "jaxloc"))

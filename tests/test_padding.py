@@ -63,16 +63,16 @@ def test_padded_units_change_nothing():
     n_in, hidden, horizon = 4, 5, 2
     params = elman.init_params(jax.random.key(2), n_in, hidden, horizon)
     velocity = elman.zeros_like(params)
-    big = elman._zero_padded(params, 9, 4)
+    big = elman.zero_padded(params, 9, 4)
     big_velocity = elman.zeros_like(big)
     x = random_log(jax.random.key(3), 30, 25, n_in)
     for _ in range(3):
         params, velocity, loss = elman.train_pass(params, velocity, x, 25, lr=0.05)
-        big, big_velocity, big_loss = elman._masked_train_pass(
+        big, big_velocity, big_loss = elman.masked_train_pass(
             big, big_velocity, x, 25, lr=0.05, active_hidden=hidden, active_horizon=horizon
         )
     np.testing.assert_allclose(big_loss, loss, rtol=1e-6)
-    unpadded = elman._zero_padded(params, 9, 4)
+    unpadded = elman.zero_padded(params, 9, 4)
     for k in params:
         np.testing.assert_allclose(big[k], unpadded[k], rtol=1e-5, atol=1e-7)
     preds, _ = elman.predict_log(params, x, 25)

@@ -49,7 +49,7 @@ def init_params(
     }
 
 
-def _zero_padded(params: Params, n_hidden: int, horizon: int) -> Params:
+def zero_padded(params: Params, n_hidden: int, horizon: int) -> Params:
     """The model zero-padded to `n_hidden` hidden units and `horizon` predictions."""
     n_in = params["w_in"].shape[0]
     h = params["w_in"].shape[1]
@@ -251,12 +251,12 @@ def train_pass(
     vmapped loop select between old and new values of every weight at every step. Past
     `length - 1` the step is switched off, which leaves every value bit for bit unchanged.
     """
-    return _masked_train_pass(
+    return masked_train_pass(
         params, velocity, x, length, lr, momentum, steps=steps, derivative_offset=derivative_offset
     )
 
 
-def _masked_train_pass(
+def masked_train_pass(
     params: Params,
     velocity: Params,
     x: jax.Array,
@@ -300,7 +300,7 @@ def _lane_padded(params: Params) -> Params:
     Training keeps the extra weights at zero: the extra hidden units are masked and the
     extra outputs have no target."""
     n_in, n_hidden, horizon = shapes(params)
-    padded = _zero_padded(params, _lanes(n_hidden), horizon)
+    padded = zero_padded(params, _lanes(n_hidden), horizon)
     extra_out = _lanes(horizon * n_in) - horizon * n_in
     padded["w_out"] = jnp.pad(padded["w_out"], ((0, 0), (0, extra_out)))
     padded["b_out"] = jnp.pad(padded["b_out"], (0, extra_out))
@@ -470,7 +470,7 @@ def train_passes(
     pass number `p` (counted on from `first_pass`) trains on log `p mod n_logs`
     (`n_logs` defaults to `L`; it may be traced), each with `steps` (see `train_pass`).
     Returns `(params, velocity, losses [passes])`."""
-    return _masked_train_passes(
+    return masked_train_passes(
         params,
         velocity,
         logs_x,
@@ -485,7 +485,7 @@ def train_passes(
     )
 
 
-def _masked_train_passes(
+def masked_train_passes(
     params: Params,
     velocity: Params,
     logs_x: jax.Array,
@@ -501,7 +501,7 @@ def _masked_train_passes(
     derivative_offset: float = 0.0,
 ):
     """`train_passes` with only the first `active_hidden` hidden units and
-    `active_horizon` predictions on (see `_masked_train_pass`)."""
+    `active_horizon` predictions on (see `masked_train_pass`)."""
     n_logs = logs_x.shape[0] if n_logs is None else n_logs
     n_in, n_hidden, horizon = shapes(params)
     hidden_mask = _hidden_mask(n_hidden, active_hidden, _lanes(n_hidden))
