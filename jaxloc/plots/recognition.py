@@ -76,13 +76,22 @@ def accuracy_figure(found: dict, c: int, title: str) -> Figure:
     shown = running >= SHOWN_RUNNING * running.max()  # few drives left: noise
     steps = np.arange(len(running))[shown]
     ax.plot(steps, found["accuracy_by_step"][c][shown], color=BANK, label="bank of networks")
+    integrated = "afresh_accuracy_by_step" in found  # runs before it: the baseline afresh
     ax.plot(
         steps,
         found["baseline_accuracy_by_step"][c][shown],
         color=BASELINE,
         linestyle="--",
-        label="nearest window",
+        label="nearest window, integrated as the bank" if integrated else "nearest window",
     )
+    if integrated:
+        ax.plot(
+            steps,
+            found["afresh_accuracy_by_step"][c][shown],
+            color=BASELINE,
+            linestyle=":",
+            label="nearest window afresh",
+        )
     for cells in np.unique(found["parting_step"]):
         ax.axvline(cells, color="0.85", linewidth=0.5, zorder=0)
     ax.set_ylim(0, 1.02)
