@@ -4,8 +4,10 @@ import tempfile
 
 # Two CPU devices, so sharding over devices is exercised (must precede importing jax).
 # The tests' programs are tiny, so compiling them is most of the suite's time: LLVM's
-# lowest optimization level compiles about a third faster and gives the same bits (the
-# tests that compare programs bit for bit run under it). Subprocesses inherit both.
+# lowest optimization level compiles about a third faster. Its floating-point results
+# differ from the default level's in the last bits (up to 2e-6 in a tiny sweep's
+# metrics), so every program a test compares is compiled under it: subprocesses inherit
+# both flags.
 _FLAGS = {
     "xla_force_host_platform_device_count": "2",
     "xla_backend_optimization_level": "0",
