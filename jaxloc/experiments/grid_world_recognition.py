@@ -4,9 +4,10 @@ Per seed, one network per path trains on that path's teacher logs in the seed's 
 (every network of every seed and path in one program: the path is one more group of the
 batch, each group looping to its own path's longest log). Each evaluation scores every
 network's offline error on its own path and its online error on held-out drives of its
-own and of the other paths. After training, `finish` runs every held-out drive through
-each seed's bank (`jaxloc.algorithms.recognition.recognize`) and through the
-nearest-window baseline, and writes `recognition.npz`, `recognition.json` and `recognition.md`.
+own and of the other paths. After training, `finish` chooses the bank's score on the
+validation drives and runs every test drive through each seed's bank
+(`jaxloc.algorithms.recognition`) and through the nearest-window baseline, and writes
+`recognition.npz`, `recognition.json` and `recognition.md` (`recognition_common`).
 """
 
 from __future__ import annotations

@@ -5,8 +5,10 @@ start, and the autoencoder trained on the training drive's readings, which codes
 readings of every route. Per seed, one network per route trains on that route's drive
 (every network of every seed and route in one program, one group per route). Each route
 is then driven again by the teacher from `drives.starts` perturbed starts around its
-start (as the sonar sweep's control starts are drawn), and every drive runs through each
-seed's bank and through the nearest-window baseline (`recognition_common`).
+start (as the sonar sweep's control starts are drawn), the test drives, and from
+`drives.validation_starts` others, on which the bank's score is chosen; every drive runs
+through each seed's bank and the test drives through the nearest-window baseline
+(`recognition_common`).
 """
 
 from __future__ import annotations
