@@ -2,6 +2,8 @@
 step-by-step reference, the lookahead rule against its formula, and the rollout against
 the environment's own steps."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -91,11 +93,14 @@ def test_a_robot_beside_the_last_cell_completes_and_one_that_leaves_the_band_doe
 
 def reference_attempt(key, params, world, path, lookahead, max_steps):
     """The attempt as its docstring says, one step at a time: split the key in three,
-    sense, predict, sum the commands predicted for the next step, move while alive."""
+    sense, predict, sum the commands predicted for the next step, move while alive.
+    Returns `(distance, log rows, cells)`: what was sensed and the command executed from
+    each cell, the last row (where it ended) with no command."""
     last = len(path) - 1
     pos, h = path[0], jnp.zeros_like(params["b_hidden"])
     pending = jnp.zeros((lookahead, gw.N_ACTIONS))
     action, best = int(gw.direction(path[0], path[1])), 0
+    rows, cells = [], []
     for step in range(max_steps + 1):
         key, key_sense, key_move = jax.random.split(key, 3)
         best = max(best, reached_index(path, pos, GP.progress))
@@ -104,34 +109,64 @@ def reference_attempt(key, params, world, path, lookahead, max_steps):
         h, out = elman.forward(params, jnp.concatenate([r, jax.nn.one_hot(action, 4)]), h)
         pending = control.shift_and_add(pending, out[:lookahead, gw.N_SENSORS :])
         next_action = int(jnp.argmax(pending[0]))
+        cells.append(np.asarray(pos))
         if not (near and best < last and step < max_steps):
+            rows.append(np.concatenate([r, np.zeros(4)]))
             break
+        rows.append(np.concatenate([r, np.eye(4)[action]]))
         pos = gw.move(key_move, pos, action, GP)
         action = next_action
-    return best
+    return best, np.array(rows, np.float32), np.array(cells)
 
 
-def test_grid_attempt_matches_the_step_by_step_reference():
+def trained_attempt_network():
+    """A world, its original path and a network trained briefly on one log: its attempts
+    follow the path for a while and stray at different places."""
     path = gw.make_paths(GP)["original"]
     world = gw.make_world(jax.random.key(0), GP)
     x, length = gw.teacher_log(jax.random.key(4), world, path, GP)
-    # A network trained briefly on one log: its attempts follow the path for a while and
-    # stray at different places, so every way an attempt ends is exercised.
     params = elman.init_params(jax.random.key(1), gw.N_IN, 10, 2)
     params, _, _ = jax.jit(
         lambda p: elman.train_passes(
             p, elman.zeros_like(p), x[None], length[None], 200, lr=0.2, momentum=0.5
         )
     )(params)
+    return path, world, params
+
+
+def test_grid_attempt_matches_the_step_by_step_reference():
+    path, world, params = trained_attempt_network()
     attempt = jax.jit(lambda k: grid_path.control_attempt(k, params, world, path, GP, 2, 80))
     distances = []
     for i in range(6):
         key = jax.random.key(10 + i)
         best, completed = attempt(key)
-        assert int(best) == reference_attempt(key, params, world, path, 2, 80)
+        assert int(best) == reference_attempt(key, params, world, path, 2, 80)[0]
         assert bool(completed) == (int(best) == len(path) - 1)
         distances.append(int(best))
     assert len(set(distances)) >= 3, distances  # attempts that ended in different ways
+
+
+def test_a_recorded_attempt_logs_what_the_robot_sensed_and_did():
+    path, world, params = trained_attempt_network()
+    max_steps = 80
+    plain = jax.jit(lambda k: grid_path.control_attempt(k, params, world, path, GP, 2, max_steps))
+    recorded = jax.jit(
+        lambda k: grid_path.control_attempt(k, params, world, path, GP, 2, max_steps, record=True)
+    )
+    for i in range(3):
+        key = jax.random.key(10 + i)
+        best, completed, x, length, cells = recorded(key)
+        assert (int(best), bool(completed)) == tuple(map(int, plain(key)))  # the same drive
+        _, rows, visited = reference_attempt(key, params, world, path, 2, max_steps)
+        n = int(length)
+        assert n == len(rows) and x.shape == (max_steps + 1, gw.N_IN)
+        np.testing.assert_allclose(x[:n], rows, atol=1e-7)
+        np.testing.assert_array_equal(cells[:n], visited)
+        assert not np.any(x[n:]) and np.all(cells[n:] == -1)
+    with pytest.raises(ValueError, match="before_sensing"):
+        after = dataclasses.replace(GP, command_chosen="after_sensing")
+        grid_path.control_attempt(key, params, world, path, after, 2, max_steps, record=True)
 
 
 def literal_command_average(P, i, lookahead, commands):

@@ -64,7 +64,7 @@ def rollout(
     Step `t`: the robot senses (`env.observe` with the first of `keys_at(t)`), the policy
     chooses the command it executes now, the robot moves (`env.transition` with the
     second key) and `track` folds the step into `stats` and says whether the drive goes
-    on. Returns `(stats, steps, env_state)`.
+    on. Returns `(stats, steps, env_state, policy_state)`.
     """
 
     def cond(carry):
@@ -81,8 +81,8 @@ def rollout(
         return t + 1, state, p_state, stats, goes_on
 
     init = (jnp.int32(0), env_state, policy_state, stats, jnp.asarray(goes_on, bool))
-    steps, env_state, _, stats, _ = jax.lax.while_loop(cond, body, init)
-    return stats, steps, env_state
+    steps, env_state, policy_state, stats, _ = jax.lax.while_loop(cond, body, init)
+    return stats, steps, env_state, policy_state
 
 
 def predictive_policy(
@@ -118,6 +118,28 @@ def predictive_policy(
 
     pending = jnp.zeros((lookahead, n_commands), jnp.float32)
     return policy, (jnp.zeros_like(net["b_hidden"]), pending, first_command)
+
+
+def recording(
+    policy: Policy, policy_state, env, env_params, env_state, sensor: Callable, n_in, rows: int
+):
+    """`policy` that also writes the log of its drive, laid out as a teacher's log: row
+    `t` is `(sensor(obs_t), the motor code of the command executed from step t)`, and the
+    environment state it was sensed in (`env_state`'s structure, one row per step).
+    Returns `(policy, policy_state)`; the final policy state's second and third entries
+    are the log `[rows, n_in]` and the states, zero past the steps driven."""
+
+    def recorded(p_state, t, obs, state):
+        inner, log, states = p_state
+        command, inner = policy(inner, t, obs, state)
+        row = jnp.concatenate([sensor(obs), env.motor(state, command, env_params)])
+        states = jax.tree.map(lambda rows_, s: rows_.at[t].set(s), states, state)
+        return command, (inner, log.at[t].set(row), states)
+
+    states = jax.tree.map(
+        lambda s: jnp.zeros((rows, *jnp.shape(s)), jnp.asarray(s).dtype), env_state
+    )
+    return recorded, (policy_state, jnp.zeros((rows, n_in), jnp.float32), states)
 
 
 def replay_policy(commands, length, stop):

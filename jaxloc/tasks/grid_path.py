@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from jaxloc.algorithms import control, rl
 from jaxloc.envs import grid_world
+from jaxloc.models import elman
 
 
 def path_tables(path: jax.Array, size: int, progress: str = "band") -> tuple[jax.Array, jax.Array]:
@@ -60,7 +61,14 @@ def sensor(obs: jax.Array) -> jax.Array:
 
 
 def control_attempt(
-    key, net, world, path, gp: grid_world.GridWorldParams, lookahead: int, max_steps: int
+    key,
+    net,
+    world,
+    path,
+    gp: grid_world.GridWorldParams,
+    lookahead: int,
+    max_steps: int,
+    record: bool = False,
 ):
     """One predictive-control attempt along `path [N, 2]` from its first cell.
 
@@ -69,11 +77,18 @@ def control_attempt(
     moves. `gp.command_chosen` says when the command is chosen
     (`control.predictive_policy`'s `after_sensing`).
     Step `i` splits the key of step `i - 1` into `(key, sense key, move key)`.
-    Returns `(distance, completed)`.
+    Returns `(distance, completed)`; with `record` (`gp.command_chosen`
+    "before_sensing" only) also the drive's log `(x [max_steps + 1, n_in], length)`, laid
+    out as `grid_world.teacher_log`'s (the last row is the cell where the drive ended,
+    sensed with the next step's key, its command part zero), and its cells
+    `[max_steps + 1, 2]` (-1 past `length`).
     """
     path = jnp.asarray(path, jnp.int32)
     last = path.shape[0] - 1
     env, params, state = environment(world, path[0], gp)
+    after_sensing = gp.command_chosen == "after_sensing"
+    if record and after_sensing:
+        raise ValueError("a recorded attempt lays out its log with command_chosen before_sensing")
     policy, p_state = control.predictive_policy(
         net,
         env,
@@ -81,8 +96,13 @@ def control_attempt(
         sensor,
         lookahead,
         grid_world.direction(path[0], path[1]),
-        after_sensing=gp.command_chosen == "after_sensing",
+        after_sensing=after_sensing,
     )
+    if record:
+        n_in = elman.shapes(net)[0]
+        policy, p_state = control.recording(
+            policy, p_state, env, params, state, sensor, n_in, max_steps + 1
+        )
     band = band_tracker(path, gp.size, gp.progress)
 
     def track(stats, t, state, info):
@@ -90,19 +110,27 @@ def control_attempt(
         return (following, distance), following & (distance < last)
 
     start = band(jnp.bool_(True), jnp.int32(0), path[0])
-    (_, distance), _, _ = control.rollout(
+    keys_at = control.chained_keys(key, max_steps + 1)  # one more: the last row's sensing
+    (_, distance), steps, final, p_state = control.rollout(
         env,
         params,
         state,
         policy,
         p_state,
-        control.chained_keys(key, max_steps),
+        keys_at,
         track,
         start,
         start[0] & (start[1] < last),
         max_steps,
     )
-    return distance, distance == last
+    if not record:
+        return distance, distance == last
+    obs = env.observe(keys_at(steps)[0], final, None, params)
+    last_row = jnp.concatenate([sensor(obs), jnp.zeros(env.num_actions, jnp.float32)])
+    x = p_state[1].at[steps].set(last_row)
+    cells = p_state[2].pos.at[steps].set(final.pos)
+    cells = jnp.where(jnp.arange(max_steps + 1)[:, None] <= steps, cells, -1)
+    return distance, distance == last, x, steps + 1, cells
 
 
 def control_scores(

@@ -118,7 +118,7 @@ def drive(
         "collided": jnp.zeros((max_steps,), bool),
         "arrived_at": jnp.int32(max_steps),
     }
-    stats, steps, final = control.rollout(
+    stats, steps, final, _ = control.rollout(
         env, params, state, policy, p_state, control.folded_keys(key), track, stats, True, max_steps
     )
     driven = jnp.arange(max_steps)[:, None] < steps
