@@ -10,8 +10,8 @@ One module per sweep, on the helpers of `common` (aggregation over seeds, drawin
 
 * `grid_world`, `alternating`, `grid_world_rl`, `learners` (`grid_world_ppo`,
   `grid_world_dqn`, `grid_world_imitation`, `grid_world_anchored`, `sonar_ppo`,
-  `sonar_dqn`), `recognition` (`grid_world_recognition`, `sonar_recognition`): the figures
-  of those sweeps;
+  `sonar_dqn`), `recognition` (`grid_world_recognition`, `sonar_recognition`), `bootstrap`
+  (`grid_world_bootstrap`): the figures of those sweeps;
 * `sonar`: the sonar and sonar_rl sweeps, on the floor plan drawn by `hospital`;
 * `localization`: `python -m jaxloc.localization`; `ablation`: `python -m jaxloc.ablation`.
 
@@ -29,6 +29,7 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from jaxloc.plots.alternating import alternating_figure, alternating_figures
+from jaxloc.plots.bootstrap import bootstrap_figures
 from jaxloc.plots.common import (
     BAND_ALPHA,
     DPI,
@@ -109,6 +110,7 @@ PLOTTERS: dict[str, Callable[[dict, Path], dict[str, Figure]]] = {
     "grid_world_imitation": learner_figures("grid_world_imitation"),
     "grid_world_anchored": learner_figures("grid_world_anchored"),
     "grid_world_recognition": recognition_figures,
+    "grid_world_bootstrap": bootstrap_figures,
     "sonar_recognition": recognition_figures,
     "sonar": sonar_figures,
     "sonar_rl": sonar_rl_figures,
