@@ -56,45 +56,44 @@ def rounds_figure(arrays: dict) -> Figure:
     return fig
 
 
-def added_drives_figure(drives, conf: dict, group: str, seed: int = 0) -> Figure:
-    """The drives the bootstrap arm of one seed added to its training set, on the grid,
-    coloured by the round that added them, over the taught path."""
-    from matplotlib import colormaps
-
+def added_drives_figure(drives, conf: dict, group: str, seed: int = 0, panels: int = 6) -> Figure:
+    """The drives the bootstrap arm of one seed added to its training set, on the grid
+    over the taught path, in `panels` panels of consecutive rounds."""
     path = drives["original_path"]
     cells, length, added_in = (drives[f"{group}_{k}"][seed] for k in ("cells", "len", "round"))
-    fig = new_figure(5.6, 5.0)
-    ax = fig.subplots()
-    ax.plot(path[:, 1], path[:, 0], color="0.8", linewidth=6, solid_capstyle="round", zorder=0)
     own = np.flatnonzero(added_in >= 0)
-    if len(own) == 0:
-        no_data(ax, "no drive was added")
-    last_round = max(int(added_in.max()), 1)
-    cmap = colormaps["viridis"]
+    rounds = np.unique(added_in[own])
+    bins = np.array_split(rounds, min(panels, max(len(rounds), 1)))
+    columns = min(3, len(bins))
+    rows = -(-len(bins) // columns)
+    fig = new_figure(3.0 * columns + 0.3, 3.0 * rows + 0.6)
+    axes = fig.subplots(rows, columns, squeeze=False)
     rng = np.random.default_rng(0)  # a small fixed jitter keeps overlapping drives apart
-    for i in own:
-        walked = cells[i, : length[i]].astype(float) + rng.uniform(-0.15, 0.15, 2)
-        ax.plot(
-            walked[:, 1],
-            walked[:, 0],
-            color=cmap(added_in[i] / last_round),
-            linewidth=0.8,
-            alpha=0.7,
-        )
-    ax.set_xlim(-0.5, path.max() + 1.5)
-    ax.set_ylim(path.max() + 1.5, -0.5)
-    ax.set_aspect("equal")
-    ax.set_title(
-        f"seed {seed}, horizon {conf['horizon']}, {conf['hidden']} hidden: "
-        f"{len(own)} drives added (grey: the taught path)",
-        fontsize=9,
+    for ax, rounds_here in zip(axes.flat, bins):
+        ax.plot(path[:, 1], path[:, 0], color="0.8", linewidth=5, solid_capstyle="round")
+        here = [i for i in own if added_in[i] in rounds_here]
+        for i in here:
+            walked = cells[i, : length[i]].astype(float) + rng.uniform(-0.2, 0.2, 2)
+            ax.plot(walked[:, 1], walked[:, 0], color="tab:red", linewidth=0.6, alpha=0.5)
+        if len(rounds_here) == 0:
+            no_data(ax, "no drive was added")
+            title = "no drive added"
+        else:
+            first, last = int(rounds_here[0]) + 1, int(rounds_here[-1]) + 1
+            span = f"round {first}" if first == last else f"rounds {first}-{last}"
+            title = f"{span}: {len(here)} drive{'s' * (len(here) != 1)}"
+        ax.set_title(title, fontsize=9)
+        ax.set_xlim(-0.5, path.max() + 1.5)
+        ax.set_ylim(path.max() + 1.5, -0.5)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(bins) :]:
+        ax.set_visible(False)
+    fig.suptitle(
+        f"Drives kept by the bootstrap arm (seed {seed}, horizon {conf['horizon']}, "
+        f"{conf['hidden']} hidden; grey: the taught path)",
+        fontsize=10,
     )
-    if len(own):
-        from matplotlib.cm import ScalarMappable
-        from matplotlib.colors import Normalize
-
-        mappable = ScalarMappable(norm=Normalize(0, last_round), cmap=cmap)
-        fig.colorbar(mappable, ax=ax, label="round added (evaluation index)")
     return fig
 
 
