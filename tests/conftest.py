@@ -45,9 +45,9 @@ def pytest_unconfigure(config):
 def tiny_grid_run(tmp_path_factory):
     """A finished tiny grid-world run (results and checkpoints), shared by the tests that
     read trained networks (tests must not change it)."""
-    from sweep_helpers import TINY_GRID_WORLD, run_tiny
+    from sweep_helpers import TINY_SOURCE, run_tiny
 
-    return run_tiny("grid_world", TINY_GRID_WORLD, tmp_path_factory.mktemp("grid"))
+    return run_tiny("grid_world", TINY_SOURCE, tmp_path_factory.mktemp("grid"))
 
 
 @pytest.fixture(scope="session")

@@ -36,6 +36,11 @@ ONE_SHAPE = TINY_GRID_WORLD.replace("horizons = [1, 3]", "horizons = [3]").repla
 )
 
 
+# The finished run the learner sweeps and analyses read (`conftest.tiny_grid_run`): one
+# hidden size, so each of them compiles one group of 3-step networks.
+TINY_SOURCE = TINY_GRID_WORLD.replace("hidden = [3, 5]", "hidden = [5]")
+
+
 def run_tiny(name: str, text: str, folder):
     """Run sweep `name` from the sweep file `text` into `folder/run` (no figures)."""
     from jaxloc import sweep

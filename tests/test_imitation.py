@@ -98,11 +98,11 @@ def test_the_sweep_fits_each_network_to_its_own_logs(tiny_grid_run, tmp_path):
     name = "grid_world_imitation"
     assert sweep.main([name, "--config", str(cfg_path), "--out", str(out), "--no-figures"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    # One policy per 3-step network of the source run: 2 hidden sizes x 2 log counts x 2 seeds.
-    assert [c["horizon"] for c in summary["configurations"]] == [3] * 4
+    # One policy per 3-step network of the source run: 2 log counts x 2 seeds.
+    assert [c["horizon"] for c in summary["configurations"]] == [3] * 2
     saved = np.load(out / "metrics.npz")
     values, names = saved["metrics"], list(saved["metric_names"])
-    assert values.shape == (8, 4, len(grid_world_imitation.METRICS))
+    assert values.shape == (4, 4, len(grid_world_imitation.METRICS))
     for metric in ("completion", "train_accuracy"):
         assert (
             (values[..., names.index(metric)] >= 0) & (values[..., names.index(metric)] <= 1)
@@ -203,7 +203,7 @@ def test_the_anchored_sweep_starts_from_the_imitation_policy(tiny_grid_run, tmp_
     argv = ["grid_world_anchored", "--config", str(cfg_path), "--out", str(out), "--no-figures"]
     assert sweep.main(argv) == 0
     values = np.load(out / "metrics.npz")["metrics"]
-    assert values.shape == (8, 4, len(grid_world_anchored.METRICS)) and np.isfinite(values).all()
+    assert values.shape == (4, 4, len(grid_world_anchored.METRICS)) and np.isfinite(values).all()
 
 
 def test_the_anchor_needs_the_imitation_policy_shape(tiny_grid_run, tmp_path):

@@ -65,15 +65,15 @@ def test_learner_sweep_runs_and_does_not_depend_on_the_strategy(name, tiny_grid_
     assert sweep.main([name, "--config", cfg_path, "--out", str(out), "--no-figures"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["passes"] == 8
-    # One agent per 3-step network of the source run: 2 hidden sizes x 2 log counts x 2 seeds.
-    assert [c["horizon"] for c in summary["configurations"]] == [3] * 4
+    # One agent per 3-step network of the source run: 2 log counts x 2 seeds.
+    assert [c["horizon"] for c in summary["configurations"]] == [3] * 2
     saved = np.load(out / "metrics.npz")
     values = saved["metrics"]
-    assert values.shape == (8, 4, len(learner_common.METRICS))
+    assert values.shape == (4, 4, len(learner_common.METRICS))
     names = list(saved["metric_names"])
     np.testing.assert_array_equal(
         values[:, :, names.index("env_steps")],
-        np.broadcast_to(steps_per_update * np.array([2, 4, 6, 8]), (8, 4)),
+        np.broadcast_to(steps_per_update * np.array([2, 4, 6, 8]), (4, 4)),
     )
     completion = values[:, :, names.index("completion")]
     assert ((completion >= 0) & (completion <= 1)).all()

@@ -80,7 +80,7 @@ def test_cli_writes_scores_traces_and_figures(tiny_run, tmp_path, capsys):
     args = ["--source", str(tiny_run), "--out", str(out), "--hidden", "5", "--train-logs", "2"]
     assert localization.main(args) == 0
     probe = json.loads((out / "probe.json").read_text())
-    assert len(probe["configurations"]) == 8 and len(probe["networks"]) == 16
+    assert len(probe["configurations"]) == 4 and len(probe["networks"]) == 8
     for entry in probe["networks"]:
         # The probe's numbers are checked in test_probe_matches_weighted_least_squares;
         # here, that every network has them.

@@ -308,9 +308,9 @@ def test_rl_sweep_runs_and_does_not_depend_on_the_strategy(source_run, tmp_path,
     )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["unit"] == "episode" and summary["passes"] == 60
-    assert [c["horizon"] for c in summary["configurations"]] == [3] * 4
+    assert [c["horizon"] for c in summary["configurations"]] == [3] * 2
     saved = np.load(out / "metrics.npz")
-    assert saved["metrics"].shape == (8, 3, len(grid_world_rl.METRICS))
+    assert saved["metrics"].shape == (4, 3, len(grid_world_rl.METRICS))
     # The record names the grid-world run the networks came from ...
     provenance = json.loads((out / "provenance.json").read_text())
     source = json.loads((source_run / "provenance.json").read_text())
