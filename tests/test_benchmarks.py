@@ -3,8 +3,9 @@ evaluation.py:
 their smoke modes run and write JSON of the expected structure with positive finite numbers
 (no timing thresholds).
 
-The scripts run as subprocesses (they set their own device count before JAX starts),
-one per core at a time: more at once only made them slower on two cores.
+The scripts run in the test process, which has the two CPU devices they ask for, so they
+share its imports and its compiled programs; profile.py (one device) and two_devices.py
+(worker processes that import their parent's main module) run as subprocesses beside them.
 """
 
 from __future__ import annotations
@@ -27,21 +28,20 @@ BENCHMARKS = REPO / "benchmarks"
 TIMEOUT_S = 900
 
 
-# Longest first, so that two at a time end together.
 SMOKE_RUNS = (
     ("sweep", "sweep", ["--repeats", "2"]),
+    ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
     ("evaluation", "evaluation", []),
     ("train_step", "train_step", []),
-    ("two_devices", "two_devices", []),
     ("train_step_sonar", "train_step", ["--world", "sonar"]),
     (
         "train_step_one_device",
         "train_step",
         ["--devices", "1", "--seeds", "3", "--strategies", "vmap"],
     ),
-    ("sweep_fused", "sweep", ["--fused-only", "--name", "sweep_fused"]),
-    ("profile", "profile", []),
 )
+# Each in a fresh process, one at a time beside the others.
+SUBPROCESS_RUNS = (("two_devices", "two_devices", []), ("profile", "profile", []))
 
 
 def run_smoke(script: str, out: Path, extra: list[str]) -> subprocess.CompletedProcess:
@@ -55,24 +55,39 @@ def run_smoke(script: str, out: Path, extra: list[str]) -> subprocess.CompletedP
     )
 
 
+def run_smoke_here(script: str, out: Path, extra: list[str]) -> int:
+    """`benchmarks/SCRIPT.py --smoke` in this process, its command line as the shell's."""
+    argv = ["--smoke", "--out", str(out), *extra]
+    saved = sys.argv
+    sys.argv = [f"benchmarks/{script}.py", *argv]
+    try:
+        return load_benchmark(script).main(argv)
+    finally:
+        sys.argv = saved
+
+
+def read_result(name: str, out: Path) -> dict:
+    # Each run writes one result into its own folder (train_step's is named by world).
+    (markdown,), (result,) = out.glob("*.md"), out.glob("*.json")
+    assert markdown.read_text().count("|") > 10, name
+    return json.loads(result.read_text())
+
+
 @pytest.fixture(scope="module")
 def smoke_results(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
-    """Run the smoke modes, one per core at a time; `{result name: (out folder, JSON)}`."""
-    outs = {name: tmp_path_factory.mktemp(name) for name, _, _ in SMOKE_RUNS}
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        done = {
+    """Run the smoke modes; `{result name: (out folder, JSON)}`."""
+    outs = {name: tmp_path_factory.mktemp(name) for name, _, _ in SMOKE_RUNS + SUBPROCESS_RUNS}
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        apart = {
             name: pool.submit(run_smoke, script, outs[name], extra)
-            for name, script, extra in SMOKE_RUNS
+            for name, script, extra in SUBPROCESS_RUNS
         }
-    results = {}
-    for name, future in done.items():
-        proc, out = future.result(), outs[name]
+        for name, script, extra in SMOKE_RUNS:
+            assert run_smoke_here(script, outs[name], extra) == 0, f"{name} --smoke failed"
+    for name, future in apart.items():
+        proc = future.result()
         assert proc.returncode == 0, f"{name} --smoke failed:\n{proc.stdout}"
-        # Each run writes one result into its own folder (train_step's is named by world).
-        (markdown,), (result,) = out.glob("*.md"), out.glob("*.json")
-        assert markdown.read_text().count("|") > 10
-        results[name] = (out, json.loads(result.read_text()))
-    return results
+    return {name: (out, read_result(name, out)) for name, out in outs.items()}
 
 
 def check_header(result: dict, script: str) -> None:
@@ -245,22 +260,10 @@ def test_evaluation_smoke(smoke_results):
         )
 
 
-def test_evaluation_needs_a_finished_run(tmp_path):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(BENCHMARKS / "evaluation.py"),
-            "--run",
-            str(tmp_path / "none"),
-            "--out",
-            str(tmp_path / "out"),
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT_S,
-    )
-    assert proc.returncode == 2 and "error:" in proc.stderr
+def test_evaluation_needs_a_finished_run(tmp_path, capsys):
+    argv = ["--run", str(tmp_path / "none"), "--out", str(tmp_path / "out")]
+    code, _, err = run_in_process("evaluation", argv, capsys)
+    assert code == 2 and "error:" in err
     assert not (tmp_path / "out").exists()
 
 
