@@ -53,8 +53,12 @@ def tiny_grid_run(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_sonar_run(tmp_path_factory):
     """A finished tiny sonar run (results and checkpoints), shared by the tests that read
-    its trained networks (tests must not change it)."""
+    its trained networks (tests must not change it): only the largest networks, which
+    the sweeps over a sonar run read."""
     from sweep_helpers import run_tiny
     from test_sonar_sweep import TINY_SONAR
 
-    return run_tiny("sonar", TINY_SONAR, tmp_path_factory.mktemp("sonar"))
+    largest = TINY_SONAR.replace("horizons = [1, 4]", "horizons = [4]")
+    largest = largest.replace("hidden = [3, 5]", "hidden = [5]")
+    assert largest.count("[4]") == 1 and largest.count("[5]") == 1
+    return run_tiny("sonar", largest, tmp_path_factory.mktemp("sonar"))
