@@ -115,10 +115,7 @@ def test_a_killed_process_stops_the_other_and_one_process_resumes(runs):
     assert message.endswith("resume it with --resume"), message
     assert not (out / "metrics.npz").exists()
 
-    resumed = subprocess.run(
-        command(cfg, out, "--resume"), env=cpu_devices(2), capture_output=True, text=True
-    )
-    assert resumed.returncode == 0, resumed.stderr
+    assert sweep.main(command(cfg, out, "--resume")[3:]) == 0  # in this process: two devices
     np.testing.assert_array_equal(metrics(out), metrics(reference))
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["resumed_from_chunk"] >= 1 and "processes" not in provenance
