@@ -17,10 +17,9 @@ from sweep_helpers import ONE_SHAPE
 from jaxloc import sweep
 from jaxloc.runtime import program
 
-# Six chunks of 400 passes (about a second each): the kill lands well before the end.
-SIX_CHUNKS = ONE_SHAPE.replace("passes = 40", "passes = 2400").replace(
-    "chunk_passes = 20", "chunk_passes = 400"
-)
+# Twenty chunks, the program of the multi-process tests' sweep (`test_processes`): the
+# kill, after at most three checkpoints, lands well before the end.
+TWENTY_CHUNKS = ONE_SHAPE.replace("passes = 40", "passes = 400")
 
 
 def sweep_command(cfg, out, *extra):
@@ -45,7 +44,7 @@ def checkpoints(out):
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(SIX_CHUNKS)
+    cfg.write_text(TWENTY_CHUNKS)
     reference = tmp_path / "reference"
     assert sweep.main(sweep_command(cfg, reference)[3:]) == 0
 
@@ -66,12 +65,11 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     process.wait()
     assert not (out / "metrics.npz").exists()  # it really died before the end
 
-    done = subprocess.run(sweep_command(cfg, out, "--resume"), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    assert sweep.main(sweep_command(cfg, out, "--resume")[3:]) == 0  # here: nothing to kill
     np.testing.assert_array_equal(
         np.load(out / "metrics.npz")["metrics"], np.load(reference / "metrics.npz")["metrics"]
     )
-    assert sorted(int(p.name) for p in checkpoints(out)) == [4, 5, 6]  # old ones pruned
+    assert sorted(int(p.name) for p in checkpoints(out)) == [18, 19, 20]  # old ones pruned
     # The killed run's record stays beside the one that finished, with the checkpoints it
     # wrote (at most one behind, where the kill fell between a checkpoint and the record).
     provenance = json.loads((out / "provenance.json").read_text())
