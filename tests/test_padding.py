@@ -139,11 +139,13 @@ def test_logs_cut_after_the_longest_give_the_same_errors():
     cfg = dataclasses.replace(
         cfg,
         sweep=dataclasses.replace(cfg.sweep, seeds=2),
+        grid=dataclasses.replace(cfg.grid, train_logs=(3,)),
         eval=dataclasses.replace(cfg.eval, test_logs=3, overlapping_logs=3, different_logs=3),
     )
     data = sweep_module.make_data(cfg)
     trimmed = sweep_module.trim_logs(data)
     params = elman.init_params(jax.random.key(2), 7, 6, 3)
+    error = jax.jit(sweep_module.mean_offline_error)  # one program per shape, for both seeds
     for name in ("train", *sweep_module.EVAL_SETS):
         x, length = data[f"{name}_x"], data[f"{name}_len"]
         longest = int(length.max())
@@ -151,9 +153,7 @@ def test_logs_cut_after_the_longest_give_the_same_errors():
         assert np.all(np.asarray(x[:, :, longest:]) == 0)  # only zero rows were cut
         for seed in range(2):
             np.testing.assert_allclose(
-                sweep_module.mean_offline_error(
-                    params, trimmed[f"{name}_x"][seed], trimmed[f"{name}_len"][seed]
-                ),
-                sweep_module.mean_offline_error(params, x[seed], length[seed]),
+                error(params, trimmed[f"{name}_x"][seed], trimmed[f"{name}_len"][seed]),
+                error(params, x[seed], length[seed]),
                 rtol=1e-6,
             )
